@@ -1,0 +1,83 @@
+"""The hydraulic cylinder and rod attachment shared by the HA and the EHA (no ROS imports).
+
+Eqs. (2)/(4) of the paper plus the attachment Eq. (6)::
+
+    dP/dt    = 4 E / V (Q - A v - C_l P)        Q: flow delivered by the valve or pump
+    m dv/dt  = A P - B v - F
+    F        = K (x - x_d)
+
+States are ordered ``(x, v, P, ...)``; models append their own states after these.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+
+from actuation_core.params import Spec, non_negative, positive
+
+__all__ = ["CYLINDER_SPECS", "Cylinder", "OUTPUTS", "cylinder_matrices"]
+
+CYLINDER_SPECS: tuple[Spec, ...] = (
+    positive("cylinder.area", "m^2", "piston area A"),
+    positive("cylinder.bulk_modulus", "Pa", "effective bulk modulus E"),
+    positive("cylinder.volume", "m^3", "total cylinder volume V"),
+    positive("cylinder.rod_mass", "kg", "mass of the cylinder rod m"),
+    non_negative("cylinder.viscous_damping", "N*s/m", "viscous resistance in the cylinder B"),
+    non_negative("cylinder.leakage", "m^3/(s*Pa)", "leakage coefficient C_l"),
+    positive("transmission_stiffness", "N/m", "stiffness K of the rod-surface attachment (missing from Table 5)"),
+)
+
+OUTPUTS = ("force", "position", "velocity", "load_pressure")
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """Cylinder and attachment parameters, SI units."""
+
+    A: float
+    E: float
+    V: float
+    m: float
+    B: float
+    C_l: float
+    K: float
+
+    @classmethod
+    def from_validated(cls, p: Mapping[str, float]) -> "Cylinder":
+        return cls(A=p["cylinder.area"], E=p["cylinder.bulk_modulus"], V=p["cylinder.volume"],
+                   m=p["cylinder.rod_mass"], B=p["cylinder.viscous_damping"], C_l=p["cylinder.leakage"],
+                   K=p["transmission_stiffness"])
+
+    @property
+    def hydraulic_stiffness(self) -> float:
+        """Oil-column stiffness 4 E A^2 / V [N/m]."""
+        return 4.0 * self.E * self.A ** 2 / self.V
+
+
+def cylinder_matrices(c: Cylinder, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Cylinder part of an ``n``-state actuator model.
+
+    Returns ``(A, b_xd, C, d_xd)``: the rows of the state matrix for
+    ``(x, v, P)`` (the flow source still to be added to row 2 by the caller),
+    the column of the surface-position input, and the output matrix rows for
+    :data:`OUTPUTS` with their surface-position feed-through.
+    """
+    a = np.zeros((n, n))
+    b_xd = np.zeros(n)
+    k_oil = 4.0 * c.E / c.V
+    a[0, 1] = 1.0
+    a[1, 0] = -c.K / c.m
+    a[1, 1] = -c.B / c.m
+    a[1, 2] = c.A / c.m
+    b_xd[1] = c.K / c.m
+    a[2, 1] = -k_oil * c.A
+    a[2, 2] = -k_oil * c.C_l
+    C = np.zeros((len(OUTPUTS), n))
+    C[0, 0] = c.K
+    C[1, 0] = 1.0
+    C[2, 1] = 1.0
+    C[3, 2] = 1.0
+    d_xd = np.array([-c.K, 0.0, 0.0, 0.0])
+    return a, b_xd, C, d_xd

@@ -1,0 +1,110 @@
+"""Electro-hydrostatic actuator (EHA): motor + pump + cylinder, Eqs. (3)-(4) (no ROS imports).
+
+::
+
+    U_e = K_e w + L_e di/dt + R_e i
+    K_m i = V_p P_e + J_m dw/dt + B_m w,       V_p = V / (2 pi)
+    Q_e = V_p w                                 (pump flow into the cylinder)
+
+and the cylinder of :mod:`actuation_core.cylinder`. As in the paper the
+armature inductance is neglected by default (``i = (U_e - K_e w) / R_e``, so
+``B_me = K_e K_m / R_e + B_m``); ``motor.model_inductance: true`` keeps the
+current as a state. States ``(x, v, P, w[, i])``; inputs
+``(motor_voltage, surface_position)``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from actuation_core.cylinder import CYLINDER_SPECS, OUTPUTS, Cylinder, cylinder_matrices
+from actuation_core.lti import LinearModel
+from actuation_core.params import Spec, non_negative, positive, validate
+
+__all__ = ["SPECS", "EHAParams", "eha_model"]
+
+SPECS: tuple[Spec, ...] = (
+    positive("motor.inductance", "H", "armature inductance L_e"),
+    positive("motor.resistance", "ohm", "armature resistance R_e"),
+    positive("motor.back_emf_constant", "V*s/rad", "back-EMF constant K_e"),
+    positive("motor.inertia", "kg*m^2", "inertia of rotor, shaft and pump J_m"),
+    non_negative("motor.damping", "N*m*s/rad", "damping between motor and shaft B_m"),
+    positive("motor.torque_constant", "N*m/A", "electromagnetic torque constant K_m"),
+    Spec("motor.model_inductance", "-", "keep the armature current as a state (the paper neglects L_e)",
+         kind=bool, default=False),
+    positive("pump.displacement", "m^3/rev", "pump displacement per revolution V"),
+) + CYLINDER_SPECS
+
+
+@dataclass(frozen=True)
+class EHAParams:
+    """EHA parameters in SI units (Table 5 symbols)."""
+
+    L_e: float
+    R_e: float
+    K_e: float
+    J_m: float
+    B_m: float
+    K_m: float
+    displacement: float
+    cyl: Cylinder
+    model_inductance: bool = False
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any], owner: str = "eha_plant") -> "EHAParams":
+        """Validate a flat mapping of dotted ROS names (see :data:`SPECS`)."""
+        p = validate(SPECS, values, owner)
+        return cls(L_e=p["motor.inductance"], R_e=p["motor.resistance"], K_e=p["motor.back_emf_constant"],
+                   J_m=p["motor.inertia"], B_m=p["motor.damping"], K_m=p["motor.torque_constant"],
+                   displacement=p["pump.displacement"], cyl=Cylinder.from_validated(p),
+                   model_inductance=p["motor.model_inductance"])
+
+    @property
+    def V_p(self) -> float:
+        """Pump displacement per radian V / 2 pi [m^3/rad]."""
+        return self.displacement / (2.0 * math.pi)
+
+    @property
+    def B_me(self) -> float:
+        """Equivalent motor damping K_e K_m / R_e + B_m [N*m*s/rad]."""
+        return self.K_e * self.K_m / self.R_e + self.B_m
+
+    @property
+    def velocity_gain(self) -> float:
+        """No-load steady rod velocity per motor voltage [m/(s*V)] (leakage neglected)."""
+        return self.K_m / self.R_e / self.B_me * self.V_p / self.cyl.A
+
+
+def eha_model(p: EHAParams) -> LinearModel:
+    """Continuous EHA model, inputs (motor_voltage [V], surface_position [m])."""
+    n = 5 if p.model_inductance else 4
+    a, b_xd, C, d_xd = cylinder_matrices(p.cyl, n)
+    k_oil = 4.0 * p.cyl.E / p.cyl.V
+    a[2, 3] = k_oil * p.V_p                       # pump flow V_p w
+    b = np.zeros((n, 2))
+    b[:, 1] = b_xd
+    a[3, 2] = -p.V_p / p.J_m                      # load torque V_p P
+    if p.model_inductance:
+        a[3, 3] = -p.B_m / p.J_m
+        a[3, 4] = p.K_m / p.J_m
+        a[4, 3] = -p.K_e / p.L_e
+        a[4, 4] = -p.R_e / p.L_e
+        b[4, 0] = 1.0 / p.L_e
+        states = ("position", "velocity", "load_pressure", "motor_speed", "motor_current")
+    else:
+        a[3, 3] = -p.B_me / p.J_m
+        b[3, 0] = p.K_m / (p.R_e * p.J_m)
+        states = ("position", "velocity", "load_pressure", "motor_speed")
+    D = np.zeros((len(OUTPUTS), 2))
+    D[:, 1] = d_xd
+    return LinearModel(a, b, C, D, states=states, inputs=("motor_voltage", "surface_position"), outputs=OUTPUTS)
+
+
+def motor_current(p: EHAParams, x: np.ndarray, voltage: float) -> float:
+    """Armature current [A] for state ``x`` under ``voltage`` (a state when the inductance is modelled)."""
+    if p.model_inductance:
+        return float(x[4])
+    return (voltage - p.K_e * float(x[3])) / p.R_e

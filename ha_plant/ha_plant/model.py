@@ -1,0 +1,72 @@
+"""Hydraulic actuator (HA): servo valve + cylinder, Eqs. (1)-(2) of the paper (no ROS imports).
+
+Reading of Eq. (1): the paper prints ``dx_v/dt = K_i I_s``, but its units
+(K_i in m/A), its block diagram and the feed-forward law Eq. (10) only make
+sense with the spool displacement proportional to the current, ``x_v = K_i I_s``
+(a valve much faster than the actuator). This module uses ``x_v = K_i I_s``::
+
+    Q_h = K_q K_i I_s - K_c P_h          (valve, linearised at null)
+
+and the cylinder of :mod:`actuation_core.cylinder`. States ``(x, v, P)``;
+inputs ``(servo_current, surface_position)``; outputs
+``(force, position, velocity, load_pressure)``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from actuation_core.cylinder import CYLINDER_SPECS, OUTPUTS, Cylinder, cylinder_matrices
+from actuation_core.lti import LinearModel
+from actuation_core.params import Spec, non_negative, positive, validate
+
+__all__ = ["SPECS", "HAParams", "ha_model"]
+
+SPECS: tuple[Spec, ...] = (
+    positive("servo_valve.opening_gain", "m/A", "spool opening per current K_i"),
+    positive("servo_valve.flow_gain", "m^2/s", "flow per spool opening at null pressure drop K_q"),
+    non_negative("servo_valve.pressure_gain", "m^3/(s*Pa)", "valve flow/pressure gain K_c"),
+) + CYLINDER_SPECS
+
+
+@dataclass(frozen=True)
+class HAParams:
+    """HA parameters in SI units (Table 5 symbols)."""
+
+    K_i: float
+    K_q: float
+    K_c: float
+    cyl: Cylinder
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any], owner: str = "ha_plant") -> "HAParams":
+        """Validate a flat mapping of dotted ROS names (see :data:`SPECS`)."""
+        p = validate(SPECS, values, owner)
+        return cls(K_i=p["servo_valve.opening_gain"], K_q=p["servo_valve.flow_gain"],
+                   K_c=p["servo_valve.pressure_gain"], cyl=Cylinder.from_validated(p))
+
+    @property
+    def K_ce(self) -> float:
+        """Total flow/pressure coefficient K_c + C_hl [m^3/(s*Pa)]."""
+        return self.K_c + self.cyl.C_l
+
+    @property
+    def velocity_gain(self) -> float:
+        """No-load rod velocity per servo current K_q K_i / A [m/(s*A)]."""
+        return self.K_q * self.K_i / self.cyl.A
+
+
+def ha_model(p: HAParams) -> LinearModel:
+    """Continuous HA model, states (x, v, P), inputs (servo_current [A], surface_position [m])."""
+    a, b_xd, C, d_xd = cylinder_matrices(p.cyl, 3)
+    k_oil = 4.0 * p.cyl.E / p.cyl.V
+    a[2, 2] -= k_oil * p.K_c
+    b = np.zeros((3, 2))
+    b[2, 0] = k_oil * p.K_q * p.K_i
+    b[:, 1] = b_xd
+    D = np.zeros((len(OUTPUTS), 2))
+    D[:, 1] = d_xd
+    return LinearModel(a, b, C, D, states=("position", "velocity", "load_pressure"),
+                       inputs=("servo_current", "surface_position"), outputs=OUTPUTS)

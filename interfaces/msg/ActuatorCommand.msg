@@ -1,0 +1,8 @@
+# Commands of both actuators for one control step, published by sync_controller on /actuators/command.
+# The values are held (zero-order hold) over [header.stamp, header.stamp + step].
+
+std_msgs/Header header   # stamp: simulation time t_k at which the step starts [s]
+uint64 seq               # +1 per command, starts at 0
+float64 step             # length of the step this command is held for [s]
+float64 ha_current       # HA servo-valve current I_s [A]
+float64 eha_voltage      # EHA motor voltage U_e [V]

@@ -1,0 +1,18 @@
+# Coupling message, actuator -> surface (/ha/interface_map, /eha/interface_map).
+# Over the step [t0, t0 + step], at the node instants t_j = t0 + j*step/nodes, j = 0..nodes, the force the
+# actuator exerts on the surface (through its transmission stiffness) is an affine function of the
+# still unknown surface positions and of the actuator command held over the step:
+#   F[0] = force_start
+#   F[j] = offset[j-1] + sum_i surface_gain[j-1, i-1] * x_d[i] + command_gain[j-1] * u,   j, i = 1..nodes
+# where x_d[i] is the surface position at t_i (x_d linear in between; x_d[0] is the known start value).
+# Exact for the actuator's own linear model with that input. The surface solves the coupled interface
+# from both maps and its own model and answers with InterfaceTrajectory.
+
+std_msgs/Header header   # stamp: t0, start of the step [s]; frame_id: "ha" or "eha"
+uint64 seq               # +1 per step
+float64 step             # step length [s]
+uint32 nodes             # number of nodes M after t0
+float64 force_start      # F at t0 [N]
+float64[] offset         # M values [N]
+float64[] surface_gain   # M x M, row-major, lower triangular [N/m]
+float64[] command_gain   # M values [N/A] (HA) or [N/V] (EHA)
