@@ -1,0 +1,79 @@
+"""The system's topics and services: names, types and QoS, in one place (no ROS imports).
+
+Nodes, the recorder, the analysis, the documentation and the tests all read
+this table; nothing else spells a topic name.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["Topic", "TOPICS", "SERVICES", "by_name", "LOCKSTEP_DEPTH"]
+
+#: history depth of the lock-step topics: one second at 1 kHz, so a briefly
+#: slow subscriber (the recorder) never loses a sample
+LOCKSTEP_DEPTH = 1000
+
+
+@dataclass(frozen=True)
+class Topic:
+    """A topic of the system.
+
+    ``reliability`` is ``"reliable"`` or ``"best_effort"``, ``durability``
+    ``"volatile"`` or ``"transient_local"``; ``rate`` is per simulated second.
+    """
+
+    name: str
+    type: str
+    publisher: str
+    rate: str
+    description: str
+    reliability: str = "reliable"
+    durability: str = "volatile"
+    depth: int = LOCKSTEP_DEPTH
+    sequenced: bool = True  # carries a seq field incremented by one per message
+
+    @property
+    def type_module(self) -> tuple[str, str]:
+        """``("interfaces.msg", "ActuatorState")`` for ``"interfaces/msg/ActuatorState"``."""
+        pkg, sub, cls = self.type.split("/")
+        return f"{pkg}.{sub}", cls
+
+
+TOPICS: tuple[Topic, ...] = (
+    Topic("/clock", "rosgraph_msgs/msg/Clock", "surface_plant", "once per exchange step",
+          "simulation time; the time base of every node (use_sim_time)", sequenced=False),
+    Topic("/ha/state", "interfaces/msg/ActuatorState", "ha_plant", "once per exchange step",
+          "HA rod position, velocity, load pressure, force, applied current"),
+    Topic("/eha/state", "interfaces/msg/ActuatorState", "eha_plant", "once per exchange step",
+          "EHA rod position, velocity, load pressure, force, applied voltage, motor speed"),
+    Topic("/surface/state", "interfaces/msg/SurfaceState", "surface_plant", "once per exchange step",
+          "surface position, velocity, acceleration, load, both forces and the force fighting"),
+    Topic("/surface/load", "interfaces/msg/Load", "surface_plant", "once per exchange step",
+          "air load held over the coming step"),
+    Topic("/actuators/command", "interfaces/msg/ActuatorCommand", "sync_controller", "once per control period",
+          "HA servo current and EHA motor voltage held over the step"),
+    Topic("/controller/state", "interfaces/msg/ControllerState", "sync_controller", "once per control period",
+          "demand, reference trajectory and every controller component"),
+    Topic("/ha/interface_map", "interfaces/msg/InterfaceMap", "ha_plant", "once per exchange step",
+          "coupling: HA force at the step's nodes as an affine map of surface position and command"),
+    Topic("/eha/interface_map", "interfaces/msg/InterfaceMap", "eha_plant", "once per exchange step",
+          "coupling: EHA force map"),
+    Topic("/surface/interface_trajectory", "interfaces/msg/InterfaceTrajectory", "surface_plant",
+          "once per exchange step", "coupling: solved surface positions at the step's nodes"),
+    Topic("/sim/status", "interfaces/msg/SimStatus", "surface_plant", "1 Hz wall clock and on change",
+          "run state, pacing, real-time factor and lag", durability="transient_local", depth=10, sequenced=False),
+    Topic("/fcc/demand", "interfaces/msg/Demand", "external FCC", "any, sampled once per control period",
+          "position demand X_r from a flight-control computer", depth=10),
+)
+
+SERVICES = {
+    "/sim/start": ("interfaces/srv/Start", "surface_plant", "start the lock-step run once every peer is connected"),
+}
+
+
+def by_name(name: str) -> Topic:
+    """The :class:`Topic` called ``name``."""
+    for t in TOPICS:
+        if t.name == name:
+            return t
+    raise KeyError(f"unknown topic {name!r}; known: {', '.join(t.name for t in TOPICS)}")
