@@ -1,0 +1,144 @@
+"""The lock-step node of one actuator (HA or EHA): its own model, its side of the interface coupling.
+
+Per exchange step ``[t_k, t_k + h]``:
+
+1. after finishing the previous step it publishes its state at ``t_k`` and the
+   affine map of its force over the coming step (``/<name>/interface_map``);
+2. it receives its command for ``t_k`` (``/actuators/command``) and the
+   surface trajectory solved by the surface (``/surface/interface_trajectory``),
+   in either order;
+3. it advances its state to ``t_k + h`` and starts again at 1.
+
+``ha_plant`` and ``eha_plant`` are this node with their own model.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from rclpy.node import Node
+
+from actuation_core.coupling import ActuatorCoupling
+from actuation_core.lti import LinearModel
+from actuation_core.params import Spec
+from actuation_core.ros import declare_and_validate, from_stamp, qos, to_stamp
+
+__all__ = ["ActuatorSpec", "ActuatorNode"]
+
+
+@dataclass(frozen=True)
+class ActuatorSpec:
+    """What distinguishes the HA node from the EHA node."""
+
+    name: str                                  # "ha" or "eha"
+    specs: tuple[Spec, ...]                    # physical parameters
+    build: Callable[[dict], tuple[LinearModel, Callable[[np.ndarray, float], dict]]]
+    # build(values) -> (model, extra(x, u)) where extra gives the additional ActuatorState fields
+    command_field: str                         # field of ActuatorCommand: "ha_current" / "eha_voltage"
+
+
+class ActuatorNode(Node):
+    """One actuator in the lock-step exchange."""
+
+    def __init__(self, spec: ActuatorSpec):
+        super().__init__(f"{spec.name}_plant")
+        from interfaces.msg import ActuatorCommand, ActuatorState, InterfaceMap, InterfaceTrajectory  # noqa: PLC0415
+
+        self._State, self._Map = ActuatorState, InterfaceMap
+        self.spec = spec
+        values = declare_and_validate(self, spec.specs)
+        self.model, self._extra = spec.build(values)
+        self.done = False
+        self.exit_code = 0
+        self._coupling: ActuatorCoupling | None = None
+        self._x = np.zeros(self.model.A.shape[0])
+        self._xd = 0.0                     # surface position at the start of the current step
+        self._t_ns: int | None = None      # start of the current step
+        self._u = 0.0                      # last applied command
+        self._commands: dict[int, float] = {}
+        self._trajectory = None
+        self._seq_state = 0
+        self._seq_map = 0
+        self._pub_state = self.create_publisher(ActuatorState, f"/{spec.name}/state", qos(f"/{spec.name}/state"))
+        self._pub_map = self.create_publisher(InterfaceMap, f"/{spec.name}/interface_map",
+                                              qos(f"/{spec.name}/interface_map"))
+        self.create_subscription(ActuatorCommand, "/actuators/command", self._on_command, qos("/actuators/command"))
+        self.create_subscription(InterfaceTrajectory, "/surface/interface_trajectory", self._on_trajectory,
+                                 qos("/surface/interface_trajectory"))
+        self.get_logger().info(f"{spec.name} model ready: states {', '.join(self.model.states)}")
+
+    # -- callbacks --------------------------------------------------------------------------------
+    def _on_command(self, msg) -> None:
+        self._commands[from_stamp(msg.header.stamp)] = float(getattr(msg, self.spec.command_field))
+        self._try_advance()
+
+    def _on_trajectory(self, msg) -> None:
+        if msg.nodes == 0:  # start of a run: initial state at the stamp
+            self._x[:] = 0.0
+            self._xd = 0.0
+            self._u = 0.0
+            self._commands.clear()
+            self._seq_state = self._seq_map = 0
+            self._t_ns = from_stamp(msg.header.stamp)
+            self._publish(msg.next_step, msg.next_nodes)
+            return
+        self._trajectory = msg
+        self._try_advance()
+
+    # -- stepping ---------------------------------------------------------------------------------
+    def _try_advance(self) -> None:
+        traj = self._trajectory
+        if traj is None or self._t_ns is None or self._t_ns not in self._commands:
+            return
+        end_ns = from_stamp(traj.header.stamp)
+        if end_ns - round(traj.step * 1e9) != self._t_ns:
+            self._fail(f"surface trajectory for the step ending at {end_ns * 1e-9:.6f} s does not follow "
+                       f"this actuator's step starting at {self._t_ns * 1e-9:.6f} s")
+            return
+        self._trajectory = None
+        u = self._commands.pop(self._t_ns)
+        xd_nodes = np.asarray(traj.position)
+        self._x = self._coupling.advance(self._x, self._xd, xd_nodes, u)
+        self._xd = float(xd_nodes[-1])
+        self._u = u
+        self._t_ns = end_ns
+        self._publish(traj.next_step, traj.next_nodes)
+
+    def _publish(self, next_step: float, next_nodes: int) -> None:
+        stamp = to_stamp(self._t_ns)
+        y = self.model.output(self._x, np.array([self._u, self._xd]))
+        st = self._State()
+        st.header.stamp = stamp
+        st.header.frame_id = self.spec.name
+        st.seq = self._seq_state
+        st.mode = self._State.MODE_ACTIVE
+        st.force, st.position, st.velocity, st.load_pressure = (float(v) for v in y[:4])
+        st.command = self._u
+        for key, value in self._extra(self._x, self._u).items():
+            setattr(st, key, value)
+        self._pub_state.publish(st)
+        self._seq_state += 1
+        if next_nodes == 0:  # the run is over
+            return
+        c = self._coupling
+        if c is None or c.nodes != next_nodes or abs(c.dt - next_step) > 1e-15:
+            self._coupling = c = ActuatorCoupling(self.model, next_step, int(next_nodes))
+        imap = c.interface_map(self._x, self._xd)
+        m = self._Map()
+        m.header.stamp = stamp
+        m.header.frame_id = self.spec.name
+        m.seq = self._seq_map
+        m.step = next_step
+        m.nodes = int(next_nodes)
+        m.force_start = imap.force_start
+        m.offset = imap.offset
+        m.surface_gain = imap.surface_gain.ravel()
+        m.command_gain = imap.command_gain
+        self._pub_map.publish(m)
+        self._seq_map += 1
+
+    def _fail(self, why: str) -> None:
+        self.get_logger().fatal(why)
+        self.exit_code = 1
+        self.done = True

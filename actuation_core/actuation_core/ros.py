@@ -1,0 +1,118 @@
+"""What every node of the system shares on the ROS side: QoS, parameters, time stamps, ``main()``.
+
+Thin on purpose: the maths lives in the pure modules; this only adapts them
+to rclpy.
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+from typing import Any, Callable, Iterable, Mapping
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from actuation_core.params import ParameterError, Spec, validate
+from actuation_core.topics import Topic, by_name
+
+__all__ = ["qos", "declare_and_validate", "to_stamp", "from_stamp", "run", "ParameterError"]
+
+NS_PER_S = 1_000_000_000
+
+
+def qos(topic: Topic | str) -> QoSProfile:
+    """The QoS profile of ``topic`` from the topic table."""
+    t = by_name(topic) if isinstance(topic, str) else topic
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=t.depth,
+        reliability=ReliabilityPolicy.RELIABLE if t.reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT,
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if t.durability == "transient_local"
+                    else DurabilityPolicy.VOLATILE))
+
+
+def _descriptor(spec: Spec) -> ParameterDescriptor:
+    d = ParameterDescriptor(name=spec.name, description=f"{spec.description} [{spec.unit}]; accepted {spec.range_text()}")
+    if spec.kind is float and math.isfinite(spec.low) and math.isfinite(spec.high):
+        d.floating_point_range = [FloatingPointRange(from_value=spec.low, to_value=spec.high, step=0.0)]
+    d.dynamic_typing = True  # type and range are checked by validate(), with a message naming the limit
+    return d
+
+
+def declare_and_validate(node: Node, specs: Iterable[Spec]) -> dict[str, Any]:
+    """Declare ``specs`` as ROS parameters of ``node`` and return the validated values.
+
+    Required parameters (no default) must come from a parameter file or the
+    command line; :class:`ParameterError` names the first one missing or out
+    of range.
+    """
+    values: dict[str, Any] = {}
+    specs = tuple(specs)
+    for spec in specs:
+        param = node.declare_parameter(spec.name, spec.default, _descriptor(spec)) \
+            if spec.default is not None else node.declare_parameter(spec.name, Parameter.Type.NOT_SET, _descriptor(spec))
+        values[spec.name] = None if param.type_ == Parameter.Type.NOT_SET else param.value
+    return validate(specs, values, node.get_name())
+
+
+def to_stamp(t_ns: int):
+    """``builtin_interfaces/Time`` for ``t_ns`` nanoseconds."""
+    from builtin_interfaces.msg import Time  # noqa: PLC0415
+
+    return Time(sec=t_ns // NS_PER_S, nanosec=t_ns % NS_PER_S)
+
+
+def from_stamp(stamp) -> int:
+    """Nanoseconds of a ``builtin_interfaces/Time``."""
+    return stamp.sec * NS_PER_S + stamp.nanosec
+
+
+def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
+    """Spin the node built by ``make_node`` until shutdown; return the process exit code.
+
+    Exit codes: 0 clean stop (SIGINT/SIGTERM or the node finished), 2 bad
+    parameter (the message names it and its accepted range), 1 any other error.
+    """
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    code = 0
+    try:
+        node = make_node()
+        executor = _executor()
+        executor.add_node(node)
+        while rclpy.ok() and not getattr(node, "done", False):
+            executor.spin_once(timeout_sec=0.5)
+        code = getattr(node, "exit_code", 0)
+    except ParameterError as exc:
+        print(f"[FATAL] {exc}", file=sys.stderr, flush=True)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = getattr(node, "exit_code", 0)
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def _executor():
+    """EventsExecutor (about half the per-message latency of the default one, see the notes), unless disabled."""
+    if os.environ.get("ACTUATION_EXECUTOR", "events") == "events":
+        from rclpy.experimental import EventsExecutor  # noqa: PLC0415
+
+        return EventsExecutor()
+    from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
+
+    return SingleThreadedExecutor()
+
+
+def param_values(node: Node, names: Iterable[str]) -> Mapping[str, Any]:
+    """Current values of already declared parameters."""
+    return {n: node.get_parameter(n).value for n in names}

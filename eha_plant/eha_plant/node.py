@@ -1,0 +1,24 @@
+"""eha_plant: the EHA motor-pump loop as a lock-step node (see actuation_core.actuator_node)."""
+from __future__ import annotations
+
+import sys
+
+from actuation_core.actuator_node import ActuatorNode, ActuatorSpec
+from actuation_core.ros import run
+from eha_plant.model import SPECS, EHAParams, eha_model, motor_current
+
+
+def _build(values):
+    p = EHAParams.from_values(values)
+    return eha_model(p), lambda x, u: {"motor_speed": float(x[3]), "motor_current": motor_current(p, x, u)}
+
+
+SPEC = ActuatorSpec(name="eha", specs=SPECS, build=_build, command_field="eha_voltage")
+
+
+def main(args=None) -> None:
+    sys.exit(run(lambda: ActuatorNode(SPEC), args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,23 @@
+"""ha_plant: the HA servo-valve loop as a lock-step node (see actuation_core.actuator_node)."""
+from __future__ import annotations
+
+import sys
+
+from actuation_core.actuator_node import ActuatorNode, ActuatorSpec
+from actuation_core.ros import run
+from ha_plant.model import SPECS, HAParams, ha_model
+
+
+def _build(values):
+    return ha_model(HAParams.from_values(values)), lambda x, u: {}
+
+
+SPEC = ActuatorSpec(name="ha", specs=SPECS, build=_build, command_field="ha_current")
+
+
+def main(args=None) -> None:
+    sys.exit(run(lambda: ActuatorNode(SPEC), args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,279 @@
+"""surface_plant: the control-surface dynamics and the simulation master.
+
+It owns the surface model (Eq. 5), the air load, and the time base: it
+publishes ``/clock``, starts the run on ``/sim/start`` once every peer is
+connected, and closes each exchange step by solving the coupled interface
+from the two actuators' force maps (see :mod:`actuation_core.coupling`).
+Two pacings: ``fast`` (as fast as the exchange allows) and ``realtime``
+(simulated time follows wall-clock time scaled by ``sim.speed``).
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+
+from actuation_core.coupling import InterfaceMap, SurfaceCoupling
+from actuation_core.lti import discretize
+from actuation_core.params import Spec, non_negative, positive
+from actuation_core.ros import declare_and_validate, from_stamp, qos, run, to_stamp
+from surface_plant.loads import LOAD_SPECS, LoadProfile
+from surface_plant.model import SPECS, SurfaceParams, surface_model
+
+SIM_SPECS = (
+    positive("exchange.step", "s", "exchange step h = control period; the controller's rate must match", default=1e-3,
+             high=0.1),
+    Spec("exchange.nodes", "-", "interface nodes M per exchange step (accuracy ~ (h/M)^2)", kind=int, low=1, high=100,
+         default=10),
+    positive("sim.duration", "s", "simulated time of a run", default=5.0, high=1e5),
+    Spec("sim.pacing", "-", "'fast': as fast as possible; 'realtime': simulated time follows wall time", kind=str,
+         choices=("fast", "realtime"), default="fast"),
+    positive("sim.speed", "-", "realtime pacing: simulated seconds per wall-clock second", default=1.0, high=100.0),
+    Spec("sim.autostart", "-", "start by itself once every peer is connected (else wait for /sim/start)",
+         kind=bool, default=False),
+    positive("sim.stall_timeout", "s", "wall-clock time without progress after which the run is declared failed",
+             default=10.0),
+)
+
+PEERS = (("/ha/interface_map", "ha_plant"), ("/eha/interface_map", "eha_plant"),
+         ("/actuators/command", "sync_controller"))
+
+
+class SurfaceNode(Node):
+    """Surface dynamics, air load and lock-step master."""
+
+    def __init__(self):
+        super().__init__("surface_plant")
+        from interfaces.msg import (ActuatorCommand, InterfaceMap as MapMsg, InterfaceTrajectory,  # noqa: PLC0415
+                                    Load, SimStatus, SurfaceState)
+        from interfaces.srv import Start  # noqa: PLC0415
+        from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: PLC0415
+
+        self._msgs = dict(traj=InterfaceTrajectory, load=Load, status=SimStatus, state=SurfaceState, clock=ClockMsg)
+        v = declare_and_validate(self, SPECS + LOAD_SPECS + SIM_SPECS)
+        self.params = SurfaceParams.from_values(v)
+        self.load = LoadProfile.from_values(v)
+        self.model = surface_model(self.params)
+        self.h = v["exchange.step"]
+        self.h_ns = round(self.h * 1e9)
+        if abs(self.h_ns * 1e-9 - self.h) > 1e-15:
+            self.h = self.h_ns * 1e-9
+        self.nodes = v["exchange.nodes"]
+        self.duration = v["sim.duration"]
+        self.pacing, self.speed = v["sim.pacing"], v["sim.speed"]
+        self.stall_timeout = v["sim.stall_timeout"]
+        self.coupling = SurfaceCoupling(self.model, self.h, self.nodes)
+        self.done = False
+        self.exit_code = 0
+        self.state_code = SimStatus.STATE_WAITING
+        self.message = "waiting for peers"
+        self._reset()
+
+        self.pub_traj = self.create_publisher(InterfaceTrajectory, "/surface/interface_trajectory",
+                                              qos("/surface/interface_trajectory"))
+        self.pub_state = self.create_publisher(SurfaceState, "/surface/state", qos("/surface/state"))
+        self.pub_load = self.create_publisher(Load, "/surface/load", qos("/surface/load"))
+        self.pub_clock = self.create_publisher(ClockMsg, "/clock", qos("/clock"))
+        self.pub_status = self.create_publisher(SimStatus, "/sim/status", qos("/sim/status"))
+        self.sub_maps = {
+            "ha": self.create_subscription(MapMsg, "/ha/interface_map", lambda m: self._on_map("ha", m),
+                                           qos("/ha/interface_map")),
+            "eha": self.create_subscription(MapMsg, "/eha/interface_map", lambda m: self._on_map("eha", m),
+                                            qos("/eha/interface_map")),
+        }
+        self.sub_cmd = self.create_subscription(ActuatorCommand, "/actuators/command", self._on_command,
+                                                qos("/actuators/command"))
+        self.create_service(Start, "/sim/start", self._on_start)
+        wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0, self._on_status_timer, clock=wall)
+        self.autostart = v["sim.autostart"]
+        self.get_logger().info(
+            f"surface ready: step {self.h * 1e3:g} ms, {self.nodes} interface nodes, {self.duration:g} s, "
+            f"load '{self.load.profile}', pacing {self.pacing}")
+        self._publish_status()
+
+    # -- run control ------------------------------------------------------------------------------
+    def _reset(self) -> None:
+        self.k = 0
+        self.xs = np.zeros(self.model.A.shape[0])
+        self.force_h = self.force_e = 0.0
+        self.maps: dict[str, dict[int, object]] = {"ha": {}, "eha": {}}
+        self.commands: dict[int, tuple[float, float, float]] = {}
+        self.seq = 0
+        self.wall_start = 0.0
+        self.last_progress = time.monotonic()
+
+    def missing_peers(self) -> list[str]:
+        """Peers not yet connected, as ``node (topic)``."""
+        missing = [f"{node} ({topic})" for topic, node in PEERS
+                   if self.count_publishers(topic) == 0
+                   or (topic.endswith("interface_map") and self.sub_maps[topic.split("/")[1]].get_publisher_count() == 0)
+                   or (topic == "/actuators/command" and self.sub_cmd.get_publisher_count() == 0)]
+        if self.pub_traj.get_subscription_count() < 2:
+            missing.append("an actuator subscribed to /surface/interface_trajectory")
+        if self.pub_state.get_subscription_count() == 0:
+            missing.append("sync_controller (subscription to /surface/state)")
+        return missing
+
+    def _on_start(self, request, response):
+        if self.state_code == self._msgs["status"].STATE_RUNNING:
+            response.success, response.message = False, f"already running at t = {self.k * self.h:.3f} s"
+            return response
+        missing = self.missing_peers()
+        if missing:
+            response.success, response.message = False, "waiting for: " + ", ".join(missing)
+            return response
+        if request.duration > 0:
+            self.duration = float(request.duration)
+        self._start()
+        response.success, response.message = True, f"running {self.duration:g} s of simulated time"
+        return response
+
+    def _start(self) -> None:
+        self._reset()
+        self.steps = max(1, round(self.duration / self.h))
+        self.state_code = self._msgs["status"].STATE_RUNNING
+        self.message = "running"
+        self.wall_start = time.monotonic()
+        self.get_logger().info(f"start: {self.steps} steps of {self.h * 1e3:g} ms")
+        self._publish_time_and_state(0, np.zeros(self.nodes), next_nodes=self.nodes, start=True)
+        self._publish_status()
+
+    # -- exchange ---------------------------------------------------------------------------------
+    def _on_map(self, who: str, msg) -> None:
+        if msg.nodes != self.nodes or abs(msg.step - self.h) > 1e-12:
+            self._fail(f"{who}_plant sent an interface map for M = {msg.nodes}, step {msg.step} s; "
+                       f"the exchange runs M = {self.nodes}, step {self.h} s")
+            return
+        self.maps[who][from_stamp(msg.header.stamp)] = msg
+        self._try_step()
+
+    def _on_command(self, msg) -> None:
+        t_ns = from_stamp(msg.header.stamp)
+        if self.state_code != self._msgs["status"].STATE_RUNNING or t_ns >= self.steps * self.h_ns:
+            return
+        if abs(msg.step - self.h) > 1e-12:
+            self._fail(f"sync_controller commands steps of {msg.step} s but exchange.step is {self.h} s: "
+                       f"set the controller's control_rate to {1.0 / self.h:g} Hz")
+            return
+        self.commands[t_ns] = (msg.ha_current, msg.eha_voltage)
+        self._try_step()
+
+    def _try_step(self) -> None:
+        if self.state_code != self._msgs["status"].STATE_RUNNING:
+            return
+        t_ns = self.k * self.h_ns
+        if t_ns not in self.commands or t_ns not in self.maps["ha"] or t_ns not in self.maps["eha"]:
+            return
+        uh, ue = self.commands.pop(t_ns)
+        mh, me = (_as_map(self.maps[w].pop(t_ns), self.nodes) for w in ("ha", "eha"))
+        load = self.load.step_value(t_ns * 1e-9, self.h)
+        sol = self.coupling.solve(self.xs, mh, me, uh, ue, load)
+        self.xs = sol.state
+        self.force_h, self.force_e = float(sol.ha_forces[-1]), float(sol.eha_forces[-1])
+        self.k += 1
+        self.last_progress = time.monotonic()
+        if self.pacing == "realtime":
+            delay = self.wall_start + self.k * self.h / self.speed - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        final = self.k >= self.steps
+        self._publish_time_and_state(self.k * self.h_ns, sol.positions, next_nodes=0 if final else self.nodes,
+                                     load=load)
+        if final:
+            self.state_code = self._msgs["status"].STATE_FINISHED
+            self.message = f"finished {self.k * self.h:g} s"
+            self.get_logger().info(f"{self.message}: real-time factor {self._rtf():.2f}")
+            self._publish_status()
+
+    def _publish_time_and_state(self, t_ns: int, positions: np.ndarray, next_nodes: int, start: bool = False,
+                                load: float = 0.0) -> None:
+        stamp = to_stamp(t_ns)
+        clock = self._msgs["clock"]()
+        clock.clock = stamp
+        self.pub_clock.publish(clock)
+        st = self._msgs["state"]()
+        st.header.stamp = stamp
+        st.seq = self.k
+        w = np.array([self.force_h, self.force_e, load])
+        y = self.model.output(self.xs, w)
+        st.position, st.velocity, st.acceleration = (float(v) for v in y)
+        st.load = load
+        st.ha_force, st.eha_force = self.force_h, self.force_e
+        st.force_fighting = self.force_h - self.force_e
+        if next_nodes:  # announce the load held over the coming step
+            lm = self._msgs["load"]()
+            lm.header.stamp = stamp
+            lm.seq = self.k
+            lm.force = self.load.step_value(t_ns * 1e-9, self.h)
+            lm.profile = self.load.profile
+            self.pub_load.publish(lm)
+        tr = self._msgs["traj"]()
+        tr.header.stamp = stamp
+        tr.seq = self.k
+        tr.step = 0.0 if start else self.h
+        tr.nodes = 0 if start else self.nodes
+        tr.position = positions if not start else []
+        tr.next_step = self.h
+        tr.next_nodes = next_nodes
+        self.pub_traj.publish(tr)
+        self.pub_state.publish(st)
+
+    # -- status -----------------------------------------------------------------------------------
+    def _rtf(self) -> float:
+        wall = time.monotonic() - self.wall_start
+        return self.k * self.h / wall if wall > 0 else 0.0
+
+    def _publish_status(self) -> None:
+        s = self._msgs["status"]()
+        s.header.stamp = to_stamp(self.k * self.h_ns)
+        s.state = self.state_code
+        s.pacing = self.pacing
+        s.duration = float(self.duration)
+        running = self.state_code == s.STATE_RUNNING
+        s.real_time_factor = self._rtf() if self.state_code in (s.STATE_RUNNING, s.STATE_FINISHED) else 0.0
+        s.lag = max(0.0, (time.monotonic() - self.wall_start) * self.speed - self.k * self.h) \
+            if running and self.pacing == "realtime" else 0.0
+        s.message = self.message
+        self.pub_status.publish(s)
+
+    def _on_status_timer(self) -> None:
+        S = self._msgs["status"]
+        if self.state_code == S.STATE_WAITING:
+            missing = self.missing_peers()
+            self.message = ("waiting for: " + ", ".join(missing)) if missing else "ready: waiting for /sim/start"
+            if not missing and self.autostart:
+                self._start()
+        elif self.state_code == S.STATE_RUNNING and time.monotonic() - self.last_progress > self.stall_timeout:
+            t_ns = self.k * self.h_ns
+            waiting = [name for name, ok in (("sync_controller command", t_ns in self.commands),
+                                             ("ha_plant map", t_ns in self.maps["ha"]),
+                                             ("eha_plant map", t_ns in self.maps["eha"])) if not ok]
+            self._fail(f"no progress for {self.stall_timeout:g} s at t = {t_ns * 1e-9:.3f} s: "
+                       f"waiting for {', '.join(waiting)}")
+            return
+        self._publish_status()
+
+    def _fail(self, why: str) -> None:
+        self.get_logger().fatal(why)
+        self.state_code = self._msgs["status"].STATE_FAILED
+        self.message = why
+        self._publish_status()
+        self.exit_code = 1
+
+
+def _as_map(msg, nodes: int) -> InterfaceMap:
+    return InterfaceMap(force_start=msg.force_start, offset=np.asarray(msg.offset),
+                        surface_gain=np.asarray(msg.surface_gain).reshape(nodes, nodes),
+                        command_gain=np.asarray(msg.command_gain))
+
+
+def main(args=None) -> None:
+    sys.exit(run(SurfaceNode, args))
+
+
+if __name__ == "__main__":
+    main()

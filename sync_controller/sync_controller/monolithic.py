@@ -1,0 +1,179 @@
+"""The monolithic reference: the same models and controllers in one process (no ROS imports).
+
+``coupling="exact"`` integrates the assembled plant exactly (matrix
+exponential over each control step, inputs held): the yardstick for the
+distributed run. ``coupling="interface"`` runs the very code the nodes run
+(:mod:`actuation_core.coupling`: actuator maps, surface solve, actuator
+advance) in one process, without DDS; the distributed run must equal it to
+the last bit, and its distance to ``exact`` is the coupling error.
+
+Samples follow the distributed run: plant outputs at ``t_k = k h``,
+``k = 0..N``; the command computed from the samples at ``t_k`` is held over
+``[t_k, t_k+1)``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from actuation_core.assembly import assemble
+from actuation_core.coupling import ActuatorCoupling, SurfaceCoupling
+from actuation_core.lti import discretize
+from actuation_core.params import ParameterError, default_params_file, load_section, validate
+from eha_plant.model import EHAParams, eha_model
+from ha_plant.model import HAParams, ha_model
+from surface_plant.loads import LOAD_SPECS, LoadProfile
+from surface_plant.model import SurfaceParams, surface_model
+from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
+from sync_controller.controllers import controller_specs, make_controller
+from sync_controller.demand import DEMAND_SPECS, DemandProfile
+from sync_controller.scenarios import scenario_overrides
+
+__all__ = ["System", "Trace", "simulate", "main"]
+
+TRACE_FIELDS = ("t", "demand", "reference_position", "ha_position", "ha_velocity", "ha_pressure", "ha_force",
+                "eha_position", "eha_velocity", "eha_pressure", "eha_force", "surface_position", "surface_velocity",
+                "load", "ha_current", "eha_voltage")
+
+
+@dataclass
+class Trace:
+    """Time series of one run, SI units; plant values at ``t``, commands/load over ``[t, t + h)``."""
+
+    data: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        if key == "force_fighting":
+            return self.data["ha_force"] - self.data["eha_force"]
+        return self.data[key]
+
+
+@dataclass(frozen=True)
+class System:
+    """Validated parameters of one configuration of the whole system."""
+
+    ha: HAParams
+    eha: EHAParams
+    surface: SurfaceParams
+    load: LoadProfile
+    demand: DemandProfile
+    controller_values: Mapping[str, Any]
+
+    @classmethod
+    def from_file(cls, params_file: str | Path | None = None, scenario: str = "square",
+                  overrides: Mapping[str, Mapping[str, Any]] | None = None) -> "System":
+        """Read ``params_file`` (default: the project's Table 5 file) and apply ``scenario``."""
+        path = Path(params_file) if params_file else default_params_file()
+        over = scenario_overrides(scenario)
+        for node, vals in (overrides or {}).items():
+            over.setdefault(node, {}).update(vals)
+
+        def section(node: str) -> dict[str, Any]:
+            values = load_section(path, node)
+            values.update(over.get(node, {}))
+            return values
+
+        surf = section("surface_plant")
+        ctrl = section("sync_controller")
+        return cls(ha=HAParams.from_values(section("ha_plant")), eha=EHAParams.from_values(section("eha_plant")),
+                   surface=SurfaceParams.from_values(surf), load=LoadProfile.from_values(surf),
+                   demand=DemandProfile.from_values(ctrl), controller_values=ctrl)
+
+
+def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt: float = 1e-3,
+             coupling: str = "exact", nodes: int = 10) -> Trace:
+    """Run ``controller`` on the plant for ``duration`` seconds at control period ``dt``."""
+    hm, em, sm = ha_model(system.ha), eha_model(system.eha), surface_model(system.surface)
+    vals = validate(LIMIT_SPECS + PID_SPECS + controller_specs(), system.controller_values, "sync_controller")
+    vals.update({k: v for k, v in system.controller_values.items() if k not in vals})
+    ctrl = make_controller(controller, dt, vals, Limits.from_values(vals))
+    n_steps = max(1, round(duration / dt))
+    nh, ne = hm.A.shape[0], em.A.shape[0]
+    out = {k: np.zeros(n_steps + 1) for k in TRACE_FIELDS}
+    if coupling == "exact":
+        full = assemble(hm, em, sm)
+        step_map = discretize(full, dt)
+        x = np.zeros(full.A.shape[0])
+    elif coupling == "interface":
+        ch, ce, cs = ActuatorCoupling(hm, dt, nodes), ActuatorCoupling(em, dt, nodes), SurfaceCoupling(sm, dt, nodes)
+        xh, xe, xs = np.zeros(nh), np.zeros(ne), np.zeros(sm.A.shape[0])
+    else:
+        raise ValueError(f"coupling {coupling!r}: expected 'exact' or 'interface'")
+    uh = ue = load = 0.0
+    for k in range(n_steps + 1):
+        t = k * dt
+        if coupling == "exact":
+            w = np.array([uh, ue, load])
+            y = full.output(x, w)
+            fh, fe, xd, vd = y[0], y[1], y[2], y[3]
+            sh, se = x[:nh], x[nh:nh + ne]
+        else:
+            fh, fe = ch.force(xh, xs[0]), ce.force(xe, xs[0])
+            xd, vd = xs[0], xs[1]
+            sh, se = xh, xe
+        m = Measurement(t=t, demand=system.demand(t), ha_position=sh[0], ha_velocity=sh[1], ha_pressure=sh[2],
+                        ha_force=fh, eha_position=se[0], eha_velocity=se[1], eha_pressure=se[2], eha_force=fe,
+                        surface_position=xd, surface_velocity=vd)
+        for key, value in (("t", t), ("demand", m.demand), ("ha_position", sh[0]), ("ha_velocity", sh[1]),
+                           ("ha_pressure", sh[2]), ("ha_force", fh), ("eha_position", se[0]),
+                           ("eha_velocity", se[1]), ("eha_pressure", se[2]), ("eha_force", fe),
+                           ("surface_position", xd), ("surface_velocity", vd), ("load", load)):
+            out[key][k] = value
+        if k == n_steps:
+            break
+        c = ctrl.step(m)
+        uh, ue = c.ha_current, c.eha_voltage
+        out["ha_current"][k], out["eha_voltage"][k] = uh, ue
+        out["reference_position"][k] = c.reference_position
+        load = system.load.step_value(t, dt)
+        if coupling == "exact":
+            w = np.array([uh, ue, load])
+            x = step_map(x, w, w)
+        else:
+            mh, me = ch.interface_map(xh, xs[0]), ce.interface_map(xe, xs[0])
+            sol = cs.solve(xs, mh, me, uh, ue, load)
+            xh = ch.advance(xh, xs[0], sol.positions, uh)
+            xe = ce.advance(xe, xs[0], sol.positions, ue)
+            xs = sol.state
+    return Trace(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``monolithic``: run the reference in one process and print its force-fighting summary."""
+    ap = argparse.ArgumentParser(prog="monolithic", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default="square", help="square, sine or step (default: square)")
+    ap.add_argument("--controller", default="pid", help="pid or integrated_fuzzy (default: pid)")
+    ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds (default: 5)")
+    ap.add_argument("--control-rate", type=float, default=1000.0, help="Hz (default: 1000)")
+    ap.add_argument("--coupling", default="exact", choices=("exact", "interface"))
+    ap.add_argument("--nodes", type=int, default=10, help="interface nodes per step for --coupling interface")
+    ap.add_argument("--params", help="ROS 2 parameter file (default: the project's Table 5 file)")
+    ap.add_argument("--json", help="write the summary to this JSON file")
+    a = ap.parse_args(argv)
+    try:
+        system = System.from_file(a.params, a.scenario)
+        t0 = time.perf_counter()
+        tr = simulate(system, a.controller, a.duration, 1.0 / a.control_rate, a.coupling, a.nodes)
+        wall = time.perf_counter() - t0
+    except (ParameterError, ValueError) as exc:
+        print(f"monolithic: {exc}", file=sys.stderr)
+        return 2
+    from actuation_core.metrics import force_fighting_metrics  # noqa: PLC0415
+
+    summary = force_fighting_metrics(tr.data)
+    summary["real_time_factor"] = a.duration / wall
+    print(json.dumps(summary, indent=2))
+    if a.json:
+        Path(a.json).write_text(json.dumps(summary, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
