@@ -23,10 +23,4 @@ setup(
     maintainer_email='dev@example.com',
     description='Shared models, parameters and coupling of the HA/EHA actuation simulation; process runner and monolithic reference.',
     license='Apache-2.0',
-    entry_points={
-        'console_scripts': [
-            'run = actuation_core.runner:main',
-            'monolithic = actuation_core.monolithic:main',
-        ],
-    },
 )

@@ -27,6 +27,8 @@ setup(
         'console_scripts': [
             'sync_controller = sync_controller.node:main',
             'fcc_emulator = sync_controller.fcc_emulator:main',
+            'run = sync_controller.runner:main',
+            'monolithic = sync_controller.monolithic:main',
         ],
     },
 )

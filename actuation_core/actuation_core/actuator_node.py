@@ -22,7 +22,7 @@ from rclpy.node import Node
 from actuation_core.coupling import ActuatorCoupling
 from actuation_core.lti import LinearModel
 from actuation_core.params import Spec
-from actuation_core.ros import declare_and_validate, from_stamp, qos, to_stamp
+from actuation_core.ros import declare_and_validate, float_array, from_stamp, qos, to_stamp
 
 __all__ = ["ActuatorSpec", "ActuatorNode"]
 
@@ -47,7 +47,7 @@ class ActuatorNode(Node):
 
         self._State, self._Map = ActuatorState, InterfaceMap
         self.spec = spec
-        values = declare_and_validate(self, spec.specs)
+        values = declare_and_validate(self, spec.specs, prefix=f"{spec.name}.")
         self.model, self._extra = spec.build(values)
         self.done = False
         self.exit_code = 0
@@ -132,9 +132,9 @@ class ActuatorNode(Node):
         m.step = next_step
         m.nodes = int(next_nodes)
         m.force_start = imap.force_start
-        m.offset = imap.offset
-        m.surface_gain = imap.surface_gain.ravel()
-        m.command_gain = imap.command_gain
+        m.offset = float_array(imap.offset)
+        m.surface_gain = float_array(imap.surface_gain)
+        m.command_gain = float_array(imap.command_gain)
         self._pub_map.publish(m)
         self._seq_map += 1
 

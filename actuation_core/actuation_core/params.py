@@ -25,7 +25,7 @@ from typing import Any, Iterable, Mapping
 
 import yaml
 
-__all__ = ["Spec", "ParameterError", "validate", "load_section", "flatten", "default_params_file"]
+__all__ = ["Spec", "ParameterError", "validate", "load_section", "flatten", "subtree", "default_params_file"]
 
 
 class ParameterError(ValueError):
@@ -123,6 +123,11 @@ def validate(specs: Iterable[Spec], values: Mapping[str, Any], owner: str) -> di
     range on the first problem.
     """
     return {s.name: s.check(values.get(s.name), owner) for s in specs}
+
+
+def subtree(values: Mapping[str, Any], prefix: str) -> dict[str, Any]:
+    """The entries of ``values`` under ``prefix`` (e.g. ``"ha."``), with the prefix removed."""
+    return {k[len(prefix):]: v for k, v in values.items() if k.startswith(prefix)}
 
 
 def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:

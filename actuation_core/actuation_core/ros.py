@@ -5,11 +5,13 @@ to rclpy.
 """
 from __future__ import annotations
 
+import array
 import math
 import os
 import sys
 from typing import Any, Callable, Iterable, Mapping
 
+import numpy as np
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
@@ -20,7 +22,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from actuation_core.params import ParameterError, Spec, validate
 from actuation_core.topics import Topic, by_name
 
-__all__ = ["qos", "declare_and_validate", "to_stamp", "from_stamp", "run", "ParameterError"]
+__all__ = ["qos", "declare_and_validate", "float_array", "to_stamp", "from_stamp", "run", "ParameterError"]
 
 NS_PER_S = 1_000_000_000
 
@@ -35,17 +37,18 @@ def qos(topic: Topic | str) -> QoSProfile:
                     else DurabilityPolicy.VOLATILE))
 
 
-def _descriptor(spec: Spec) -> ParameterDescriptor:
-    d = ParameterDescriptor(name=spec.name, description=f"{spec.description} [{spec.unit}]; accepted {spec.range_text()}")
+def _descriptor(spec: Spec, name: str) -> ParameterDescriptor:
+    d = ParameterDescriptor(name=name, description=f"{spec.description} [{spec.unit}]; accepted {spec.range_text()}")
     if spec.kind is float and math.isfinite(spec.low) and math.isfinite(spec.high):
         d.floating_point_range = [FloatingPointRange(from_value=spec.low, to_value=spec.high, step=0.0)]
     d.dynamic_typing = True  # type and range are checked by validate(), with a message naming the limit
     return d
 
 
-def declare_and_validate(node: Node, specs: Iterable[Spec]) -> dict[str, Any]:
-    """Declare ``specs`` as ROS parameters of ``node`` and return the validated values.
+def declare_and_validate(node: Node, specs: Iterable[Spec], prefix: str = "") -> dict[str, Any]:
+    """Declare ``specs`` as ROS parameters ``prefix + name`` of ``node``; return the validated values.
 
+    The returned keys are the specs' names, without ``prefix``.
     Required parameters (no default) must come from a parameter file or the
     command line; :class:`ParameterError` names the first one missing or out
     of range.
@@ -53,10 +56,23 @@ def declare_and_validate(node: Node, specs: Iterable[Spec]) -> dict[str, Any]:
     values: dict[str, Any] = {}
     specs = tuple(specs)
     for spec in specs:
-        param = node.declare_parameter(spec.name, spec.default, _descriptor(spec)) \
-            if spec.default is not None else node.declare_parameter(spec.name, Parameter.Type.NOT_SET, _descriptor(spec))
+        name = prefix + spec.name
+        default = spec.default
+        param = node.declare_parameter(name, default, _descriptor(spec, name))
         values[spec.name] = None if param.type_ == Parameter.Type.NOT_SET else param.value
-    return validate(specs, values, node.get_name())
+    try:
+        return validate(specs, values, node.get_name())
+    except ParameterError as exc:
+        if prefix:  # name the parameter as the user writes it
+            raise ParameterError(str(exc).replace("parameter '", f"parameter '{prefix}", 1)) from None
+        raise
+
+
+def float_array(values) -> array.array:
+    """``values`` as ``array('d')``: the fast path of rosidl's ``float64[]`` setters (no per-element check)."""
+    out = array.array("d")
+    out.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+    return out
 
 
 def to_stamp(t_ns: int):

@@ -19,7 +19,7 @@ from rclpy.node import Node
 from actuation_core.coupling import InterfaceMap, SurfaceCoupling
 from actuation_core.lti import discretize
 from actuation_core.params import Spec, non_negative, positive
-from actuation_core.ros import declare_and_validate, from_stamp, qos, run, to_stamp
+from actuation_core.ros import declare_and_validate, float_array, from_stamp, qos, run, to_stamp
 from surface_plant.loads import LOAD_SPECS, LoadProfile
 from surface_plant.model import SPECS, SurfaceParams, surface_model
 
@@ -216,7 +216,7 @@ class SurfaceNode(Node):
         tr.seq = self.k
         tr.step = 0.0 if start else self.h
         tr.nodes = 0 if start else self.nodes
-        tr.position = positions if not start else []
+        tr.position = float_array(positions if not start else [])
         tr.next_step = self.h
         tr.next_nodes = next_nodes
         self.pub_traj.publish(tr)
