@@ -14,7 +14,7 @@ def test_pid_rows_of_tables_6_and_7(scenario):
     tr = simulate(System.from_file(None, scenario), "pid", duration=5.0)
     t, ef = tr["t"], tr["force_fighting"]
     before = np.abs(ef[t < 1.0]).max()
-    under = ef[t >= 1.0]
+    under = ef[tr["load"] != 0.0]  # while the load acts (the square wave is off half of the time)
     extremum = under[np.argmax(np.abs(under))]
     initial, loaded = PAPER[scenario]
     assert before == pytest.approx(initial, rel=0.05)
