@@ -1,0 +1,256 @@
+"""Writing and opening rosbag2 bags with MCAP storage (metadata version 9).
+
+A bag is a directory holding ``metadata.yaml`` and one ``<dir>_0.mcap``. The
+MCAP file uses the ``ros2`` profile: ``cdr`` message encoding, ``ros2msg``
+schemas with the full definition of each type, channel metadata
+``offered_qos_profiles`` (YAML, v9 layout) and ``topic_type_hash``, chunks with
+CRCs, message indexes, a summary (schemas, channels, statistics, chunk
+indexes) and a ``rosbag2`` metadata record carrying the serialized bag metadata,
+as rosbag2's own MCAP plugin writes it. ``ros2 bag info/play``, Foxglove,
+rosbags and the ``mcap`` library read such bags.
+
+Time stamps per message: MCAP ``log_time`` is the bag's time axis (what
+rosbag2 calls the receive time and what readers order by); ``publish_time`` is
+a second time. The recorder puts the simulation time in ``log_time`` and the
+wall-clock receive time in ``publish_time`` (``time_base: sim``), or the
+receive time in ``log_time`` and the publisher's source time stamp in
+``publish_time`` (``time_base: receive``, as rosbag2 does).
+"""
+from __future__ import annotations
+
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import yaml
+
+from .common import BagError, fail
+
+__all__ = ["BagWriter", "TopicInfo", "open_reader", "bag_paths", "COMPRESSIONS", "read_metadata"]
+
+COMPRESSIONS = ("none", "zstd", "lz4")
+
+
+@dataclass
+class TopicInfo:
+    name: str
+    type: str
+    qos: list[dict[str, Any]]
+    type_hash: str
+    definition: str
+    channel_id: int = 0
+    count: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def _qos_yaml(qos: list[dict[str, Any]]) -> str:
+    return yaml.safe_dump(qos, default_flow_style=False, sort_keys=False) if qos else ""
+
+
+class BagWriter:
+    """Write one rosbag2/MCAP bag. ``path`` (a directory) must not exist.
+
+    Parameters
+    ----------
+    path : directory of the bag, created here.
+    compression : ``"none"``, ``"zstd"`` or ``"lz4"`` chunk compression (MCAP storage-level
+        compression, what rosbag2 does with ``--storage-preset-profile``/storage config; the
+        metadata's ``compression_mode`` stays empty so every reader sees a plain MCAP file).
+    chunk_size : uncompressed bytes per chunk before it is written out.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, compression: str = "none",
+                 chunk_size: int = 1 << 20, library: str = "bags") -> None:
+        from mcap.writer import CompressionType, IndexType, Writer
+
+        self.path = Path(path)
+        if compression not in COMPRESSIONS:
+            fail(f"compression {compression!r} is not supported; expected one of {', '.join(COMPRESSIONS)}")
+        if self.path.exists():
+            fail(f"output {str(self.path)!r} already exists; give a new directory (a bag is never overwritten)")
+        try:
+            self.path.mkdir(parents=True)
+        except OSError as exc:
+            fail(f"cannot create bag directory {str(self.path)!r}: {exc.strerror}")
+        self.mcap_name = f"{self.path.name}_0.mcap"
+        self.mcap_path = self.path / self.mcap_name
+        self._file = open(self.mcap_path, "xb", buffering=1 << 20)  # noqa: SIM115 - closed in close()
+        ctype = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}[compression]
+        self.compression = compression
+        try:
+            self._w = Writer(self._file, chunk_size=int(chunk_size), compression=ctype,
+                             index_types=IndexType.ALL, repeat_channels=True, repeat_schemas=True,
+                             use_chunking=True, use_statistics=True, use_summary_offsets=True,
+                             enable_crcs=True)
+        except Exception as exc:  # unsupported compression library
+            self._file.close()
+            fail(f"cannot use compression {compression!r}: {exc}")
+        self._w.start(profile="ros2", library=library)
+        self._schemas: dict[str, int] = {}
+        self.topics: dict[str, TopicInfo] = {}
+        self.start_ns: int | None = None
+        self.end_ns = 0
+        self.count = 0
+        self.closed = False
+        self._add = self._w.add_message
+
+    # -- writing ----------------------------------------------------------------------------
+    def add_topic(self, name: str, msgtype: str, *, definition: str, type_hash: str,
+                  qos: Sequence[dict[str, Any]] = (), serialization_format: str = "cdr") -> int:
+        """Register a topic (schema + channel); returns the channel id for :meth:`write`."""
+        if name in self.topics:
+            return self.topics[name].channel_id
+        sid = self._schemas.get(msgtype)
+        if sid is None:
+            sid = self._w.register_schema(name=msgtype, encoding="ros2msg", data=definition.encode())
+            self._schemas[msgtype] = sid
+        qos = list(qos)
+        cid = self._w.register_channel(topic=name, message_encoding=serialization_format, schema_id=sid,
+                                       metadata={"offered_qos_profiles": _qos_yaml(qos),
+                                                 "topic_type_hash": type_hash})
+        self.topics[name] = TopicInfo(name, msgtype, qos, type_hash, definition, cid)
+        self._by_id = {t.channel_id: t for t in self.topics.values()}
+        return cid
+
+    def write(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        """Append one serialized message (times in ns)."""
+        if log_time < 0:
+            log_time = 0
+        self._add(channel_id, log_time, data, publish_time if publish_time >= 0 else 0, sequence & 0xFFFFFFFF)
+        self._by_id[channel_id].count += 1
+        if self.start_ns is None or log_time < self.start_ns:
+            self.start_ns = log_time
+        if log_time > self.end_ns:
+            self.end_ns = log_time
+        self.count += 1
+
+    def flush(self) -> None:
+        """Write the pending chunk out now (bounds what a crash can lose)."""
+        self._w.flush()
+
+    # -- closing ----------------------------------------------------------------------------
+    def metadata(self, custom_data: dict[str, str] | None = None) -> dict[str, Any]:
+        start = self.start_ns or 0
+        duration = max(0, self.end_ns - start) if self.count else 0
+        return {
+            "version": 9,
+            "storage_identifier": "mcap",
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": self.count,
+            "topics_with_message_count": [
+                {"topic_metadata": {"name": t.name, "type": t.type, "serialization_format": "cdr",
+                                    "offered_qos_profiles": t.qos, "type_description_hash": t.type_hash},
+                 "message_count": t.count}
+                for t in self.topics.values()
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "relative_file_paths": [self.mcap_name],
+            "files": [{"path": self.mcap_name, "starting_time": {"nanoseconds_since_epoch": start},
+                       "duration": {"nanoseconds": duration}, "message_count": self.count}],
+            "custom_data": dict(custom_data or {}),
+            "ros_distro": "jazzy",
+        }
+
+    def close(self, custom_data: dict[str, str] | None = None) -> Path:
+        """Finish the MCAP file (summary, indexes) and write metadata.yaml. Returns the bag path."""
+        if self.closed:
+            return self.path
+        self.closed = True
+        info = self.metadata(custom_data)
+        self._w.add_metadata("rosbag2", {"serialized_metadata": yaml.safe_dump(info, sort_keys=False)})
+        self._w.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+        tmp = self.path / "metadata.yaml.tmp"
+        tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
+        tmp.replace(self.path / "metadata.yaml")
+        return self.path
+
+    def __enter__(self) -> "BagWriter":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading
+# ---------------------------------------------------------------------------------------------
+def bag_paths(path: str | os.PathLike[str]) -> tuple[Path, dict[str, Any]]:
+    """Validate a bag directory: returns (directory, parsed metadata). One-line BagError otherwise."""
+    p = Path(path)
+    if not p.exists():
+        fail(f"bag {str(p)!r} does not exist")
+    if p.is_file():
+        if p.name == "metadata.yaml":
+            p = p.parent
+        elif p.suffix == ".mcap" and (p.parent / "metadata.yaml").is_file():
+            p = p.parent
+        elif p.suffix == ".mcap":
+            fail(f"{str(p)!r} is an MCAP file without a bag directory (no metadata.yaml beside it); "
+                 f"run `recover {p.parent}` to rebuild a bag from it")
+        else:
+            fail(f"{str(p)!r} is not a bag: expected a rosbag2 directory with metadata.yaml and an .mcap file")
+    meta_path = p / "metadata.yaml"
+    if not meta_path.is_file():
+        if any(p.glob("*.mcap")):
+            fail(f"bag {str(p)!r} has no metadata.yaml (recording not finalised, e.g. the recorder was "
+                 f"killed); run `recover {p}` to rebuild it")
+        fail(f"{str(p)!r} is not a bag: no metadata.yaml and no .mcap file in it")
+    return p, read_metadata(meta_path)
+
+
+def read_metadata(meta_path: Path) -> dict[str, Any]:
+    try:
+        doc = yaml.safe_load(meta_path.read_text())
+        info = doc["rosbag2_bagfile_information"]
+        files = info.get("relative_file_paths") or []
+    except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError) as exc:
+        fail(f"{str(meta_path)!r} is not a rosbag2 metadata file ({type(exc).__name__}: {exc})")
+    if info.get("storage_identifier") not in ("mcap", "sqlite3"):
+        fail(f"{str(meta_path)!r}: storage {info.get('storage_identifier')!r} is not supported (mcap or sqlite3)")
+    for f in files:
+        fp = meta_path.parent / f
+        if not fp.is_file():
+            fail(f"bag {str(meta_path.parent)!r}: storage file {f!r} named in metadata.yaml is missing")
+    return info
+
+
+def open_reader(path: str | os.PathLike[str]) -> Any:
+    """An opened rosbags AnyReader of the bag, using only the definitions embedded in it.
+
+    Raises one-line :class:`BagError` for anything that is not a readable bag (truncated MCAP,
+    bad metadata, no definitions, hash mismatch).
+    """
+    from rosbags.highlevel import AnyReader, AnyReaderError
+
+    p, _ = bag_paths(path)
+    try:
+        reader = AnyReader([p])
+        reader.open()
+    except (AnyReaderError, Exception) as exc:  # rosbags raises several kinds
+        if isinstance(exc, BagError):
+            raise
+        msg = " ".join(str(a) for a in exc.args) or type(exc).__name__
+        fail(f"bag {str(p)!r} cannot be read: {msg.strip()} (a truncated or damaged MCAP file can be "
+             f"rebuilt with `recover`)")
+    return reader
+
+
+def iter_raw(reader: Any, topics: Sequence[str] | None = None) -> Iterator[tuple[Any, int, bytes]]:
+    """(connection, log_time, raw CDR) in log-time order, with read errors as one-line BagError."""
+    conns = [c for c in reader.connections if topics is None or c.topic in topics]
+    try:
+        yield from reader.messages(connections=conns)
+    except BagError:
+        raise
+    except Exception as exc:
+        fail(f"bag {str(reader.paths[0])!r} is damaged while reading: {exc} "
+             f"(rebuild what is readable with `recover`)")
+
+

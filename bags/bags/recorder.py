@@ -1,0 +1,426 @@
+"""Recorder node: every topic of the system (raw CDR, never deserialised) into a rosbag2/MCAP bag.
+
+    recorder --ros-args -p output:=runs/pid_square [-p topics:="[/clock,/surface/state]"]
+             [-p compression:=zstd] [-p time_base:=sim|receive]
+
+Parameters
+----------
+output : str (required)
+    Bag directory to create; it must not exist yet.
+topics : string array or comma-separated string (default: every topic of actuation_core.topics.TOPICS)
+compression : ``none`` (default), ``zstd`` or ``lz4`` (MCAP chunk compression)
+time_base : ``sim`` (default) or ``receive``
+    ``sim``: the bag time (MCAP log time) of a message is its header.stamp (``/clock``: its clock),
+    i.e. simulated time, and the wall-clock receive time goes into the publish time.
+    ``receive``: the log time is the wall-clock receive time and the publish time the
+    publisher's source time stamp, as ``ros2 bag record`` does.
+chunk_size : int, bytes per MCAP chunk (default 1 MiB)
+chunk_interval : float, seconds; a chunk is also written out when it is this old (default 0.5 s),
+    which bounds what a SIGKILL can lose (see ``recover``)
+executor : ``drain`` (default), ``events`` or ``single``
+    ``drain`` waits on the subscriptions directly and takes every queued message of a ready
+    subscription in one go (fastest); the others use rclpy's executors.
+summary : bool (default true) -- print per-topic counts and seq gaps at the end
+
+On SIGINT or SIGTERM the bag is finalised (summary, indexes, metadata.yaml) and the per-topic
+counts and sequence gaps are printed to stderr and written to ``recording_summary.yaml`` in the
+bag directory (and to the bag's ``custom_data``). A line ``recorder: ready`` on stderr tells that
+all subscriptions exist (DDS matching with the publishers still takes a moment; a runner should
+wait until its publishers see the recorder, e.g. ``Publisher.get_subscription_count()``).
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .bagio import COMPRESSIONS, BagWriter
+from .common import BagError, check_env, fail, import_msg_type, peek_seq, peek_stamp_ns, qos_to_dict, table_qos
+from .msgdefs import DefinitionNotFound, full_definition, type_hash
+
+PROG = "recorder"
+#: topics whose header.stamp may be wall time (an external FCC): they never move the sim clock
+_MAYBE_WALL = {"/fcc/demand"}
+_WALL_JUMP_NS = 60 * 1_000_000_000
+_MAX_GAPS_LISTED = 20
+#: minimum history depth of the recorder's subscriptions
+RECORDER_DEPTH = 1000
+
+
+@dataclass
+class TopicStats:
+    name: str
+    sequenced: bool
+    count: int = 0
+    first_seq: int | None = None
+    last_seq: int | None = None
+    expected: int = 0
+    missing: int = 0
+    out_of_order: int = 0
+    gaps: list[tuple[int, int]] = field(default_factory=list)  # (first missing, last missing)
+    bytes: int = 0
+
+    def see(self, seq: int) -> None:
+        if self.first_seq is None:
+            self.first_seq = seq
+            self.expected = seq + 1
+        elif seq == self.expected:
+            self.expected = seq + 1
+        elif seq > self.expected:
+            self.missing += seq - self.expected
+            if len(self.gaps) < _MAX_GAPS_LISTED:
+                self.gaps.append((self.expected, seq - 1))
+            self.expected = seq + 1
+        else:
+            self.out_of_order += 1
+        self.last_seq = seq if self.last_seq is None else max(self.last_seq, seq)
+
+    def as_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"count": self.count, "bytes": self.bytes}
+        if self.sequenced:
+            d.update(first_seq=self.first_seq, last_seq=self.last_seq, missing=self.missing,
+                     missing_at_start=self.first_seq or 0,
+                     out_of_order=self.out_of_order, gaps=[list(g) for g in self.gaps])
+        return d
+
+
+class Recorder:
+    """The recording logic, independent of how messages are taken from DDS."""
+
+    def __init__(self, node: Any, topics: list[Any], writer: BagWriter, time_base: str) -> None:
+        self.node = node
+        self.topics = topics
+        self.writer = writer
+        self.sim = time_base == "sim"
+        self.last_sim: int | None = None
+        self.stats = {t.name: TopicStats(t.name, t.sequenced) for t in topics}
+        self.channels: dict[str, int] = {}
+        self.defs = {t.name: (full_definition(t.type), type_hash(t.type)) for t in topics}
+        self.by_name = {t.name: t for t in topics}
+        self.started_wall = time.time()
+        self.first_rx: int | None = None
+        self.last_rx = 0
+
+    def channel(self, name: str) -> int:
+        cid = self.channels.get(name)
+        if cid is None:
+            t = self.by_name[name]
+            try:
+                offered = [qos_to_dict(i.qos_profile) for i in self.node.get_publishers_info_by_topic(name)]
+            except Exception:  # graph query failed: fall back to the table
+                offered = []
+            if not offered:
+                offered = [qos_to_dict(table_qos(t))]
+            definition, thash = self.defs[name]
+            cid = self.writer.add_topic(name, t.type, definition=definition, type_hash=thash, qos=offered)
+            self.channels[name] = cid
+        return cid
+
+    def discover(self, pending: list[Any]) -> None:
+        """Create the bag channel of every topic that has a publisher now, before its first
+        message arrives (so the graph query is not in the data path); prunes ``pending``."""
+        for sub in list(pending):
+            if sub.topic_name in self.channels:
+                pending.remove(sub)
+            elif sub.get_publisher_count() > 0:
+                self.channel(sub.topic_name)
+                pending.remove(sub)
+
+    def make_handler(self, topic: Any):  # noqa: ANN201 - returns a fast closure
+        name = topic.name
+        st = self.stats[name]
+        is_clock = topic.type == "rosgraph_msgs/msg/Clock"
+        maybe_wall = name in _MAYBE_WALL
+        sequenced = topic.sequenced
+        sim = self.sim
+        write = self.writer.write
+        channel = self.channel
+        cid_box: list[int] = []
+        self_ = self
+
+        def handle(data: bytes, info: dict | None) -> None:
+            rx = (info.get("received_timestamp") if info else 0) or time.time_ns()
+            src = (info.get("source_timestamp") if info else 0) or rx
+            if not cid_box:
+                cid_box.append(channel(name))
+            if self_.first_rx is None:
+                self_.first_rx = rx
+            self_.last_rx = rx
+            seq = 0
+            if sequenced:
+                try:
+                    seq = peek_seq(data)
+                    st.see(seq)
+                except Exception:  # short/odd message: record it anyway
+                    pass
+            if sim:
+                try:
+                    stamp = peek_stamp_ns(data)
+                except Exception:
+                    stamp = self_.last_sim or 0
+                last = self_.last_sim
+                if is_clock:
+                    self_.last_sim = stamp
+                elif maybe_wall:
+                    if last is not None and abs(stamp - last) > _WALL_JUMP_NS:
+                        stamp = last
+                elif last is None or stamp > last:
+                    self_.last_sim = stamp
+                write(cid_box[0], stamp, data, rx, seq)
+            else:
+                write(cid_box[0], rx, data, src, seq)
+            st.count += 1
+            st.bytes += len(data)
+
+        return handle
+
+    def summary(self) -> dict[str, Any]:
+        w = self.writer
+        return {
+            "bag": str(w.path),
+            "messages": w.count,
+            "time_base": "sim" if self.sim else "receive",
+            "log_time_start_ns": w.start_ns or 0,
+            "log_time_end_ns": w.end_ns,
+            "wall_receive_span_s": ((self.last_rx - self.first_rx) / 1e9) if self.first_rx else 0.0,
+            "topics": {n: s.as_dict() for n, s in self.stats.items()},
+            "messages_lost": sum(s.missing for s in self.stats.values()),
+            # seq starts at 0 by definition: a first seq of N means N messages before the recording
+            "missed_at_start": sum(s.first_seq or 0 for s in self.stats.values()),
+        }
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    t0, t1 = s["log_time_start_ns"] / 1e9, s["log_time_end_ns"] / 1e9
+    lines = [f"{PROG}: bag {s['bag']}: {s['messages']} messages, log time {t0:.3f} .. {t1:.3f} s "
+             f"({s['time_base']}), {s['messages_lost']} lost by seq gaps, "
+             f"{s['missed_at_start']} before the first recorded seq"]
+    lines.append(f"  {'topic':32s} {'count':>8s} {'seq first..last':>19s} {'missing':>8s} {'reord':>6s}  gaps")
+    for name, d in s["topics"].items():
+        if "first_seq" in d:
+            rng = f"{d['first_seq']}..{d['last_seq']}" if d["first_seq"] is not None else "-"
+            gaps = ", ".join(f"{a}-{b}" if a != b else f"{a}" for a, b in d["gaps"]) or "none"
+            if d["missing"] and len(d["gaps"]) >= _MAX_GAPS_LISTED:
+                gaps += ", ..."
+            lines.append(f"  {name:32s} {d['count']:8d} {rng:>19s} {d['missing']:8d} {d['out_of_order']:6d}  {gaps}")
+        else:
+            lines.append(f"  {name:32s} {d['count']:8d} {'(no seq)':>19s} {'-':>8s} {'-':>6s}")
+    return "\n".join(lines)
+
+
+def _param(node: Any, name: str, default: Any) -> Any:
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    node.declare_parameter(name, default, ParameterDescriptor(dynamic_typing=True))
+    return node.get_parameter(name).value
+
+
+def _topic_list(value: Any) -> list[str]:
+    if value in (None, "", []):
+        return []
+    if isinstance(value, str):
+        v = value.strip().strip("[]")
+        return [x.strip().strip("'\"") for x in v.split(",") if x.strip()]
+    return [str(x) for x in value]
+
+
+def _drain_all(subs: list[tuple[Any, Any]]) -> int:
+    """Take every message queued on any subscription right now; returns how many."""
+    n = 0
+    for sub, handler in subs:
+        take = sub.handle.take_message
+        cls = sub.msg_type
+        while True:
+            got = take(cls, True)
+            if got is None:
+                break
+            handler(got[0], got[1])
+            n += 1
+    return n
+
+
+def _spin_drain(node: Any, subs: list[tuple[Any, Any]], rec: Recorder, chunk_interval: float,
+                stop: list[bool]) -> None:
+    """Wait on the subscriptions directly; take everything queued of each ready one."""
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    ctx = node.context
+    handles = [s.handle for s, _ in subs]
+    by_ptr = {s.handle.pointer: (s, h) for s, h in subs}
+    ws = _rclpy.WaitSet(len(handles), 0, 0, 0, 0, 0, ctx.handle)
+    last_flush = time.monotonic()
+    timeout = int(min(0.05, chunk_interval) * 1e9)
+    pending = [s for s, _ in subs]  # subscriptions whose topic has no channel in the bag yet
+    next_discover = 0.0
+    while not stop[0] and ctx.ok():
+        ws.clear_entities()
+        for h in handles:
+            ws.add_subscription(h)
+        ws.wait(timeout)
+        for ptr in ws.get_ready_entities("subscription"):
+            sub, handler = by_ptr[ptr]
+            take = sub.handle.take_message
+            cls = sub.msg_type
+            while True:
+                got = take(cls, True)
+                if got is None:
+                    break
+                handler(got[0], got[1])
+        now = time.monotonic()
+        if now - last_flush >= chunk_interval:
+            rec.writer.flush()
+            last_flush = now
+        if pending and now >= next_discover:
+            rec.discover(pending)
+            next_discover = now + 0.05
+
+
+def run(argv: list[str] | None = None) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
+
+    from actuation_core.topics import TOPICS, by_name
+
+    args = sys.argv if argv is None else argv
+    if any(a in ("-h", "--help") for a in args[1:]) and "--ros-args" not in args:
+        print(__doc__)
+        return 0
+    check_env(PROG)
+    # Our own SIGINT/SIGTERM handlers only set a flag: the loop then stops between two messages,
+    # so an interrupt never lands in the middle of writing a record.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    writer: BagWriter | None = None
+    rec: Recorder | None = None
+    stop = [False]
+    try:
+        node = rclpy.create_node("recorder")
+        output = str(_param(node, "output", "") or "")
+        names = _topic_list(_param(node, "topics", ""))
+        compression = str(_param(node, "compression", "none"))
+        time_base = str(_param(node, "time_base", "sim"))
+        chunk_size = int(_param(node, "chunk_size", 1 << 20))
+        chunk_interval = float(_param(node, "chunk_interval", 0.5))
+        executor = str(_param(node, "executor", "drain"))
+        show = bool(_param(node, "summary", True))
+        if not output:
+            fail("parameter 'output' is required: the bag directory to create "
+                 "(--ros-args -p output:=DIR)")
+        if Path(output).exists():
+            fail(f"output {output!r} already exists; give a new directory (a bag is never overwritten)")
+        if compression not in COMPRESSIONS:
+            fail(f"parameter 'compression' = {compression!r}; expected one of {', '.join(COMPRESSIONS)}")
+        if time_base not in ("sim", "receive"):
+            fail(f"parameter 'time_base' = {time_base!r}; expected 'sim' or 'receive'")
+        if executor not in ("drain", "events", "single"):
+            fail(f"parameter 'executor' = {executor!r}; expected 'drain', 'events' or 'single'")
+        if not 1024 <= chunk_size <= 1 << 30:
+            fail(f"parameter 'chunk_size' = {chunk_size}; expected 1024 .. {1 << 30} bytes")
+        if not 0.01 <= chunk_interval <= 3600:
+            fail(f"parameter 'chunk_interval' = {chunk_interval}; expected 0.01 .. 3600 s")
+        try:
+            topics = [by_name(n) for n in names] if names else list(TOPICS)
+        except KeyError as exc:
+            fail(f"parameter 'topics': {exc.args[0]}")
+        classes = {t.name: import_msg_type(t.type) for t in topics}
+        try:
+            for t in topics:
+                full_definition(t.type), type_hash(t.type)
+        except DefinitionNotFound as exc:
+            fail(str(exc))
+
+        writer = BagWriter(output, compression=compression, chunk_size=chunk_size,
+                           library="bags.recorder (mcap-python)")
+        rec = Recorder(node, topics, writer, time_base)
+        subs = []
+        for t in topics:
+            handler = rec.make_handler(t)
+            if executor == "drain":
+                cb = _noop
+            else:
+                cb = (lambda h: (lambda msg, info: h(msg, info)))(handler)
+            qos = table_qos(t)
+            # The reader's history depth is local (no effect on QoS matching): keep at least
+            # RECORDER_DEPTH so a short stall of the recorder never overwrites unread samples.
+            qos.depth = max(qos.depth, RECORDER_DEPTH)
+            sub = node.create_subscription(classes[t.name], t.name, cb, qos, raw=True)
+            subs.append((sub, handler))
+        print(f"{PROG}: ready: recording {len(topics)} topics to {output} "
+              f"(time_base={time_base}, compression={compression}, executor={executor})",
+              file=sys.stderr, flush=True)
+
+        def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
+            stop[0] = True
+
+        signal.signal(signal.SIGTERM, on_signal)
+        signal.signal(signal.SIGINT, on_signal)
+        try:
+            if executor == "drain":
+                _spin_drain(node, subs, rec, chunk_interval, stop)
+            else:
+                if executor == "events":
+                    from rclpy.experimental import EventsExecutor
+
+                    ex = EventsExecutor()
+                else:
+                    from rclpy.executors import SingleThreadedExecutor
+
+                    ex = SingleThreadedExecutor()
+                ex.add_node(node)
+                node.create_timer(chunk_interval, writer.flush)
+                while not stop[0] and node.context.ok():
+                    ex.spin_once(timeout_sec=0.1)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        # what is still queued in the readers' histories belongs to the run: take it too
+        try:
+            _drain_all(subs)
+        except Exception:  # context already shut down
+            pass
+    except BagError:
+        if writer is not None:
+            _finish(writer, rec, show)
+        raise
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        if writer is not None and not writer.closed:
+            _finish(writer, rec, show)
+        rclpy.try_shutdown()
+    return 0
+
+
+def _noop(msg: Any, info: Any = None) -> None:  # pragma: no cover - drain mode takes messages itself
+    pass
+
+
+def _finish(writer: BagWriter, rec: Recorder | None, show: bool) -> None:
+    summary = rec.summary() if rec else {}
+    custom = {"bags.recording_summary": json.dumps(summary, separators=(",", ":"))} if summary else {}
+    writer.close(custom)
+    if summary:
+        (writer.path / "recording_summary.yaml").write_text(yaml.safe_dump(summary, sort_keys=False))
+        if show:
+            print(format_summary(summary), file=sys.stderr, flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        return run(argv)
+    except BagError as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
+__all__ = ["main", "Recorder", "TopicStats", "format_summary"]
