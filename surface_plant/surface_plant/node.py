@@ -191,26 +191,8 @@ class SurfaceNode(Node):
 
     def _publish_time_and_state(self, t_ns: int, positions: np.ndarray, next_nodes: int, start: bool = False,
                                 load: float = 0.0) -> None:
+        # critical path first: the actuators wait for the trajectory, the controller for the state
         stamp = to_stamp(t_ns)
-        clock = self._msgs["clock"]()
-        clock.clock = stamp
-        self.pub_clock.publish(clock)
-        st = self._msgs["state"]()
-        st.header.stamp = stamp
-        st.seq = self.k
-        w = np.array([self.force_h, self.force_e, load])
-        y = self.model.output(self.xs, w)
-        st.position, st.velocity, st.acceleration = (float(v) for v in y)
-        st.load = load
-        st.ha_force, st.eha_force = self.force_h, self.force_e
-        st.force_fighting = self.force_h - self.force_e
-        if next_nodes:  # announce the load held over the coming step
-            lm = self._msgs["load"]()
-            lm.header.stamp = stamp
-            lm.seq = self.k
-            lm.force = self.load.step_value(t_ns * 1e-9, self.h)
-            lm.profile = self.load.profile
-            self.pub_load.publish(lm)
         tr = self._msgs["traj"]()
         tr.header.stamp = stamp
         tr.seq = self.k
@@ -220,7 +202,26 @@ class SurfaceNode(Node):
         tr.next_step = self.h
         tr.next_nodes = next_nodes
         self.pub_traj.publish(tr)
+        st = self._msgs["state"]()
+        st.header.stamp = stamp
+        st.seq = self.k
+        w = np.array([self.force_h, self.force_e, load])
+        y = self.model.output(self.xs, w)
+        st.position, st.velocity, st.acceleration = (float(v) for v in y)
+        st.load = load
+        st.ha_force, st.eha_force = self.force_h, self.force_e
+        st.force_fighting = self.force_h - self.force_e
         self.pub_state.publish(st)
+        clock = self._msgs["clock"]()
+        clock.clock = stamp
+        self.pub_clock.publish(clock)
+        if next_nodes:  # announce the load held over the coming step
+            lm = self._msgs["load"]()
+            lm.header.stamp = stamp
+            lm.seq = self.k
+            lm.force = self.load.step_value(t_ns * 1e-9, self.h)
+            lm.profile = self.load.profile
+            self.pub_load.publish(lm)
 
     # -- status -----------------------------------------------------------------------------------
     def _rtf(self) -> float:
