@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["Topic", "TOPICS", "SERVICES", "by_name", "LOCKSTEP_DEPTH"]
+__all__ = ["Topic", "TOPICS", "SERVICES", "LOCKSTEP_EDGES", "by_name", "LOCKSTEP_DEPTH"]
 
 #: history depth of the lock-step topics: one second at 1 kHz, so a briefly
 #: slow subscriber (the recorder) never loses a sample
@@ -28,7 +28,9 @@ class Topic:
     rate: str
     description: str
     reliability: str = "reliable"
-    durability: str = "volatile"
+    # transient_local: a subscriber that matches a moment late (discovery races at start) still gets
+    # the first samples, so the lock-step can never wait for a message that was sent before it matched
+    durability: str = "transient_local"
     depth: int = LOCKSTEP_DEPTH
     sequenced: bool = True  # carries a seq field incremented by one per message
 
@@ -63,7 +65,18 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/sim/status", "interfaces/msg/SimStatus", "surface_plant", "1 Hz wall clock and on change",
           "run state, pacing, real-time factor and lag", durability="transient_local", depth=10, sequenced=False),
     Topic("/fcc/demand", "interfaces/msg/Demand", "external FCC", "any, sampled once per control period",
-          "position demand X_r from a flight-control computer", depth=10),
+          "position demand X_r from a flight-control computer", durability="volatile", depth=10),
+)
+
+#: who must be connected to what before a run can start: (topic, "pub" or "sub", node)
+LOCKSTEP_EDGES: tuple[tuple[str, str, str], ...] = (
+    ("/ha/state", "sub", "sync_controller"), ("/eha/state", "sub", "sync_controller"),
+    ("/surface/state", "sub", "sync_controller"),
+    ("/actuators/command", "sub", "ha_plant"), ("/actuators/command", "sub", "eha_plant"),
+    ("/actuators/command", "sub", "surface_plant"), ("/actuators/command", "pub", "sync_controller"),
+    ("/surface/interface_trajectory", "sub", "ha_plant"), ("/surface/interface_trajectory", "sub", "eha_plant"),
+    ("/ha/interface_map", "pub", "ha_plant"), ("/eha/interface_map", "pub", "eha_plant"),
+    ("/ha/interface_map", "sub", "surface_plant"), ("/eha/interface_map", "sub", "surface_plant"),
 )
 
 SERVICES = {

@@ -19,6 +19,7 @@ from rclpy.node import Node
 from actuation_core.coupling import InterfaceMap, SurfaceCoupling
 from actuation_core.lti import discretize
 from actuation_core.params import Spec, non_negative, positive
+from actuation_core.topics import LOCKSTEP_EDGES
 from actuation_core.ros import declare_and_validate, float_array, from_stamp, qos, run, to_stamp
 from surface_plant.loads import LOAD_SPECS, LoadProfile
 from surface_plant.model import SPECS, SurfaceParams, surface_model
@@ -37,9 +38,6 @@ SIM_SPECS = (
     positive("sim.stall_timeout", "s", "wall-clock time without progress after which the run is declared failed",
              default=10.0),
 )
-
-PEERS = (("/ha/interface_map", "ha_plant"), ("/eha/interface_map", "eha_plant"),
-         ("/actuators/command", "sync_controller"))
 
 
 class SurfaceNode(Node):
@@ -78,13 +76,13 @@ class SurfaceNode(Node):
         self.pub_load = self.create_publisher(Load, "/surface/load", qos("/surface/load"))
         self.pub_clock = self.create_publisher(ClockMsg, "/clock", qos("/clock"))
         self.pub_status = self.create_publisher(SimStatus, "/sim/status", qos("/sim/status"))
-        self.sub_maps = {
+        self._map_subs = {
             "ha": self.create_subscription(MapMsg, "/ha/interface_map", lambda m: self._on_map("ha", m),
                                            qos("/ha/interface_map")),
             "eha": self.create_subscription(MapMsg, "/eha/interface_map", lambda m: self._on_map("eha", m),
                                             qos("/eha/interface_map")),
         }
-        self.sub_cmd = self.create_subscription(ActuatorCommand, "/actuators/command", self._on_command,
+        self._cmd_sub = self.create_subscription(ActuatorCommand, "/actuators/command", self._on_command,
                                                 qos("/actuators/command"))
         self.create_service(Start, "/sim/start", self._on_start)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
@@ -107,15 +105,13 @@ class SurfaceNode(Node):
         self.last_progress = time.monotonic()
 
     def missing_peers(self) -> list[str]:
-        """Peers not yet connected, as ``node (topic)``."""
-        missing = [f"{node} ({topic})" for topic, node in PEERS
-                   if self.count_publishers(topic) == 0
-                   or (topic.endswith("interface_map") and self.sub_maps[topic.split("/")[1]].get_publisher_count() == 0)
-                   or (topic == "/actuators/command" and self.sub_cmd.get_publisher_count() == 0)]
-        if self.pub_traj.get_subscription_count() < 2:
-            missing.append("an actuator subscribed to /surface/interface_trajectory")
-        if self.pub_state.get_subscription_count() == 0:
-            missing.append("sync_controller (subscription to /surface/state)")
+        """Lock-step connections not yet seen in the ROS graph, as ``node (role topic)``."""
+        missing = []
+        for topic, role, node in LOCKSTEP_EDGES:
+            infos = (self.get_subscriptions_info_by_topic(topic) if role == "sub"
+                     else self.get_publishers_info_by_topic(topic))
+            if not any(i.node_name == node for i in infos):
+                missing.append(f"{node} ({'subscription to' if role == 'sub' else 'publisher of'} {topic})")
         return missing
 
     def _on_start(self, request, response):
