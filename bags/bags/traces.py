@@ -1,0 +1,74 @@
+"""Time series of one run read back from a bag, in the layout of the monolithic reference.
+
+``load_trace(bag)`` returns the same keys as :data:`sync_controller.monolithic.TRACE_FIELDS`
+(plant values at the samples ``t_k``, commands and load over ``[t_k, t_k+1)``), so
+the distributed and monolithic runs, and the offline analysis, compare field by
+field. Messages are decoded with the definitions embedded in the bag (rosbags'
+AnyReader), so a bag written by ``ros2 bag record`` reads the same way.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+
+__all__ = ["TRACE_TOPICS", "load_trace", "TraceError"]
+
+
+class TraceError(ValueError):
+    """The bag cannot give the series (missing topic, inconsistent samples)."""
+
+
+#: topic -> [(trace key, field of the message)]
+TRACE_TOPICS: dict[str, list[tuple[str, str]]] = {
+    "/surface/state": [("surface_position", "position"), ("surface_velocity", "velocity"), ("load", "load"),
+                       ("ha_force", "ha_force"), ("eha_force", "eha_force")],
+    "/ha/state": [("ha_position", "position"), ("ha_velocity", "velocity"), ("ha_pressure", "load_pressure")],
+    "/eha/state": [("eha_position", "position"), ("eha_velocity", "velocity"), ("eha_pressure", "load_pressure")],
+    "/controller/state": [("demand", "demand"), ("reference_position", "reference_position")],
+    "/actuators/command": [("ha_current", "ha_current"), ("eha_voltage", "eha_voltage")],
+}
+
+
+def _stamp_ns(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def load_trace(bag: Path | str, progress: Callable[[int], None] | None = None,
+               topics: Iterable[str] = tuple(TRACE_TOPICS)) -> dict[str, np.ndarray]:
+    """Arrays of one run from ``bag``; samples are those of ``/surface/state``.
+
+    ``progress(n)`` is called with the number of messages read so far (every 1000).
+    Raises :class:`TraceError` naming a missing topic.
+    """
+    from rosbags.highlevel import AnyReader  # noqa: PLC0415
+
+    wanted = list(topics)
+    series: dict[str, dict[int, tuple]] = {t: {} for t in wanted}
+    with AnyReader([Path(bag)]) as reader:
+        have = {c.topic for c in reader.connections}
+        missing = [t for t in wanted if t not in have]
+        if missing:
+            raise TraceError(f"{bag}: bag has no topic {', '.join(missing)} (needed for the force-fighting series)")
+        conns = [c for c in reader.connections if c.topic in series]
+        for n, (conn, _, raw) in enumerate(reader.messages(connections=conns), 1):
+            msg = reader.deserialize(raw, conn.msgtype)
+            fields = TRACE_TOPICS[conn.topic]
+            series[conn.topic][_stamp_ns(msg)] = tuple(float(getattr(msg, f)) for _, f in fields)
+            if progress is not None and n % 1000 == 0:
+                progress(n)
+    stamps = np.array(sorted(series["/surface/state"]), dtype=np.int64)
+    if stamps.size == 0:
+        raise TraceError(f"{bag}: /surface/state holds no message")
+    out: dict[str, np.ndarray] = {"t": stamps * 1e-9}
+    for topic in wanted:
+        values = series[topic]
+        for j, (key, _) in enumerate(TRACE_TOPICS[topic]):
+            col = np.full(stamps.size, np.nan)
+            for i, s in enumerate(stamps):
+                v = values.get(int(s))
+                if v is not None:
+                    col[i] = v[j]
+            out[key] = col
+    return out

@@ -1,0 +1,49 @@
+"""The distributed run (every node its own process, lock-step over DDS on loopback) against the
+monolithic reference of the same equations, and the PID rows of the paper on the distributed plant."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bags.traces import load_trace
+from sync_controller.monolithic import System, simulate
+
+PLANT_FIELDS = ("surface_position", "surface_velocity", "ha_position", "ha_pressure", "ha_force",
+                "eha_position", "eha_pressure", "eha_force")
+
+
+@pytest.mark.parametrize("scenario", ["square", "sine"])
+def test_distributed_pid_matches_monolithic(distributed, scenario):
+    tr = load_trace(distributed(scenario, "pid"))
+    ref = simulate(System.from_file(None, scenario), "pid", duration=5.0, coupling="exact")
+    assert tr["t"].size == ref["t"].size == 5001, "every sample of the 5 s run is in the bag"
+    assert np.array_equal(np.round(tr["t"], 9), np.round(ref["t"], 9))
+    ef, ef_ref = tr["ha_force"] - tr["eha_force"], ref["force_fighting"]
+    # the issue's bounds: 0.1 mm, 2 % of the peak force fighting, at every sample
+    assert np.max(np.abs(tr["surface_position"] - ref["surface_position"])) < 1e-4
+    assert np.max(np.abs(ef - ef_ref)) < 0.02 * np.max(np.abs(ef_ref))
+    # measured margin: the coupling error is about 0.8 N and 7e-8 m; keep a tight guard on it
+    assert np.max(np.abs(ef - ef_ref)) < 5.0
+    assert np.max(np.abs(tr["surface_position"] - ref["surface_position"])) < 1e-6
+
+
+@pytest.mark.parametrize("scenario", ["square", "sine"])
+def test_distributed_equals_in_process_coupling(distributed, scenario):
+    """DDS transports the interface exactly: same numbers as the nodes' code run in one process."""
+    tr = load_trace(distributed(scenario, "pid"))
+    ref = simulate(System.from_file(None, scenario), "pid", duration=5.0, coupling="interface")
+    for key in PLANT_FIELDS:
+        scale = max(1.0, np.max(np.abs(ref[key])))
+        assert np.max(np.abs(tr[key] - ref[key])) <= 1e-12 * scale, key
+    assert np.max(np.abs(tr["ha_current"][:-1] - ref["ha_current"][:-1])) < 1e-15
+    assert np.max(np.abs(tr["eha_voltage"][:-1] - ref["eha_voltage"][:-1])) < 1e-9
+
+
+@pytest.mark.parametrize("scenario, loaded", [("square", -6800.0), ("sine", -4430.0)])
+def test_distributed_pid_reproduces_paper_rows(distributed, scenario, loaded):
+    tr = load_trace(distributed(scenario, "pid"))
+    ef = tr["ha_force"] - tr["eha_force"]
+    before = np.max(np.abs(ef[tr["t"] < 1.0]))
+    under = ef[tr["load"] != 0.0]
+    assert before == pytest.approx(8350.0, rel=0.05)
+    assert under[np.argmax(np.abs(under))] == pytest.approx(loaded, rel=0.05)
