@@ -26,7 +26,7 @@ import numpy as np
 from actuation_core.assembly import assemble
 from actuation_core.coupling import ActuatorCoupling, SurfaceCoupling
 from actuation_core.lti import discretize
-from actuation_core.params import ParameterError, default_params_file, load_section, validate
+from actuation_core.params import ParameterError, default_params_file, load_section, subtree, validate
 from eha_plant.model import EHAParams, eha_model
 from ha_plant.model import HAParams, ha_model
 from surface_plant.loads import LOAD_SPECS, LoadProfile
@@ -82,7 +82,8 @@ class System:
 
         surf = section("surface_plant")
         ctrl = section("sync_controller")
-        return cls(ha=HAParams.from_values(section("ha_plant")), eha=EHAParams.from_values(section("eha_plant")),
+        return cls(ha=HAParams.from_values(subtree(section("ha_plant"), "ha.")),
+                   eha=EHAParams.from_values(subtree(section("eha_plant"), "eha.")),
                    surface=SurfaceParams.from_values(surf), load=LoadProfile.from_values(surf),
                    demand=DemandProfile.from_values(ctrl), controller_values=ctrl)
 
