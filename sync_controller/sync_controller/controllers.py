@@ -5,7 +5,7 @@ from typing import Any, Mapping
 
 from sync_controller.control import Controller, Limits, PIDBaseline
 
-__all__ = ["CONTROLLERS", "make_controller", "controller_specs"]
+__all__ = ["CONTROLLERS", "make_controller", "controller_specs", "available_controllers"]
 
 CONTROLLERS = ("pid", "integrated_fuzzy")
 
@@ -20,3 +20,15 @@ def make_controller(name: str, dt: float, values: Mapping[str, Any], limits: Lim
     if name == "pid":
         return PIDBaseline(dt, values, limits)
     raise ValueError(f"controller {name!r} is not available yet; choose one of: pid")
+
+
+def available_controllers() -> tuple[str, ...]:
+    """The controllers that can be built in this installation."""
+    out = []
+    for name in CONTROLLERS:
+        try:
+            make_controller(name, 1e-3, {}, Limits())
+        except ValueError:
+            continue
+        out.append(name)
+    return tuple(out)
