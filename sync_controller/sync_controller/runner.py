@@ -85,6 +85,7 @@ class RunConfig:
     domain_id: int | None = None
     start_timeout: float = 60.0
     extra: dict[str, dict[str, Any]] = field(default_factory=dict)  # more overrides per node
+    kill: list[tuple[str, float]] = field(default_factory=list)     # fault injection: (node, sim time [s])
     quiet: bool = False
 
 
@@ -238,6 +239,23 @@ def _supervise(cfg: RunConfig, procs: list[_Proc], context, say) -> RunResult:
     status: dict[str, Any] = {}
     node.create_subscription(SimStatus, "/sim/status", lambda m: status.update(msg=m), qos("/sim/status"))
     client = node.create_client(Start, "/sim/start")
+    kills = sorted(cfg.kill, key=lambda k: k[1])
+    unknown = [n for n, _ in kills if n not in {p.name for p in procs}]
+    if unknown:
+        raise RunError(f"cannot kill {', '.join(unknown)}: not a node of this run "
+                       f"({', '.join(p.name for p in procs)})")
+    if kills:
+        from rosgraph_msgs.msg import Clock  # noqa: PLC0415
+
+        def on_clock(msg) -> None:
+            t = msg.clock.sec + msg.clock.nanosec * 1e-9
+            while kills and t >= kills[0][1]:
+                name, when = kills.pop(0)
+                victim = next(p for p in procs if p.name == name)
+                say(f"fault injection: SIGKILL {name} at t = {t:.3f} s (asked for {when:g} s)")
+                victim.signal(signal.SIGKILL)
+
+        node.create_subscription(Clock, "/clock", on_clock, qos("/clock"))
 
     def dead() -> _Proc | None:
         return next((p for p in procs if not p.alive()), None)
@@ -322,10 +340,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out-dir", type=Path, default=Path("runs"), help="where logs go (default ./runs)")
     ap.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: random)")
     ap.add_argument("--start-timeout", type=float, default=60.0, help="seconds to wait for every node")
+    ap.add_argument("--kill", action="append", default=[], metavar="NODE@T",
+                    help="fault injection: SIGKILL node NODE at simulated time T seconds (repeatable)")
     a = ap.parse_args(argv)
+    kills = []
+    for item in a.kill:
+        name, _, when = item.partition("@")
+        try:
+            kills.append((name, float(when)))
+        except ValueError:
+            ap.error(f"--kill {item!r}: expected NODE@SECONDS, e.g. eha_plant@2.5")
     cfg = RunConfig(scenario=a.scenario, controller=a.controller, duration=a.duration, control_rate=a.control_rate,
                     nodes=a.nodes, pacing=a.pacing, speed=a.speed, params_file=a.params, record=a.record,
-                    out_dir=a.out_dir, domain_id=a.domain_id, start_timeout=a.start_timeout)
+                    out_dir=a.out_dir, domain_id=a.domain_id, start_timeout=a.start_timeout, kill=kills)
     try:
         res = run_scenario(cfg)
     except RunError as exc:

@@ -1,0 +1,78 @@
+"""The runner and the nodes against bad input and failing nodes (every node its own process)."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from actuation_core.params import default_params_file
+from sync_controller.runner import RunConfig, RunError, loopback_env, resolve_executable, run_scenario
+
+
+def bad_params(tmp_path, path: list[str], value):
+    doc = yaml.safe_load(default_params_file().read_text())
+    node = doc["/**"]["ros__parameters"]
+    for key in path[:-1]:
+        node = node[key]
+    if value is KeyError:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    out = tmp_path / "params.yaml"
+    out.write_text(yaml.safe_dump(doc))
+    return out
+
+
+@pytest.mark.parametrize("path, value, words", [
+    (["ha", "cylinder", "area"], -1.47e-3, "out of range"),
+    (["eha", "motor", "resistance"], "abc", "is not a number"),
+    (["surface", "mass"], KeyError, "is missing"),
+    (["ha", "servo_valve", "flow_gain"], float("nan"), "not finite"),
+])
+def test_node_refuses_bad_parameter_file(tmp_path, path, value, words):
+    params = bad_params(tmp_path, path, value)
+    pkg = {"ha": "ha_plant", "eha": "eha_plant", "surface": "surface_plant"}[path[0]]
+    exe = resolve_executable(pkg, pkg)
+    p = subprocess.run([str(exe), "--ros-args", "--params-file", str(params)], env=loopback_env(77),
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stderr
+    name = ".".join(path)
+    assert f"parameter '{name}'" in p.stderr and words in p.stderr
+    assert "expected" in p.stderr  # names the accepted range
+    assert "Traceback" not in p.stderr
+
+
+def test_runner_names_a_node_that_refuses_to_start(tmp_path):
+    params = bad_params(tmp_path, ["eha", "cylinder", "volume"], 0.0)
+    res = run_scenario(RunConfig(scenario="step", duration=0.5, params_file=params, out_dir=tmp_path, quiet=True))
+    assert not res.ok
+    assert "eha_plant" in res.message and "eha.cylinder.volume" in res.message
+    assert res.exit_codes["eha_plant"] == 2
+    assert all(code is not None for code in res.exit_codes.values()), "no process left running"
+
+
+def test_runner_stops_everything_when_a_node_dies(tmp_path):
+    res = run_scenario(RunConfig(scenario="step", duration=5.0, out_dir=tmp_path, quiet=True,
+                                 kill=[("ha_plant", 0.5)]))
+    assert not res.ok
+    assert "ha_plant" in res.message and "-9" in res.message
+    assert res.exit_codes["ha_plant"] == -9
+    assert all(code is not None for code in res.exit_codes.values()), "no process left running"
+
+
+def test_runner_command_line_exit_codes(tmp_path):
+    exe = resolve_executable("sync_controller", "run")
+    bad = subprocess.run([str(exe), "--scenario", "step", "--duration", "0.2", "--out-dir", str(tmp_path),
+                          "--kill", "nobody@0.1"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "nobody" in bad.stderr
+    ok = subprocess.run([str(exe), "--scenario", "step", "--duration", "0.2", "--out-dir", str(tmp_path)],
+                        capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0, ok.stderr
+    assert "finished" in ok.stderr
+
+
+def test_unknown_scenario_is_refused(tmp_path):
+    with pytest.raises(RunError, match="unknown scenario 'gust'"):
+        run_scenario(RunConfig(scenario="gust", out_dir=tmp_path))
