@@ -1,0 +1,195 @@
+"""play: republish a bag's topics with their recorded timing, raw (never deserialised).
+
+    play BAG [--rate R] [--start-offset S] [--loop] [--topics /a,/b] [--no-clock]
+             [--wait-subscribers N] [--delay D]
+
+Messages go out in bag-time order (MCAP log time: simulation time for bags of our recorder,
+receive time for ``ros2 bag record`` bags), message k at ``wall_start + (t_k - t_first) / R``.
+The recorded ``/clock`` is republished with the rest (so nodes with ``use_sim_time`` follow the
+bag), also when ``--topics`` names other topics (``--no-clock`` to leave it out). Publishers use
+the QoS the bag recorded as offered (reliability, durability), with the topic table's history
+depth for the system's topics. Publishing needs the message types installed (type support);
+decoding does not happen. Ctrl-C stops.
+"""
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from .bagio import bag_paths, iter_raw, open_reader
+from .common import BagError, check_env, cli, fail, import_msg_type, qos_from_dict, table_qos
+
+PROG = "play"
+
+
+def _topic_filter(values: list[str] | None) -> list[str]:
+    out: list[str] = []
+    for v in values or []:
+        out += [x.strip() for x in v.split(",") if x.strip()]
+    return out
+
+
+def _run(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog=__doc__.split("\n\n", 2)[2])
+    ap.add_argument("bag", metavar="BAG", help="rosbag2 bag directory")
+    ap.add_argument("--rate", "-r", type=float, default=1.0, help="playback speed factor (default 1; 2 = twice as fast)")
+    ap.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+                    help="skip the first S seconds of bag time (default 0)")
+    ap.add_argument("--loop", "-l", action="store_true", help="play again from the start until Ctrl-C")
+    ap.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics (space or comma separated)")
+    ap.add_argument("--no-clock", action="store_true", help="do not republish the recorded /clock")
+    ap.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
+                    help="before starting, wait until every played topic has N subscriptions")
+    ap.add_argument("--wait-timeout", type=float, default=30.0, help="seconds --wait-subscribers waits (default 30)")
+    ap.add_argument("--delay", type=float, default=0.0, help="seconds to wait after creating the publishers")
+    ap.add_argument("--quiet", "-q", action="store_true", help="no summary at the end")
+    a = ap.parse_args(argv)
+    if not (0 < a.rate <= 1000):
+        fail(f"--rate {a.rate:g} must be in (0, 1000]")
+    if not (a.start_offset >= 0):
+        fail(f"--start-offset {a.start_offset:g} must be >= 0 s")
+    if a.delay < 0 or a.wait_timeout < 0 or a.wait_subscribers < 0:
+        fail("--delay, --wait-timeout and --wait-subscribers must be >= 0")
+
+    path, _meta = bag_paths(a.bag)
+    reader = open_reader(path)
+    try:
+        conns = {c.topic: c for c in reader.connections}
+        wanted = _topic_filter(a.topics)
+        unknown = [t for t in wanted if t not in conns]
+        if unknown:
+            fail(f"topic {', '.join(unknown)} not in bag {str(path)!r} (it has: {', '.join(sorted(conns))})")
+        topics = wanted or sorted(conns)
+        if wanted and not a.no_clock and "/clock" in conns and "/clock" not in topics:
+            topics.append("/clock")
+        if a.no_clock and "/clock" in topics:
+            topics.remove("/clock")
+        if not topics:
+            fail(f"nothing to play: bag {str(path)!r} has no topics")
+        classes = {t: import_msg_type(conns[t].msgtype) for t in topics}
+        start_ns = reader.start_time
+        return _play(a, reader, path, topics, conns, classes, start_ns)
+    finally:
+        reader.close()
+
+
+def _qos_for(topic: str, conn: Any) -> Any:
+    from actuation_core.topics import by_name
+
+    try:
+        base = table_qos(by_name(topic))
+    except KeyError:
+        base = None
+    offered = list(getattr(conn.ext, "offered_qos_profiles", []) or [])
+    if not offered:
+        return base or qos_from_dict({})
+    q = offered[0]
+    d = {"history": q.history.name, "depth": q.depth, "reliability": q.reliability.name,
+         "durability": q.durability.name}
+    prof = qos_from_dict(d, base)
+    if base is not None:
+        prof.depth = max(base.depth, 1)
+    elif prof.depth < 10:
+        prof.depth = 10
+    return prof
+
+
+def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, classes: dict, start_ns: int) -> int:
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    check_env(PROG)
+    rclpy.init(args=None, signal_handler_options=SignalHandlerOptions.NO)
+    stop = [False]
+
+    def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
+        stop[0] = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    total = 0
+    late_max = 0.0
+    late_sum = 0.0
+    t_wall0 = time.perf_counter()
+    try:
+        node = rclpy.create_node("bag_player")
+        pubs = {t: node.create_publisher(classes[t], t, _qos_for(t, conns[t])) for t in topics}
+        if a.wait_subscribers:
+            deadline = time.monotonic() + a.wait_timeout
+            while any(p.get_subscription_count() < a.wait_subscribers for p in pubs.values()):
+                if stop[0]:
+                    return 130
+                if time.monotonic() > deadline:
+                    lack = [t for t, p in pubs.items() if p.get_subscription_count() < a.wait_subscribers]
+                    fail(f"fewer than {a.wait_subscribers} subscriber(s) on {', '.join(lack)} after "
+                         f"{a.wait_timeout:g} s")
+                time.sleep(0.02)
+        if a.delay:
+            time.sleep(a.delay)
+        first_ns = start_ns + int(round(a.start_offset * 1e9))
+        rate = a.rate
+        pass_no = 0
+        while not stop[0]:
+            pass_no += 1
+            wall0 = time.perf_counter() + 0.005
+            t_first = None
+            n_pass = 0
+            last_ns = first_ns
+            for conn, ts, raw in iter_raw(reader, topics):
+                if ts < first_ns:
+                    continue
+                if t_first is None:
+                    t_first = ts
+                target = wall0 + (ts - t_first) / 1e9 / rate
+                now = time.perf_counter()
+                ahead = target - now
+                if ahead > 0:
+                    if ahead > 0.002:
+                        time.sleep(ahead - 0.0015)
+                    while time.perf_counter() < target:
+                        pass
+                    now = target
+                else:
+                    late = -ahead
+                    late_sum += late
+                    if late > late_max:
+                        late_max = late
+                if stop[0]:
+                    break
+                pubs[conn.topic].publish(raw)
+                total += 1
+                n_pass += 1
+                last_ns = ts
+            if not a.loop or stop[0] or n_pass == 0:
+                break
+            # the next pass starts one bag "step" after the last message of this one
+            time.sleep(min(1.0, max(0.0, (last_ns - (t_first or last_ns)) / 1e9 / rate / max(n_pass, 1))))
+        if n_pass == 0 and pass_no == 1:
+            fail(f"nothing to play: --start-offset {a.start_offset:g} s is past the end of bag {str(path)!r}")
+        # give reliable readers a moment to fetch the last samples before the writers go away
+        time.sleep(0.3)
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        rclpy.try_shutdown()
+    wall = time.perf_counter() - t_wall0
+    if not a.quiet:
+        print(f"{PROG}: published {total} messages on {len(topics)} topics in {wall:.2f} s wall "
+              f"(rate x{a.rate:g}); max lateness {late_max * 1e3:.2f} ms, mean "
+              f"{(late_sum / total * 1e3) if total else 0:.3f} ms", file=sys.stderr)
+    return 130 if stop[0] else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return cli(PROG, _run, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+__all__ = ["main", "BagError"]
