@@ -50,7 +50,9 @@ set(msg_files
   "msg/ActuatorCommand.msg"
   "msg/ActuatorState.msg"
   "msg/ControllerState.msg"
+  "msg/ControllerStatus.msg"
   "msg/Demand.msg"
+  "msg/FaultEvent.msg"
   "msg/InterfaceMap.msg"
   "msg/InterfaceTrajectory.msg"
   "msg/Load.msg"
@@ -58,6 +60,8 @@ set(msg_files
   "msg/SurfaceState.msg"
 )
 set(srv_files
+  "srv/SelectController.srv"
+  "srv/SetMode.srv"
   "srv/Start.srv"
 )
 

@@ -6,3 +6,5 @@ uint64 seq               # +1 per command, starts at 0
 float64 step             # length of the step this command is held for [s]
 float64 ha_current       # HA servo-valve current I_s [A]
 float64 eha_voltage      # EHA motor voltage U_e [V]
+uint8 ha_mode            # ActuatorState.MODE_ACTIVE or MODE_DAMPING (passive: bypassed cylinder)
+uint8 eha_mode           # same for the EHA
