@@ -14,6 +14,8 @@ decoding does not happen. Ctrl-C stops.
 from __future__ import annotations
 
 import argparse
+import gc
+import os
 import signal
 import sys
 import time
@@ -24,6 +26,7 @@ from .bagio import bag_paths, iter_raw, open_reader
 from .common import BagError, check_env, cli, fail, import_msg_type, qos_from_dict, table_qos
 
 PROG = "play"
+SPIN_S = 0.0003  # busy-wait at most this long before a message is due
 
 
 def _topic_filter(values: list[str] | None) -> list[str]:
@@ -48,6 +51,9 @@ def _run(argv: list[str] | None = None) -> int:
                     help="before starting, wait until every played topic has N subscriptions")
     ap.add_argument("--wait-timeout", type=float, default=30.0, help="seconds --wait-subscribers waits (default 30)")
     ap.add_argument("--delay", type=float, default=0.0, help="seconds to wait after creating the publishers")
+    ap.add_argument("--no-priority", dest="priority", action="store_false",
+                    help="do not ask for real-time scheduling (SCHED_FIFO, used when permitted: it keeps the "
+                         "timing within ~0.1 ms on a busy machine)")
     ap.add_argument("--quiet", "-q", action="store_true", help="no summary at the end")
     a = ap.parse_args(argv)
     if not (0 < a.rate <= 1000):
@@ -77,6 +83,19 @@ def _run(argv: list[str] | None = None) -> int:
         return _play(a, reader, path, topics, conns, classes, start_ns)
     finally:
         reader.close()
+
+
+def _raise_priority() -> None:
+    """Real-time scheduling (SCHED_FIFO) for the timing thread when allowed, else a lower nice value."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        return
+    except (AttributeError, PermissionError, OSError):
+        pass
+    try:
+        os.nice(-5)
+    except (PermissionError, OSError):
+        pass
 
 
 def _qos_for(topic: str, conn: Any) -> Any:
@@ -113,9 +132,14 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    if a.priority:
+        _raise_priority()
+    gc.collect()
+    gc.freeze()  # no collection pauses of the long-lived objects during playback
     total = 0
     late_max = 0.0
     late_sum = 0.0
+    late_1ms = 0
     t_wall0 = time.perf_counter()
     try:
         node = rclpy.create_node("bag_player")
@@ -147,22 +171,23 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
                 if t_first is None:
                     t_first = ts
                 target = wall0 + (ts - t_first) / 1e9 / rate
-                now = time.perf_counter()
-                ahead = target - now
+                ahead = target - time.perf_counter()
                 if ahead > 0:
-                    if ahead > 0.002:
-                        time.sleep(ahead - 0.0015)
+                    # sleep, then spin the last SPIN_S only: a long busy wait on a loaded 2-core box
+                    # would delay the very processes that receive
+                    if ahead > SPIN_S:
+                        time.sleep(ahead - SPIN_S)
                     while time.perf_counter() < target:
                         pass
-                    now = target
-                else:
-                    late = -ahead
-                    late_sum += late
-                    if late > late_max:
-                        late_max = late
                 if stop[0]:
                     break
                 pubs[conn.topic].publish(raw)
+                late = time.perf_counter() - target  # how late the message went out
+                late_sum += late
+                if late > late_max:
+                    late_max = late
+                if late > 1e-3:
+                    late_1ms += 1
                 total += 1
                 n_pass += 1
                 last_ns = ts
@@ -180,8 +205,9 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
     wall = time.perf_counter() - t_wall0
     if not a.quiet:
         print(f"{PROG}: published {total} messages on {len(topics)} topics in {wall:.2f} s wall "
-              f"(rate x{a.rate:g}); max lateness {late_max * 1e3:.2f} ms, mean "
-              f"{(late_sum / total * 1e3) if total else 0:.3f} ms", file=sys.stderr)
+              f"(rate x{a.rate:g}); sent late vs the bag's timing: mean "
+              f"{(late_sum / total * 1e3) if total else 0:.3f} ms, max {late_max * 1e3:.2f} ms, "
+              f"{late_1ms} more than 1 ms late", file=sys.stderr)
     return 130 if stop[0] else 0
 
 

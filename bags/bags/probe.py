@@ -3,7 +3,7 @@
     python -m bags.probe --topics /a,/b --count N --timeout S --out FILE.json
 
 For every message it keeps (topic, header stamp [ns] or clock, seq if the topic is sequenced,
-DDS receive time [ns] from the message info), in arrival order, and writes them as JSON
+DDS receive time [ns], publisher's source time stamp [ns], both from the message info), in arrival order, and writes them as JSON
 when ``--count`` messages arrived, after ``--timeout`` seconds, or on SIGINT/SIGTERM.
 A line ``probe: ready`` on stderr tells the subscriptions exist.
 """
@@ -28,6 +28,7 @@ def _run(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, default=30.0, help="stop after this many seconds")
     ap.add_argument("--idle", type=float, default=0.0, help="stop when nothing arrived for this long (after the first)")
     ap.add_argument("--out", required=True, help="JSON file to write")
+    ap.add_argument("--priority", action="store_true", help="ask for real-time scheduling (SCHED_FIFO) if permitted")
     a = ap.parse_args(argv)
     try:
         topics = [by_name(t.strip()) for t in a.topics.split(",") if t.strip()]
@@ -38,6 +39,10 @@ def _run(argv: list[str] | None = None) -> int:
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     from rclpy.signals import SignalHandlerOptions
 
+    if a.priority:  # DDS threads created below inherit it: receive times then show the sender's timing
+        from .play import _raise_priority
+
+        _raise_priority()
     rclpy.init(args=None, signal_handler_options=SignalHandlerOptions.NO)
     stop = [False]
 
@@ -73,9 +78,10 @@ def _run(argv: list[str] | None = None) -> int:
                     if got is None:
                         break
                     data, info = got
-                    rx = (info or {}).get("received_timestamp") or time.time_ns()
+                    info = info or {}
+                    rx = info.get("received_timestamp") or time.time_ns()
                     seq = peek_seq(data) if t.sequenced else None
-                    rows.append([t.name, peek_stamp_ns(data), seq, rx])
+                    rows.append([t.name, peek_stamp_ns(data), seq, rx, info.get("source_timestamp") or 0])
                     last_rx = time.monotonic()
     finally:
         rclpy.try_shutdown()

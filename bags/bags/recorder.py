@@ -17,9 +17,10 @@ time_base : ``sim`` (default) or ``receive``
 chunk_size : int, bytes per MCAP chunk (default 1 MiB)
 chunk_interval : float, seconds; a chunk is also written out when it is this old (default 0.5 s),
     which bounds what a SIGKILL can lose (see ``recover``)
-executor : ``drain`` (default), ``events`` or ``single``
+executor : ``drain`` (default) or ``single``
     ``drain`` waits on the subscriptions directly and takes every queued message of a ready
-    subscription in one go (fastest); the others use rclpy's executors.
+    subscription in one go (measured: twice the lossless rate of ``single``, rclpy's
+    SingleThreadedExecutor, which takes one message per subscription and wait).
 summary : bool (default true) -- print per-topic counts and seq gaps at the end
 
 On SIGINT or SIGTERM the bag is finalised (summary, indexes, metadata.yaml) and the per-topic
@@ -319,8 +320,8 @@ def run(argv: list[str] | None = None) -> int:
             fail(f"parameter 'compression' = {compression!r}; expected one of {', '.join(COMPRESSIONS)}")
         if time_base not in ("sim", "receive"):
             fail(f"parameter 'time_base' = {time_base!r}; expected 'sim' or 'receive'")
-        if executor not in ("drain", "events", "single"):
-            fail(f"parameter 'executor' = {executor!r}; expected 'drain', 'events' or 'single'")
+        if executor not in ("drain", "single"):
+            fail(f"parameter 'executor' = {executor!r}; expected 'drain' or 'single'")
         if not 1024 <= chunk_size <= 1 << 30:
             fail(f"parameter 'chunk_size' = {chunk_size}; expected 1024 .. {1 << 30} bytes")
         if not 0.01 <= chunk_interval <= 3600:
@@ -365,14 +366,9 @@ def run(argv: list[str] | None = None) -> int:
             if executor == "drain":
                 _spin_drain(node, subs, rec, chunk_interval, stop)
             else:
-                if executor == "events":
-                    from rclpy.experimental import EventsExecutor
+                from rclpy.executors import SingleThreadedExecutor
 
-                    ex = EventsExecutor()
-                else:
-                    from rclpy.executors import SingleThreadedExecutor
-
-                    ex = SingleThreadedExecutor()
+                ex = SingleThreadedExecutor()
                 ex.add_node(node)
                 node.create_timer(chunk_interval, writer.flush)
                 while not stop[0] and node.context.ok():

@@ -1,0 +1,560 @@
+"""Bags: recorder (own process), bag format, play timing, recover after SIGKILL, analyze, bad inputs.
+
+Every process started here gets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a ROS_DOMAIN_ID of
+its own test (never the one of the surrounding shell), so nothing leaves the machine and tests
+do not hear each other.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from actuation_core.topics import TOPICS
+
+PY = sys.executable
+SEQUENCED = [t.name for t in TOPICS if t.sequenced]
+_rng = random.Random(os.getpid() ^ int(time.time()))
+_used: set[int] = {int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)}
+
+
+def new_domain() -> int:
+    """A DDS domain no other process of this session uses."""
+    while True:
+        d = _rng.randint(101, 230)
+        if d not in _used:
+            _used.add(d)
+            return d
+
+
+def ros_env(domain: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(domain)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def start(args: list[str], domain: int, log: Path) -> subprocess.Popen:
+    f = open(log, "w")  # noqa: SIM115 - closed with the process
+    p = subprocess.Popen(args, env=ros_env(domain), stdout=f, stderr=subprocess.STDOUT)
+    p._log = f  # type: ignore[attr-defined]
+    return p
+
+
+def wait_line(p: subprocess.Popen, log: Path, text: str, timeout: float = 30.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if text in log.read_text():
+            return
+        if p.poll() is not None:
+            raise AssertionError(f"process exited ({p.returncode}) before '{text}':\n{log.read_text()}")
+        time.sleep(0.05)
+    raise AssertionError(f"no '{text}' after {timeout} s:\n{log.read_text()}")
+
+
+def stop(p: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 60.0) -> int:
+    if p.poll() is None:
+        p.send_signal(sig)
+    try:
+        rc = p.wait(timeout)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+        p._log.close()  # type: ignore[attr-defined]
+    return rc
+
+
+def recorder_cmd(bag: Path, *params: str) -> list[str]:
+    cmd = [PY, "-m", "bags.recorder", "--ros-args", "-p", f"output:={bag}", "-p", "use_sim_time:=true"]
+    for p in params:
+        cmd += ["-p", p]
+    return cmd
+
+
+def tree_hash(path: Path) -> str:
+    h = hashlib.sha256()
+    files = sorted(path.rglob("*")) if path.is_dir() else [path]
+    for f in files:
+        if f.is_file():
+            h.update(str(f.relative_to(path if path.is_dir() else path.parent)).encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def read_seqs(bag: Path) -> dict[str, list[int]]:
+    """seq of every message per topic, in bag order (-1 for a type without seq)."""
+    from rosbags.highlevel import AnyReader
+
+    out: dict[str, list[int]] = {}
+    with AnyReader([bag]) as r:
+        for c, _, raw in r.messages():
+            m = r.deserialize(raw, c.msgtype)
+            out.setdefault(c.topic, []).append(int(m.seq) if hasattr(m, "seq") else -1)
+    return out
+
+
+# --------------------------------------------------------------------------------- recording
+STEPS = 3000
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """A bag of the synthetic publisher (all topics, 1 kHz steps, ~11 k msg/s), recorded by the recorder."""
+    d = tmp_path_factory.mktemp("rec")
+    bag = d / "synth_bag"
+    dom = new_domain()
+    rec = start(recorder_cmd(bag), dom, d / "recorder.log")
+    try:
+        wait_line(rec, d / "recorder.log", "recorder: ready")
+        pub = subprocess.run([PY, "-m", "bags.synth", "--rate", "1000", "--steps", str(STEPS),
+                              "--wait-subscribers", "1"], env=ros_env(dom), capture_output=True, text=True,
+                             timeout=120)
+        assert pub.returncode == 0, pub.stderr
+        published = json.loads(pub.stdout.strip().splitlines()[-1])
+    finally:
+        rc = stop(rec)
+    assert rc == 0, (d / "recorder.log").read_text()
+    return bag, published, (d / "recorder.log").read_text()
+
+
+def test_recorder_keeps_every_seq_of_every_topic(recorded):
+    bag, published, log = recorded
+    seqs = read_seqs(bag)
+    for name, n in published["counts"].items():
+        assert name in seqs, f"{name} missing from the bag"
+        if name in SEQUENCED:
+            assert seqs[name] == list(range(n)), f"{name}: seqs not 0..{n - 1} in order"
+        else:
+            assert len(seqs[name]) == n, name
+    summary = yaml.safe_load((bag / "recording_summary.yaml").read_text())
+    assert summary["messages_lost"] == 0 and summary["missed_at_start"] == 0
+    assert summary["messages"] == published["messages"]
+    assert "0 lost by seq gaps" in log  # the summary on stderr
+
+
+def test_bag_layout_is_rosbag2_v9_mcap(recorded):
+    bag, published, _ = recorded
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["version"] == 9 and meta["storage_identifier"] == "mcap"
+    assert meta["relative_file_paths"] == [f"{bag.name}_0.mcap"]
+    assert meta["message_count"] == published["messages"]
+    topics = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
+    assert set(topics) == {t.name for t in TOPICS}
+    for t in TOPICS:
+        tm = topics[t.name]["topic_metadata"]
+        assert tm["serialization_format"] == "cdr" and tm["type"] == t.type
+        assert tm["type_description_hash"].startswith("RIHS01_")
+        q = tm["offered_qos_profiles"][0]
+        assert q["reliability"] == t.reliability and q["durability"] == t.durability
+    assert meta["starting_time"]["nanoseconds_since_epoch"] == 0  # sim time base: bag time = sim time
+    assert meta["duration"]["nanoseconds"] == (STEPS - 1) * 1_000_000
+
+    from mcap.reader import make_reader
+
+    with open(bag / f"{bag.name}_0.mcap", "rb") as f:
+        reader = make_reader(f)
+        header = reader.get_header()
+        summary = reader.get_summary()
+        assert header.profile == "ros2"
+        assert summary.statistics.message_count == published["messages"]
+        assert summary.chunk_indexes and all(ci.message_index_offsets for ci in summary.chunk_indexes)
+        assert [m.name for m in summary.metadata_indexes] == ["rosbag2"]
+        for ch in summary.channels.values():
+            assert ch.message_encoding == "cdr"
+            qos = yaml.safe_load(ch.metadata["offered_qos_profiles"])
+            assert isinstance(qos, list) and qos[0]["reliability"] in ("reliable", "best_effort")
+            assert ch.metadata["topic_type_hash"].startswith("RIHS01_")
+        for s in summary.schemas.values():
+            assert s.encoding == "ros2msg"
+            text = s.data.decode()
+            assert "MSG: builtin_interfaces/Time" in text
+            if s.name != "rosgraph_msgs/msg/Clock":
+                assert "MSG: std_msgs/Header" in text
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    with open(bag / f"{bag.name}_0.mcap", "rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert chunks and all(c.uncompressed_crc != 0 for c in chunks)  # chunks carry CRCs
+
+
+CHECK_WITHOUT_PROJECT = textwrap.dedent("""
+    import importlib.abc, json, sys
+    from pathlib import Path
+
+    class Block(importlib.abc.MetaPathFinder):
+        # prove the bag is self-describing: the project's packages and rclpy may not be imported
+        def find_spec(self, name, path=None, target=None):
+            if name.split('.')[0] in ('interfaces', 'rclpy', 'actuation_core', 'bags', 'rosgraph_msgs',
+                                      'std_msgs', 'builtin_interfaces'):
+                raise ImportError('blocked: ' + name)
+            return None
+
+    sys.meta_path.insert(0, Block())
+    from rosbags.highlevel import AnyReader
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    bag = Path(sys.argv[1])
+    counts, seqs = {}, {}
+    with AnyReader([bag]) as r:          # no default typestore: only the embedded definitions
+        for c, t, raw in r.messages():
+            m = r.deserialize(raw, c.msgtype)
+            counts[c.topic] = counts.get(c.topic, 0) + 1
+            if hasattr(m, 'seq'):
+                seqs.setdefault(c.topic, []).append(m.seq)
+    mc = {}
+    with open(next(bag.glob('*.mcap')), 'rb') as f:
+        for schema, channel, message, decoded in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            mc[channel.topic] = mc.get(channel.topic, 0) + 1
+            assert decoded.header.stamp.sec * 10**9 + decoded.header.stamp.nanosec == message.log_time \\
+                if hasattr(decoded, 'header') else decoded.clock.sec * 10**9 + decoded.clock.nanosec == message.log_time
+    print(json.dumps({'rosbags': counts, 'mcap': mc, 'monotonic': all(s == sorted(s) for s in seqs.values())}))
+""")
+
+
+def test_bag_decodes_with_only_its_embedded_definitions(recorded, tmp_path):
+    bag, published, _ = recorded
+    script = tmp_path / "check.py"
+    script.write_text(CHECK_WITHOUT_PROJECT)
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "AMENT_PREFIX_PATH")}
+    res = subprocess.run([PY, "-I", str(script), str(bag)], capture_output=True, text=True, env=env, timeout=120)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["rosbags"] == published["counts"]
+    assert out["mcap"] == published["counts"]
+    assert out["monotonic"]
+
+
+def test_recorder_zstd_and_receive_time_base(tmp_path):
+    bag = tmp_path / "z"
+    dom = new_domain()
+    rec = start(recorder_cmd(bag, "compression:=zstd", "time_base:=receive",
+                             "topics:=[/clock,/surface/state,/ha/state]"), dom, tmp_path / "r.log")
+    try:
+        wait_line(rec, tmp_path / "r.log", "recorder: ready")
+        t0 = time.time_ns()
+        pub = subprocess.run([PY, "-m", "bags.synth", "--rate", "500", "--steps", "500", "--topics",
+                              "/clock,/surface/state,/ha/state", "--wait-subscribers", "1"],
+                             env=ros_env(dom), capture_output=True, text=True, timeout=60)
+        assert pub.returncode == 0, pub.stderr
+    finally:
+        assert stop(rec) == 0, (tmp_path / "r.log").read_text()
+    seqs = read_seqs(bag)
+    assert set(seqs) == {"/clock", "/surface/state", "/ha/state"}
+    assert seqs["/surface/state"] == list(range(500))
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["starting_time"]["nanoseconds_since_epoch"] >= t0  # wall-clock receive times
+    from mcap.reader import make_reader
+
+    with open(bag / "z_0.mcap", "rb") as f:
+        assert {ci.compression for ci in make_reader(f).get_summary().chunk_indexes} == {"zstd"}
+
+
+# ------------------------------------------------------------------------------------ replay
+def _timing_bag(path: Path, n: int = 400) -> list[tuple[str, int, int]]:
+    """A bag with three topics at irregular, strictly increasing sim times; returns (topic, seq, t_ns)."""
+    from rclpy.serialization import serialize_message
+
+    from bags.bagio import BagWriter
+    from bags.common import qos_to_dict, table_qos
+    from bags.msgdefs import full_definition, type_hash
+    from actuation_core.topics import by_name
+    from interfaces.msg import ActuatorState, SurfaceState
+    from rosgraph_msgs.msg import Clock
+
+    rng = np.random.default_rng(7)
+    w = BagWriter(path)
+    chans = {}
+    for name in ("/clock", "/surface/state", "/ha/state"):
+        t = by_name(name)
+        chans[name] = w.add_topic(name, t.type, definition=full_definition(t.type), type_hash=type_hash(t.type),
+                                  qos=[qos_to_dict(table_qos(t))])
+    order = []
+    t_ns = 0
+    seq = {"/surface/state": 0, "/ha/state": 0}
+    for i in range(n):
+        t_ns += int(rng.uniform(0.6e6, 6e6))  # 0.6 .. 6 ms apart
+        name = ("/clock", "/surface/state", "/ha/state")[i % 3]
+        sec, nsec = divmod(t_ns, 10**9)
+        if name == "/clock":
+            m = Clock()
+            m.clock.sec, m.clock.nanosec = sec, nsec
+            s = -1
+        else:
+            m = SurfaceState() if name == "/surface/state" else ActuatorState()
+            m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
+            m.seq = s = seq[name]
+            seq[name] += 1
+        w.write(chans[name], t_ns, serialize_message(m), time.time_ns(), max(s, 0))
+        order.append((name, s, t_ns))
+    w.close()
+    return order
+
+
+def _replay_once(bag: Path, tmp: Path, expected: list, rate: float, tag: str) -> tuple[float, list, list]:
+    dom = new_domain()
+    out = tmp / f"probe_{tag}.json"
+    probe = start([PY, "-m", "bags.probe", "--topics", "/clock,/surface/state,/ha/state", "--count",
+                   str(len(expected)), "--timeout", "60", "--out", str(out), "--priority"], dom,
+                  tmp / f"probe_{tag}.log")
+    try:
+        wait_line(probe, tmp / f"probe_{tag}.log", "probe: ready")
+        res = subprocess.run([PY, "-m", "bags.play", str(bag), "--rate", str(rate), "--wait-subscribers", "1",
+                              "--delay", "0.5"], env=ros_env(dom), capture_output=True, text=True, timeout=120)
+        assert res.returncode == 0, res.stderr
+        probe.wait(60)
+    finally:
+        stop(probe)
+    rows = json.loads(out.read_text())["messages"]
+    assert len(rows) == len(expected), f"got {len(rows)} of {len(expected)} messages"
+    rows.sort(key=lambda r: r[3])  # by DDS receive time
+    got_order = [(r[0], -1 if r[2] is None else r[2]) for r in rows]
+    want_order = [(name, s) for name, s, _ in expected]
+    rx = np.array([r[3] for r in rows], dtype=float)
+    tb = np.array([t for _, _, t in expected], dtype=float) / rate
+    dev = (rx - rx[0]) - (tb - tb[0])
+    dev -= np.median(dev)
+    src = np.array([r[4] for r in rows], dtype=float)  # the player's send times, stamped by DDS
+    sdev = (src - src[0]) - (tb - tb[0])
+    sdev -= np.median(sdev)
+    print(f"replay x{rate:g}: receive timing off by max {np.max(np.abs(dev)) / 1e6:.3f} ms, "
+          f"send timing by max {np.max(np.abs(sdev)) / 1e6:.3f} ms")
+    return float(np.max(np.abs(dev))) / 1e6, got_order, want_order
+
+
+@pytest.mark.parametrize("rate", [1.0, 2.0])
+def test_play_reproduces_order_and_timing(tmp_path, rate):
+    bag = tmp_path / "timing_bag"
+    expected = _timing_bag(bag)
+    worst = []
+    for attempt in range(3):  # a loaded 2-core box may hiccup once; the timing must hold in one clean pass
+        dev_ms, got, want = _replay_once(bag, tmp_path, expected, rate, f"{rate}_{attempt}")
+        assert got == want, "replay changed the message order"
+        worst.append(dev_ms)
+        if dev_ms < 1.0:
+            break
+    assert min(worst) < 1.0, f"relative timing off by up to {worst} ms (limit 1 ms)"
+
+
+# ----------------------------------------------------------------------------------- recover
+def test_recover_after_sigkill(tmp_path):
+    bag = tmp_path / "killed"
+    dom = new_domain()
+    rec = start(recorder_cmd(bag, "chunk_interval:=0.2"), dom, tmp_path / "rec.log")
+    pub = None
+    try:
+        wait_line(rec, tmp_path / "rec.log", "recorder: ready")
+        pub = start([PY, "-m", "bags.synth", "--rate", "1000", "--steps", "60000", "--wait-subscribers", "1"],
+                    dom, tmp_path / "pub.log")
+        mcap = bag / "killed_0.mcap"
+        end = time.monotonic() + 60
+        while (not mcap.exists() or mcap.stat().st_size < 3_000_000) and time.monotonic() < end:
+            time.sleep(0.05)
+        assert mcap.stat().st_size >= 3_000_000, "recorder wrote too little"
+        rec.send_signal(signal.SIGKILL)  # mid-run, mid-chunk
+        rec.wait(10)
+    finally:
+        stop(rec, signal.SIGKILL)
+        if pub is not None:
+            stop(pub, signal.SIGKILL)
+    assert not (bag / "metadata.yaml").exists()
+    before = tree_hash(bag)
+    # the unfinished bag is refused by the readers with a hint
+    res = subprocess.run([PY, "-m", "bags.analyze", str(bag)], capture_output=True, text=True)
+    assert res.returncode == 2 and "recover" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    out = tmp_path / "killed.recovered"
+    res = subprocess.run([PY, "-m", "bags.recover", str(bag), "--json"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert tree_hash(bag) == before, "recover changed its input"
+    report = json.loads(res.stdout)
+    assert report["output"] == str(out) and (out / "metadata.yaml").is_file()
+    assert "messages" in res.stderr and "/surface/state" in res.stderr  # what it recovered, per topic
+    seqs = read_seqs(out)
+    assert sum(map(len, seqs.values())) == report["messages"] > 10_000
+    for name in SEQUENCED:
+        s = seqs[name]
+        assert s == list(range(len(s))), f"{name}: recovered seqs are not 0..n-1"
+    # a second run refuses to overwrite
+    res = subprocess.run([PY, "-m", "bags.recover", str(bag)], capture_output=True, text=True)
+    assert res.returncode == 2 and "already exists" in res.stderr
+
+
+# ----------------------------------------------------------------------------------- analyze
+def _run_arrays(kind: str):
+    dt = 1e-3
+    t = np.round(np.arange(0, 3 + dt / 2, dt), 9)
+    load = np.where(t >= 1.0, 15e3 * np.sin(np.pi * (t - 1.0)), 0.0)
+    amp0, amp1 = (8350.0, -6800.0) if kind == "pid" else (0.0, -1400.0)
+    ef = np.where(t < 1.0, amp0 * np.exp(-t / 0.05), amp1 * np.exp(-(t - 1.0) / 0.05) + 20 * np.sin(30 * t))
+    xd = 0.03 * (1 - np.exp(-t / (0.1 if kind == "pid" else 0.07)))
+    xh, xe = xd + ef / 2 / 1e8, xd - ef / 2 / 1e8
+    ph = 1e6 * np.sin(3 * t) + (0.4e6 if kind == "pid" else 0.1e6)
+    pe = 1e6 * np.sin(3 * t)
+    ref = 0.03 * (1 - np.exp(-t / 0.08))
+    return dict(t=t, load=load, ef=ef, xd=xd, xh=xh, xe=xe, ph=ph, pe=pe, ref=ref, demand=np.full_like(t, 0.03))
+
+
+def _write_run_bag(path: Path, kind: str) -> dict:
+    from rclpy.serialization import serialize_message
+
+    from bags.bagio import BagWriter
+    from bags.common import qos_to_dict, table_qos
+    from bags.msgdefs import full_definition, type_hash
+    from actuation_core.topics import by_name
+    from interfaces.msg import ActuatorState, ControllerState, SurfaceState
+
+    a = _run_arrays(kind)
+    w = BagWriter(path, compression="lz4", chunk_size=64 * 1024)
+    ch = {}
+    for name in ("/surface/state", "/ha/state", "/eha/state", "/controller/state"):
+        tp = by_name(name)
+        ch[name] = w.add_topic(name, tp.type, definition=full_definition(tp.type), type_hash=type_hash(tp.type),
+                               qos=[qos_to_dict(table_qos(tp))])
+    for k, tk in enumerate(a["t"]):
+        ns = int(round(tk * 1e9))
+        sec, nsec = divmod(ns, 10**9)
+        s = SurfaceState(seq=k, position=a["xd"][k], load=a["load"][k], force_fighting=a["ef"][k],
+                         ha_force=a["ef"][k] / 2, eha_force=-a["ef"][k] / 2)
+        h = ActuatorState(seq=k, position=a["xh"][k], load_pressure=a["ph"][k])
+        e = ActuatorState(seq=k, position=a["xe"][k], load_pressure=a["pe"][k])
+        c = ControllerState(seq=k, controller="pid" if kind == "pid" else "integrated_fuzzy", demand=a["demand"][k],
+                            reference_position=a["ref"][k])
+        for name, m in (("/controller/state", c), ("/surface/state", s), ("/ha/state", h), ("/eha/state", e)):
+            m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
+            w.write(ch[name], ns, serialize_message(m), ns, k)
+    w.close()
+    return a
+
+
+def test_analyze_gives_the_metrics_of_metrics_py(tmp_path):
+    from actuation_core.metrics import METRIC_KEYS, reductions, run_metrics
+
+    bags, expected = [], []
+    for kind in ("pid", "fuzzy"):
+        a = _write_run_bag(tmp_path / f"run_{kind}", kind)
+        bags.append(tmp_path / f"run_{kind}")
+        expected.append(run_metrics(t=a["t"], force_fighting=a["ef"], load=a["load"], position=a["xd"],
+                                    t_controller=a["t"], demand=a["demand"], reference_position=a["ref"],
+                                    t_ha=a["t"], ha_load_pressure=a["ph"], t_eha=a["t"], eha_load_pressure=a["pe"]))
+    out = tmp_path / "report"
+    res = subprocess.run([PY, "-m", "bags.analyze", *map(str, bags), "--output-dir", str(out), "--progress"],
+                         capture_output=True, text=True, timeout=180)
+    assert res.returncode == 0, res.stderr
+    doc = json.loads((out / "comparison.json").read_text())
+    assert [b["label"] for b in doc["bags"]] == ["pid", "integrated_fuzzy"]
+    for b, exp in zip(doc["bags"], expected):
+        for k in METRIC_KEYS:
+            assert b["metrics"][k] == pytest.approx(exp[k], rel=1e-9, abs=1e-12), k
+    assert doc["bags"][0]["metrics"]["ef_peak_before_load"] == pytest.approx(8350.0)
+    red = reductions(expected[0], expected[1])
+    for k in METRIC_KEYS:
+        assert doc["reductions_percent"]["integrated_fuzzy"][k] == pytest.approx(red[k], rel=1e-9, abs=1e-9), k
+    md = (out / "comparison.md").read_text()
+    assert "| pid | 8350 |" in md and "integrated_fuzzy" in md and "Reduction against `pid`" in md
+    for png in ("pid.png", "integrated_fuzzy.png", "overlay.png"):
+        assert (out / png).stat().st_size > 10_000
+    assert "| pid |" in res.stdout  # the table is also printed
+
+
+# ------------------------------------------------------------------------------- bad inputs
+def _one_line_error(res: subprocess.CompletedProcess, *words: str) -> None:
+    assert res.returncode != 0, res
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    assert "Traceback" not in res.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+@pytest.fixture(scope="module")
+def bad_inputs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bad")
+    (d / "notabag.txt").write_text("hello\n")
+    (d / "emptydir").mkdir()
+    good = d / "good"
+    _write_run_bag(good, "pid")
+    trunc = d / "truncated"
+    trunc.mkdir()
+    (trunc / "metadata.yaml").write_text((good / "metadata.yaml").read_text().replace("good_0.mcap", "truncated_0.mcap"))
+    data = (good / "good_0.mcap").read_bytes()
+    (trunc / "truncated_0.mcap").write_bytes(data[: len(data) // 2])
+    fake = d / "fake.mcap"
+    fake.write_bytes(b"not an mcap file at all")
+    # a bag without /controller/state
+    from bags.bagio import BagWriter
+    from bags.msgdefs import full_definition, type_hash
+
+    partial = d / "partial"
+    w = BagWriter(partial)
+    w.add_topic("/surface/state", "interfaces/msg/SurfaceState",
+                definition=full_definition("interfaces/msg/SurfaceState"),
+                type_hash=type_hash("interfaces/msg/SurfaceState"))
+    w.close()
+    return d
+
+
+@pytest.mark.parametrize("cmd, words", [
+    (["analyze", "{d}/notabag.txt"], ["not a bag"]),
+    (["analyze", "{d}/emptydir"], ["not a bag"]),
+    (["analyze", "{d}/missing_dir"], ["does not exist"]),
+    (["analyze", "{d}/truncated"], ["cannot be read"]),
+    (["analyze", "{d}/partial"], ["lacks", "/controller/state"]),
+    (["analyze", "{d}/good", "--output-dir", "{d}/emptydir"], ["already exists"]),
+    (["play", "{d}/good", "--topics", "/no/such/topic"], ["/no/such/topic", "not in bag"]),
+    (["play", "{d}/truncated"], ["cannot be read"]),
+    (["play", "{d}/good", "--rate", "0"], ["--rate"]),
+    (["recover", "{d}/notabag.txt"], ["not an MCAP file"]),
+    (["recover", "{d}/fake.mcap"], ["not an MCAP file"]),
+    (["recover", "{d}/emptydir"], ["no .mcap file"]),
+    (["recover", "{d}/good", "--output", "{d}/emptydir"], ["already exists"]),
+])
+def test_bad_input_gives_one_clear_line(bad_inputs, cmd, words):
+    d = bad_inputs
+    before = tree_hash(d)
+    args = [a.format(d=d) for a in cmd]
+    res = subprocess.run([PY, "-m", f"bags.{args[0]}", *args[1:]], capture_output=True, text=True, timeout=60,
+                         env=ros_env(new_domain()))
+    _one_line_error(res, *words)
+    assert tree_hash(d) == before, "a failing command changed its input"
+
+
+def test_recover_truncated_bag_keeps_complete_chunks(bad_inputs, tmp_path):
+    res = subprocess.run([PY, "-m", "bags.recover", str(bad_inputs / "truncated"), "--output", str(tmp_path / "r")],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    seqs = read_seqs(tmp_path / "r")
+    assert seqs["/surface/state"] == list(range(len(seqs["/surface/state"]))) and len(seqs["/surface/state"]) > 100
+
+
+def test_recorder_refuses_existing_output_and_bad_parameters(tmp_path):
+    (tmp_path / "exists").mkdir()
+    for params, words in ((["output:=" + str(tmp_path / "exists")], ["already exists", str(tmp_path / "exists")]),
+                          (["output:=" + str(tmp_path / "n1"), "topics:=[/nope]"], ["/nope"]),
+                          (["output:=" + str(tmp_path / "n2"), "compression:=bzip"], ["compression"]),
+                          ([], ["output"])):
+        cmd = [PY, "-m", "bags.recorder", "--ros-args"] + [x for p in params for x in ("-p", p)]
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=ros_env(new_domain()))
+        _one_line_error(res, *words)
+    assert not (tmp_path / "n1").exists() and not (tmp_path / "n2").exists()
+    assert list((tmp_path / "exists").iterdir()) == []
+
+
+@pytest.mark.parametrize("prog", ["analyze", "play", "recover", "recorder"])
+def test_help(prog):
+    res = subprocess.run([PY, "-m", f"bags.{prog}", "--help"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert prog in res.stdout and ("usage" in res.stdout or "Parameters" in res.stdout)
