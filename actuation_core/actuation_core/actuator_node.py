@@ -20,6 +20,7 @@ import numpy as np
 from rclpy.node import Node
 
 from actuation_core.coupling import ActuatorCoupling
+from actuation_core.cylinder import MODES
 from actuation_core.lti import LinearModel
 from actuation_core.params import Spec
 from actuation_core.ros import declare_and_validate, float_array, from_stamp, qos, to_stamp
@@ -33,8 +34,8 @@ class ActuatorSpec:
 
     name: str                                  # "ha" or "eha"
     specs: tuple[Spec, ...]                    # physical parameters
-    build: Callable[[dict], tuple[LinearModel, Callable[[np.ndarray, float], dict]]]
-    # build(values) -> (model, extra(x, u)) where extra gives the additional ActuatorState fields
+    build: Callable[[dict], tuple[Callable[[str], LinearModel], Callable[[np.ndarray, float], dict]]]
+    # build(values) -> (model(mode), extra(x, u)); extra gives the additional ActuatorState fields
     command_field: str                         # field of ActuatorCommand: "ha_current" / "eha_voltage"
 
 
@@ -48,11 +49,15 @@ class ActuatorNode(Node):
         self._State, self._Map = ActuatorState, InterfaceMap
         self.spec = spec
         values = declare_and_validate(self, spec.specs, prefix=f"{spec.name}.")
-        self.model, self._extra = spec.build(values)
+        make_model, self._extra = spec.build(values)
+        self.models = {mode: make_model(mode) for mode in MODES}
+        self.mode = "active"             # mode of the current step
+        self._next_mode = "active"       # mode asked for by the last command: from the next step on
+        self._couplings: dict[tuple[str, float, int], ActuatorCoupling] = {}
         self.done = False
         self.exit_code = 0
         self._coupling: ActuatorCoupling | None = None
-        self._x = np.zeros(self.model.A.shape[0])
+        self._x = np.zeros(self.models["active"].A.shape[0])
         self._xd = 0.0                     # surface position at the start of the current step
         self._t_ns: int | None = None      # start of the current step
         self._u = 0.0                      # last applied command
@@ -66,11 +71,12 @@ class ActuatorNode(Node):
         self.create_subscription(ActuatorCommand, "/actuators/command", self._on_command, qos("/actuators/command"))
         self.create_subscription(InterfaceTrajectory, "/surface/interface_trajectory", self._on_trajectory,
                                  qos("/surface/interface_trajectory"))
-        self.get_logger().info(f"{spec.name} model ready: states {', '.join(self.model.states)}")
+        self.get_logger().info(f"{spec.name} model ready: states {', '.join(self.models['active'].states)}")
 
     # -- callbacks --------------------------------------------------------------------------------
     def _on_command(self, msg) -> None:
-        self._commands[from_stamp(msg.header.stamp)] = float(getattr(msg, self.spec.command_field))
+        mode = MODES[1] if getattr(msg, f"{self.spec.name}_mode") == self._State.MODE_DAMPING else MODES[0]
+        self._commands[from_stamp(msg.header.stamp)] = (float(getattr(msg, self.spec.command_field)), mode)
         self._try_advance()
 
     def _on_trajectory(self, msg) -> None:
@@ -78,6 +84,7 @@ class ActuatorNode(Node):
             self._x[:] = 0.0
             self._xd = 0.0
             self._u = 0.0
+            self.mode = self._next_mode = "active"
             self._commands.clear()
             self._seq_state = self._seq_map = 0
             self._t_ns = from_stamp(msg.header.stamp)
@@ -97,7 +104,7 @@ class ActuatorNode(Node):
                        f"this actuator's step starting at {self._t_ns * 1e-9:.6f} s")
             return
         self._trajectory = None
-        u = self._commands.pop(self._t_ns)
+        u, self._next_mode = self._commands.pop(self._t_ns)
         xd_nodes = np.asarray(traj.position)
         self._x = self._coupling.advance(self._x, self._xd, xd_nodes, u)
         self._xd = float(xd_nodes[-1])
@@ -107,12 +114,12 @@ class ActuatorNode(Node):
 
     def _publish(self, next_step: float, next_nodes: int) -> None:
         stamp = to_stamp(self._t_ns)
-        y = self.model.output(self._x, np.array([self._u, self._xd]))
+        y = self.models[self.mode].output(self._x, np.array([self._u, self._xd]))
         st = self._State()
         st.header.stamp = stamp
         st.header.frame_id = self.spec.name
         st.seq = self._seq_state
-        st.mode = self._State.MODE_ACTIVE
+        st.mode = self._State.MODE_DAMPING if self.mode == "damping" else self._State.MODE_ACTIVE
         st.force, st.position, st.velocity, st.load_pressure = (float(v) for v in y[:4])
         st.command = self._u
         for key, value in self._extra(self._x, self._u).items():
@@ -121,9 +128,15 @@ class ActuatorNode(Node):
         self._seq_state += 1
         if next_nodes == 0:  # the run is over
             return
-        c = self._coupling
-        if c is None or c.nodes != next_nodes or abs(c.dt - next_step) > 1e-15:
-            self._coupling = c = ActuatorCoupling(self.model, next_step, int(next_nodes))
+        if self._next_mode != self.mode:
+            self.get_logger().info(f"{self.spec.name}: {self.mode} -> {self._next_mode} mode at "
+                                   f"t = {self._t_ns * 1e-9:.3f} s")
+            self.mode = self._next_mode
+        key = (self.mode, next_step, int(next_nodes))
+        c = self._couplings.get(key)
+        if c is None:
+            c = self._couplings[key] = ActuatorCoupling(self.models[self.mode], next_step, int(next_nodes))
+        self._coupling = c
         imap = c.interface_map(self._x, self._xd)
         m = self._Map()
         m.header.stamp = stamp

@@ -27,7 +27,13 @@ CYLINDER_SPECS: tuple[Spec, ...] = (
     non_negative("cylinder.viscous_damping", "N*s/m", "viscous resistance in the cylinder B"),
     non_negative("cylinder.leakage", "m^3/(s*Pa)", "leakage coefficient C_l"),
     positive("transmission_stiffness", "N/m", "stiffness K of the rod-surface attachment (missing from Table 5)"),
+    positive("damping_mode.coefficient", "N*s/m",
+             "passive (damping) mode: viscous coefficient of the bypassed cylinder, chambers joined by an orifice",
+             default=5.0e4),
 )
+
+#: operating modes of an actuator model
+MODES = ("active", "damping")
 
 OUTPUTS = ("force", "position", "velocity", "load_pressure")
 
@@ -43,12 +49,13 @@ class Cylinder:
     B: float
     C_l: float
     K: float
+    B_bypass: float = 5.0e4
 
     @classmethod
     def from_validated(cls, p: Mapping[str, float]) -> "Cylinder":
         return cls(A=p["cylinder.area"], E=p["cylinder.bulk_modulus"], V=p["cylinder.volume"],
                    m=p["cylinder.rod_mass"], B=p["cylinder.viscous_damping"], C_l=p["cylinder.leakage"],
-                   K=p["transmission_stiffness"])
+                   K=p["transmission_stiffness"], B_bypass=p["damping_mode.coefficient"])
 
     @property
     def hydraulic_stiffness(self) -> float:
@@ -56,14 +63,22 @@ class Cylinder:
         return 4.0 * self.E * self.A ** 2 / self.V
 
 
-def cylinder_matrices(c: Cylinder, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def cylinder_matrices(c: Cylinder, n: int, mode: str = "active"
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Cylinder part of an ``n``-state actuator model.
 
     Returns ``(A, b_xd, C, d_xd)``: the rows of the state matrix for
-    ``(x, v, P)`` (the flow source still to be added to row 2 by the caller),
-    the column of the surface-position input, and the output matrix rows for
-    :data:`OUTPUTS` with their surface-position feed-through.
+    ``(x, v, P)`` (the flow source still to be added to row 2 by the caller,
+    in ``active`` mode only), the column of the surface-position input, and
+    the output matrix rows for :data:`OUTPUTS` with their surface-position
+    feed-through.
+
+    In ``damping`` mode (the passive actuator of the A/P mode) the chambers
+    are joined through a bypass orifice of conductance ``G = A^2 / B_bypass``,
+    so that at low frequency the rod feels the viscous force ``B_bypass v``.
     """
+    if mode not in MODES:
+        raise ValueError(f"actuator mode {mode!r}: expected one of {', '.join(MODES)}")
     a = np.zeros((n, n))
     b_xd = np.zeros(n)
     k_oil = 4.0 * c.E / c.V
@@ -73,7 +88,7 @@ def cylinder_matrices(c: Cylinder, n: int) -> tuple[np.ndarray, np.ndarray, np.n
     a[1, 2] = c.A / c.m
     b_xd[1] = c.K / c.m
     a[2, 1] = -k_oil * c.A
-    a[2, 2] = -k_oil * c.C_l
+    a[2, 2] = -k_oil * (c.C_l + (c.A ** 2 / c.B_bypass if mode == "damping" else 0.0))
     C = np.zeros((len(OUTPUTS), n))
     C[0, 0] = c.K
     C[1, 0] = 1.0

@@ -64,6 +64,11 @@ TOPICS: tuple[Topic, ...] = (
           "once per exchange step", "coupling: solved surface positions at the step's nodes"),
     Topic("/sim/status", "interfaces/msg/SimStatus", "surface_plant", "1 Hz wall clock and on change",
           "run state, pacing, real-time factor and lag", durability="transient_local", depth=10, sequenced=False),
+    Topic("/controller/status", "interfaces/msg/ControllerStatus", "sync_controller", "1 Hz wall clock and on change",
+          "controller, operating mode and why, FCC demand state, accepted/rejected demands",
+          depth=10, sequenced=False),
+    Topic("/faults", "interfaces/msg/FaultEvent", "any node", "on event",
+          "injected or detected faults and mode changes", depth=100, sequenced=False),
     Topic("/fcc/demand", "interfaces/msg/Demand", "external FCC", "any, sampled once per control period",
           "position demand X_r from a flight-control computer", durability="volatile", depth=10),
 )

@@ -23,6 +23,8 @@
         viscous_damping: 1.0e+4     # B_h [N*s/m]
         leakage: 1.0e-11            # C_hl [m^3/(s*Pa)]
       transmission_stiffness: 1.0e+8  # K [N/m]; the value is missing from Table 5
+      damping_mode:
+        coefficient: 5.0e+4         # passive (A/P) mode: bypassed-cylinder damping [N*s/m]; not in the paper
     eha:
       motor:
         inductance: 3.36e-3         # L_e [H]
@@ -42,6 +44,8 @@
         viscous_damping: 1.0e+4     # B_e [N*s/m]
         leakage: 1.0e-11            # C_el [m^3/(s*Pa)]
       transmission_stiffness: 1.0e+8  # K [N/m]
+      damping_mode:
+        coefficient: 5.0e+4         # passive (A/P) mode: bypassed-cylinder damping [N*s/m]; not in the paper
     surface:
       mass: 600.0                   # m_d [kg]
       damping: 2300.0               # B_d [N*s/m] (Table 5 prints N*m*s/rad)

@@ -78,15 +78,20 @@ class EHAParams:
         return self.K_m / self.R_e / self.B_me * self.V_p / self.cyl.A
 
 
-def eha_model(p: EHAParams) -> LinearModel:
-    """Continuous EHA model, inputs (motor_voltage [V], surface_position [m])."""
+def eha_model(p: EHAParams, mode: str = "active") -> LinearModel:
+    """Continuous EHA model, inputs (motor_voltage [V], surface_position [m]).
+
+    ``mode="damping"``: the pump is isolated from the bypassed cylinder (passive actuator);
+    the motor keeps its own dynamics, unloaded.
+    """
     n = 5 if p.model_inductance else 4
-    a, b_xd, C, d_xd = cylinder_matrices(p.cyl, n)
+    a, b_xd, C, d_xd = cylinder_matrices(p.cyl, n, mode)
     k_oil = 4.0 * p.cyl.E / p.cyl.V
-    a[2, 3] = k_oil * p.V_p                       # pump flow V_p w
     b = np.zeros((n, 2))
     b[:, 1] = b_xd
-    a[3, 2] = -p.V_p / p.J_m                      # load torque V_p P
+    if mode == "active":
+        a[2, 3] = k_oil * p.V_p                   # pump flow V_p w
+        a[3, 2] = -p.V_p / p.J_m                  # load torque V_p P
     if p.model_inductance:
         a[3, 3] = -p.B_m / p.J_m
         a[3, 4] = p.K_m / p.J_m

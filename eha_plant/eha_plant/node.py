@@ -10,7 +10,8 @@ from eha_plant.model import SPECS, EHAParams, eha_model, motor_current
 
 def _build(values):
     p = EHAParams.from_values(values)
-    return eha_model(p), lambda x, u: {"motor_speed": float(x[3]), "motor_current": motor_current(p, x, u)}
+    return (lambda mode: eha_model(p, mode)), (
+        lambda x, u: {"motor_speed": float(x[3]), "motor_current": motor_current(p, x, u)})
 
 
 SPEC = ActuatorSpec(name="eha", specs=SPECS, build=_build, command_field="eha_voltage")

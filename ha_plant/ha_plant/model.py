@@ -58,13 +58,17 @@ class HAParams:
         return self.K_q * self.K_i / self.cyl.A
 
 
-def ha_model(p: HAParams) -> LinearModel:
-    """Continuous HA model, states (x, v, P), inputs (servo_current [A], surface_position [m])."""
-    a, b_xd, C, d_xd = cylinder_matrices(p.cyl, 3)
+def ha_model(p: HAParams, mode: str = "active") -> LinearModel:
+    """Continuous HA model, states (x, v, P), inputs (servo_current [A], surface_position [m]).
+
+    ``mode="damping"``: the servo valve is isolated and the cylinder bypassed (passive actuator).
+    """
+    a, b_xd, C, d_xd = cylinder_matrices(p.cyl, 3, mode)
     k_oil = 4.0 * p.cyl.E / p.cyl.V
-    a[2, 2] -= k_oil * p.K_c
     b = np.zeros((3, 2))
-    b[2, 0] = k_oil * p.K_q * p.K_i
+    if mode == "active":
+        a[2, 2] -= k_oil * p.K_c
+        b[2, 0] = k_oil * p.K_q * p.K_i
     b[:, 1] = b_xd
     D = np.zeros((len(OUTPUTS), 2))
     D[:, 1] = d_xd

@@ -9,7 +9,8 @@ from ha_plant.model import SPECS, HAParams, ha_model
 
 
 def _build(values):
-    return ha_model(HAParams.from_values(values)), lambda x, u: {}
+    p = HAParams.from_values(values)
+    return (lambda mode: ha_model(p, mode)), (lambda x, u: {})
 
 
 SPEC = ActuatorSpec(name="ha", specs=SPECS, build=_build, command_field="ha_current")

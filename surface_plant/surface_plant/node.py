@@ -48,6 +48,7 @@ class SurfaceNode(Node):
         from interfaces.msg import (ActuatorCommand, InterfaceMap as MapMsg, InterfaceTrajectory,  # noqa: PLC0415
                                     Load, SimStatus, SurfaceState)
         from interfaces.srv import Start  # noqa: PLC0415
+        from std_srvs.srv import Trigger  # noqa: PLC0415
         from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: PLC0415
 
         self._msgs = dict(traj=InterfaceTrajectory, load=Load, status=SimStatus, state=SurfaceState, clock=ClockMsg)
@@ -85,6 +86,8 @@ class SurfaceNode(Node):
         self._cmd_sub = self.create_subscription(ActuatorCommand, "/actuators/command", self._on_command,
                                                 qos("/actuators/command"))
         self.create_service(Start, "/sim/start", self._on_start)
+        self.create_service(Trigger, "/sim/stop", self._on_stop)
+        self.create_service(Trigger, "/sim/reset", self._on_reset)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._on_status_timer, clock=wall)
         self.autostart = v["sim.autostart"]
@@ -126,6 +129,27 @@ class SurfaceNode(Node):
             self.duration = float(request.duration)
         self._start()
         response.success, response.message = True, f"running {self.duration:g} s of simulated time"
+        return response
+
+    def _on_stop(self, request, response):
+        S = self._msgs["status"]
+        if self.state_code != S.STATE_RUNNING:
+            response.success, response.message = False, "not running"
+            return response
+        self.state_code = S.STATE_FINISHED
+        self.message = f"stopped by request at t = {self.k * self.h:.3f} s"
+        self.get_logger().info(self.message)
+        self._publish_status()
+        response.success, response.message = True, self.message
+        return response
+
+    def _on_reset(self, request, response):
+        S = self._msgs["status"]
+        self._reset()
+        self.state_code = S.STATE_WAITING
+        self.message = "reset: waiting for /sim/start"
+        self._publish_status()
+        response.success, response.message = True, self.message
         return response
 
     def _start(self) -> None:

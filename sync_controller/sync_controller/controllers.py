@@ -15,8 +15,11 @@ def controller_specs() -> tuple:
     return ()
 
 
-def make_controller(name: str, dt: float, values: Mapping[str, Any], limits: Limits) -> Controller:
-    """Build controller ``name`` for control period ``dt`` [s] from validated parameter values."""
+def make_controller(name: str, dt: float, values: Mapping[str, Any], limits: Limits, **models: Any) -> Controller:
+    """Build controller ``name`` for control period ``dt`` [s] from validated parameter values.
+
+    ``models`` are the nominal plant parameters a model-based controller needs (``ha``, ``eha``).
+    """
     if name == "pid":
         return PIDBaseline(dt, values, limits)
     raise ValueError(f"controller {name!r} is not available yet; choose one of: pid")

@@ -19,12 +19,13 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from actuation_core.assembly import assemble
 from actuation_core.coupling import ActuatorCoupling, SurfaceCoupling
+from actuation_core.cylinder import MODES
 from actuation_core.lti import discretize
 from actuation_core.params import ParameterError, default_params_file, load_section, subtree, validate
 from eha_plant.model import EHAParams, eha_model
@@ -32,9 +33,10 @@ from ha_plant.model import HAParams, ha_model
 from surface_plant.loads import LOAD_SPECS, LoadProfile
 from surface_plant.model import SurfaceParams, surface_model
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
-from sync_controller.controllers import controller_specs, make_controller
+from sync_controller.controllers import controller_specs
 from sync_controller.demand import DEMAND_SPECS, DemandProfile
 from sync_controller.scenarios import scenario_overrides
+from sync_controller.supervisor import Supervisor
 
 __all__ = ["System", "Trace", "simulate", "main"]
 
@@ -89,21 +91,38 @@ class System:
 
 
 def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt: float = 1e-3,
-             coupling: str = "exact", nodes: int = 10) -> Trace:
-    """Run ``controller`` on the plant for ``duration`` seconds at control period ``dt``."""
-    hm, em, sm = ha_model(system.ha), eha_model(system.eha), surface_model(system.surface)
+             coupling: str = "exact", nodes: int = 10,
+             events: Sequence[tuple[float, str, str]] = ()) -> Trace:
+    """Run ``controller`` on the plant for ``duration`` seconds at control period ``dt``.
+
+    ``events`` are operator requests ``(t, "mode" | "controller", value)`` applied before the
+    control step at the first sample with ``t_k >= t``, as the node applies service calls.
+    """
+    models = {(w, mode): (ha_model(system.ha, mode) if w == "ha" else eha_model(system.eha, mode))
+              for w in ("ha", "eha") for mode in MODES}
+    sm = surface_model(system.surface)
     vals = validate(LIMIT_SPECS + PID_SPECS + controller_specs(), system.controller_values, "sync_controller")
     vals.update({k: v for k, v in system.controller_values.items() if k not in vals})
-    ctrl = make_controller(controller, dt, vals, Limits.from_values(vals))
+    sup = Supervisor(dt, vals, Limits.from_values(vals), controller, system.demand,
+                     extra={"ha": system.ha, "eha": system.eha})
+    pending = sorted(events)
     n_steps = max(1, round(duration / dt))
-    nh, ne = hm.A.shape[0], em.A.shape[0]
+    nh, ne = models["ha", "active"].A.shape[0], models["eha", "active"].A.shape[0]
     out = {k: np.zeros(n_steps + 1) for k in TRACE_FIELDS}
+    mode_h = mode_e = "active"
     if coupling == "exact":
-        full = assemble(hm, em, sm)
-        step_map = discretize(full, dt)
-        x = np.zeros(full.A.shape[0])
+        cache: dict[tuple[str, str], tuple] = {}
+
+        def plant(mh: str, me: str):
+            if (mh, me) not in cache:
+                full = assemble(models["ha", mh], models["eha", me], sm)
+                cache[mh, me] = (full, discretize(full, dt))
+            return cache[mh, me]
+
+        x = np.zeros(nh + ne + sm.A.shape[0])
     elif coupling == "interface":
-        ch, ce, cs = ActuatorCoupling(hm, dt, nodes), ActuatorCoupling(em, dt, nodes), SurfaceCoupling(sm, dt, nodes)
+        couplings = {key: ActuatorCoupling(m, dt, nodes) for key, m in models.items()}
+        cs = SurfaceCoupling(sm, dt, nodes)
         xh, xe, xs = np.zeros(nh), np.zeros(ne), np.zeros(sm.A.shape[0])
     else:
         raise ValueError(f"coupling {coupling!r}: expected 'exact' or 'interface'")
@@ -111,28 +130,37 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
     for k in range(n_steps + 1):
         t = k * dt
         if coupling == "exact":
+            full, step_map = plant(mode_h, mode_e)
             w = np.array([uh, ue, load])
             y = full.output(x, w)
             fh, fe, xd, vd = y[0], y[1], y[2], y[3]
             sh, se = x[:nh], x[nh:nh + ne]
         else:
+            ch, ce = couplings["ha", mode_h], couplings["eha", mode_e]
             fh, fe = ch.force(xh, xs[0]), ce.force(xe, xs[0])
             xd, vd = xs[0], xs[1]
             sh, se = xh, xe
-        m = Measurement(t=t, demand=system.demand(t), ha_position=sh[0], ha_velocity=sh[1], ha_pressure=sh[2],
+        while pending and pending[0][0] <= t + 1e-12:
+            _, what, value = pending.pop(0)
+            if what == "mode":
+                sup.set_mode(value, t)
+            else:
+                sup.select(value)
+        m = Measurement(t=t, demand=0.0, ha_position=sh[0], ha_velocity=sh[1], ha_pressure=sh[2],
                         ha_force=fh, eha_position=se[0], eha_velocity=se[1], eha_pressure=se[2], eha_force=fe,
                         surface_position=xd, surface_velocity=vd)
-        for key, value in (("t", t), ("demand", m.demand), ("ha_position", sh[0]), ("ha_velocity", sh[1]),
+        for key, value in (("t", t), ("ha_position", sh[0]), ("ha_velocity", sh[1]),
                            ("ha_pressure", sh[2]), ("ha_force", fh), ("eha_position", se[0]),
                            ("eha_velocity", se[1]), ("eha_pressure", se[2]), ("eha_force", fe),
                            ("surface_position", xd), ("surface_velocity", vd), ("load", load)):
             out[key][k] = value
+        d = sup.step(m)  # the node also answers the last samples; the command is not applied
+        out["demand"][k] = d.measurement.demand
+        out["reference_position"][k] = d.command.reference_position
         if k == n_steps:
             break
-        c = ctrl.step(m)
-        uh, ue = c.ha_current, c.eha_voltage
+        uh, ue = d.command.ha_current, d.command.eha_voltage
         out["ha_current"][k], out["eha_voltage"][k] = uh, ue
-        out["reference_position"][k] = c.reference_position
         load = system.load.step_value(t, dt)
         if coupling == "exact":
             w = np.array([uh, ue, load])
@@ -143,6 +171,7 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
             xh = ch.advance(xh, xs[0], sol.positions, uh)
             xe = ce.advance(xe, xs[0], sol.positions, ue)
             xs = sol.state
+        mode_h, mode_e = d.ha_mode, d.eha_mode  # a mode asked for in step k acts from step k + 1
     return Trace(out)
 
 

@@ -5,56 +5,90 @@ surface at ``t_k`` (``/ha/state``, ``/eha/state``, ``/surface/state``),
 computes the commands of the selected controller and publishes them on
 ``/actuators/command`` (held over ``[t_k, t_k + 1/control_rate)``) together
 with every component on ``/controller/state``.
+
+Demands come from the built-in scenario profile or, with
+``demand.source: topic``, from an external FCC on ``/fcc/demand`` (validated:
+see :class:`sync_controller.demand.FCCDemand`). Operator services:
+``/controller/select`` and ``/controller/set_mode``. Status (controller,
+mode, FCC state, rejected demands) on ``/controller/status``.
 """
 from __future__ import annotations
 
 import sys
 
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from actuation_core.params import Spec, positive
 from actuation_core.ros import declare_and_validate, from_stamp, qos, run, to_stamp
-from sync_controller.control import LIMIT_SPECS, PID_SPECS, Command, Limits, Measurement
-from sync_controller.controllers import CONTROLLERS, make_controller, controller_specs
-from sync_controller.demand import DEMAND_SPECS, DemandProfile
+from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
+from eha_plant.model import SPECS as EHA_SPECS, EHAParams
+from ha_plant.model import SPECS as HA_SPECS, HAParams
+from sync_controller.controllers import CONTROLLERS, controller_specs
+from sync_controller.demand import DEMAND_SPECS, FCC_SPECS, DemandProfile, FCCDemand
+from sync_controller.supervisor import MODES, Supervisor
 
 NODE_SPECS = (
     positive("control_rate", "Hz", "sampling rate of the controller = 1 / exchange step", default=1000.0,
              high=100000.0),
     Spec("controller", "-", "control strategy at start", kind=str, choices=CONTROLLERS, default="pid"),
+    Spec("mode", "-", "operating mode at start", kind=str, choices=MODES, default="active_active"),
 )
+
+FCC_STATE = {"internal": 0, "waiting": 1, "ok": 2, "hold": 3, "safe": 4}
 
 
 class ControllerNode(Node):
     def __init__(self):
         super().__init__("sync_controller")
-        from interfaces.msg import ActuatorCommand, ActuatorState, ControllerState, SurfaceState  # noqa: PLC0415
+        from interfaces.msg import (ActuatorCommand, ActuatorState, ControllerState,  # noqa: PLC0415
+                                    ControllerStatus, Demand, SurfaceState)
+        from interfaces.srv import SelectController, SetMode  # noqa: PLC0415
 
-        self._Cmd, self._CState = ActuatorCommand, ControllerState
-        v = declare_and_validate(self, NODE_SPECS + DEMAND_SPECS + LIMIT_SPECS + PID_SPECS + controller_specs())
-        self.values = v
+        self._Cmd, self._CState, self._Status, self._AState = ActuatorCommand, ControllerState, ControllerStatus, \
+            ActuatorState
+        v = declare_and_validate(self, NODE_SPECS + DEMAND_SPECS + FCC_SPECS + LIMIT_SPECS + PID_SPECS
+                                 + controller_specs())
+        # nominal plant models of the model-based controllers (the same /** values as the plants by default)
+        models = {"ha": HAParams.from_values(declare_and_validate(self, HA_SPECS, prefix="ha.")),
+                  "eha": EHAParams.from_values(declare_and_validate(self, EHA_SPECS, prefix="eha."))}
         self.dt = 1.0 / v["control_rate"]
-        self.limits = Limits.from_values(v)
-        self.demand = DemandProfile.from_values(v)
-        self.controller = make_controller(v["controller"], self.dt, v, self.limits)
+        demand = DemandProfile.from_values(v)
+        self.sup = Supervisor(self.dt, v, Limits.from_values(v), v["controller"], demand,
+                              FCCDemand(v) if demand.source == "topic" else None, models)
+        self.initial_mode = v["mode"]
+        self.sup.set_mode(self.initial_mode, 0.0, "start")
         self.done = False
         self.exit_code = 0
         self.seq = 0
+        self.t_now = 0.0
         self.samples: dict[int, dict[str, object]] = {}
         self.pub_cmd = self.create_publisher(ActuatorCommand, "/actuators/command", qos("/actuators/command"))
         self.pub_state = self.create_publisher(ControllerState, "/controller/state", qos("/controller/state"))
+        self.pub_status = self.create_publisher(ControllerStatus, "/controller/status", qos("/controller/status"))
         for topic, typ in (("/ha/state", ActuatorState), ("/eha/state", ActuatorState),
                            ("/surface/state", SurfaceState)):
             key = topic.split("/")[1]
             self.create_subscription(typ, topic, lambda m, key=key: self._on_sample(key, m), qos(topic))
-        self.get_logger().info(f"controller '{self.controller.name}' at {v['control_rate']:g} Hz, "
-                               f"demand {self.demand.source}")
+        events = SubscriptionEventCallbacks(incompatible_type=self._on_incompatible_type,
+                                            incompatible_qos=self._on_incompatible_qos)
+        self.create_subscription(Demand, "/fcc/demand", self._on_demand, qos("/fcc/demand"),
+                                 event_callbacks=events)
+        self.create_service(SelectController, "/controller/select", self._on_select)
+        self.create_service(SetMode, "/controller/set_mode", self._on_set_mode)
+        self.create_timer(1.0, self._publish_status, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._last_fcc = None
+        self.get_logger().info(f"controller '{self.sup.controller.name}' at {v['control_rate']:g} Hz, mode "
+                               f"{self.sup.mode}, demand from {'/fcc/demand' if self.sup.fcc else 'the scenario'}")
 
+    # -- inputs -----------------------------------------------------------------------------------
     def _on_sample(self, key: str, msg) -> None:
         t_ns = from_stamp(msg.header.stamp)
-        if key == "ha" and msg.seq == 0:  # a new run starts: forget the last one
+        if key == "surface" and msg.seq == 0:  # a new run starts: forget the last one
             self.samples = {k: s for k, s in self.samples.items() if k >= t_ns}
-            self.controller.reset()
+            self.sup.reset()
+            self.sup.set_mode(self.initial_mode, 0.0, "start")
             self.seq = 0
         slot = self.samples.setdefault(t_ns, {})
         slot[key] = msg
@@ -62,14 +96,59 @@ class ControllerNode(Node):
             del self.samples[t_ns]
             self._control(t_ns, slot)
 
+    def _on_demand(self, msg) -> None:
+        fcc = self.sup.fcc
+        if fcc is None:
+            return
+        why = fcc.offer(float(msg.position), from_stamp(msg.header.stamp) * 1e-9, self.t_now)
+        if why is not None:
+            self.get_logger().warn(f"rejected demand seq {msg.seq}: {why}; holding {fcc.value:.6g} m",
+                                   throttle_duration_sec=1.0)
+            self._publish_status()
+
+    def _on_incompatible_type(self, event) -> None:
+        why = "a publisher on /fcc/demand has another message type than interfaces/msg/Demand: ignored"
+        self.get_logger().error(why)
+        if self.sup.fcc is not None:
+            self.sup.fcc.rejected += 1
+            self.sup.fcc.last_rejection = why
+        self._publish_status()
+
+    def _on_incompatible_qos(self, event) -> None:
+        self.get_logger().error(f"a publisher on /fcc/demand offers an incompatible QoS (policy "
+                                f"{event.last_policy_kind}): use reliable or best effort, volatile")
+
+    # -- services ---------------------------------------------------------------------------------
+    def _on_select(self, request, response):
+        try:
+            response.message = self.sup.select(request.controller)
+            response.success = True
+        except ValueError as exc:
+            response.success, response.message = False, str(exc)
+        self.get_logger().info(f"select controller: {response.message}")
+        self._publish_status()
+        return response
+
+    def _on_set_mode(self, request, response):
+        try:
+            response.message = self.sup.set_mode(request.mode, self.t_now)
+            response.success = True
+        except ValueError as exc:
+            response.success, response.message = False, str(exc)
+        self.get_logger().info(f"set mode: {response.message}")
+        self._publish_status()
+        return response
+
+    # -- the control step -------------------------------------------------------------------------
     def _control(self, t_ns: int, s: dict) -> None:
         ha, eha, sf = s["ha"], s["eha"], s["surface"]
-        t = t_ns * 1e-9
-        m = Measurement(t=t, demand=self.demand(t), ha_position=ha.position, ha_velocity=ha.velocity,
+        t = self.t_now = t_ns * 1e-9
+        m = Measurement(t=t, demand=0.0, ha_position=ha.position, ha_velocity=ha.velocity,
                         ha_pressure=ha.load_pressure, ha_force=ha.force, eha_position=eha.position,
                         eha_velocity=eha.velocity, eha_pressure=eha.load_pressure, eha_force=eha.force,
                         surface_position=sf.position, surface_velocity=sf.velocity)
-        c: Command = self.controller.step(m)
+        d = self.sup.step(m)
+        c = d.command
         stamp = to_stamp(t_ns)
         cmd = self._Cmd()
         cmd.header.stamp = stamp
@@ -77,18 +156,48 @@ class ControllerNode(Node):
         cmd.step = self.dt
         cmd.ha_current = float(c.ha_current)
         cmd.eha_voltage = float(c.eha_voltage)
+        damping, active = self._AState.MODE_DAMPING, self._AState.MODE_ACTIVE
+        cmd.ha_mode = damping if d.ha_mode == "damping" else active
+        cmd.eha_mode = damping if d.eha_mode == "damping" else active
         self.pub_cmd.publish(cmd)
         st = self._CState()
         st.header.stamp = stamp
         st.seq = self.seq
-        st.controller = self.controller.name
-        st.mode = "active_active"
-        st.demand = m.demand
-        for key, value in c.as_dict().items():
-            if key not in ("ha_current", "eha_voltage"):
-                setattr(st, key, type(getattr(st, key))(value))
+        st.controller = self.sup.controller.name
+        st.mode = self.sup.mode
+        st.demand = d.measurement.demand
+        st.reference_position, st.reference_velocity = c.reference_position, c.reference_velocity
+        st.reference_acceleration = c.reference_acceleration
+        st.ha_feedforward, st.ha_feedback, st.ha_force_fighting = c.ha_feedforward, c.ha_feedback, \
+            c.ha_force_fighting
+        st.eha_feedforward, st.eha_feedback, st.eha_force_fighting = c.eha_feedforward, c.eha_feedback, \
+            c.eha_force_fighting
+        st.ha_saturated, st.eha_saturated = bool(c.ha_saturated), bool(c.eha_saturated)
         self.pub_state.publish(st)
         self.seq += 1
+        if self.sup.fcc is not None:
+            fcc_state = self.sup.fcc.state(t)
+            if fcc_state != self._last_fcc:
+                if self._last_fcc is not None:
+                    self.get_logger().warn(f"FCC demand state {self._last_fcc} -> {fcc_state} at t = {t:.3f} s")
+                self._last_fcc = fcc_state
+                self._publish_status()
+
+    def _publish_status(self) -> None:
+        s = self._Status()
+        s.header.stamp = to_stamp(round(self.t_now * 1e9))
+        s.controller = self.sup.controller.name
+        s.mode = self.sup.mode
+        s.mode_since = self.sup.mode_since
+        s.mode_reason = self.sup.mode_reason
+        fcc = self.sup.fcc
+        s.fcc = FCC_STATE["internal"] if fcc is None else FCC_STATE[fcc.state(self.t_now)]
+        s.demand = self.sup.demand(self.t_now)
+        if fcc is not None:
+            s.demands_accepted, s.demands_rejected, s.last_rejection = fcc.accepted, fcc.rejected, \
+                fcc.last_rejection
+        s.ha_alive = s.eha_alive = True
+        self.pub_status.publish(s)
 
 
 def main(args=None) -> None:
