@@ -34,6 +34,10 @@ PLANT_NODES = (("surface_plant", "surface_plant"), ("ha_plant", "ha_plant"), ("e
                ("sync_controller", "sync_controller"))
 
 
+#: processes that may end by themselves before the run does
+MAY_FINISH = ("fcc_emulator",)
+
+
 class RunError(RuntimeError):
     """A run could not be set up or did not complete."""
 
@@ -86,6 +90,8 @@ class RunConfig:
     start_timeout: float = 60.0
     extra: dict[str, dict[str, Any]] = field(default_factory=dict)  # more overrides per node
     kill: list[tuple[str, float]] = field(default_factory=list)     # fault injection: (node, sim time [s])
+    fcc_profile: Path | None = None       # start the example FCC emulator with this profile (demand from topic)
+    fcc_summary: Path | None = None       # where the FCC emulator writes its JSON summary
     quiet: bool = False
 
 
@@ -106,6 +112,8 @@ def _overrides(cfg: RunConfig) -> dict[str, dict[str, Any]]:
                                                  "sim.duration": cfg.duration, "sim.pacing": cfg.pacing,
                                                  "sim.speed": cfg.speed})
     over.setdefault("sync_controller", {}).update({"control_rate": cfg.control_rate, "controller": cfg.controller})
+    if cfg.fcc_profile is not None:
+        over["sync_controller"]["demand.source"] = "topic"
     for node, vals in cfg.extra.items():
         over.setdefault(node, {}).update(vals)
     return over
@@ -194,6 +202,12 @@ def run_scenario(cfg: RunConfig) -> RunResult:
         argv = [str(resolve_executable("bags", "recorder")), "--ros-args", "-p", f"output:={cfg.record}",
                 "-p", "use_sim_time:=true"]
         plan.insert(0, ("recorder", argv))
+    if cfg.fcc_profile is not None:
+        argv = [str(resolve_executable("sync_controller", "fcc_emulator")), "--ros-args", "-p", "use_sim_time:=true",
+                "-p", f"profile:={Path(cfg.fcc_profile).resolve()}"]
+        if cfg.fcc_summary is not None:
+            argv += ["-p", f"summary:={Path(cfg.fcc_summary).resolve()}"]
+        plan.append(("fcc_emulator", argv))
 
     say = (lambda *_: None) if cfg.quiet else (lambda msg: print(f"run: {msg}", file=sys.stderr, flush=True))
     say(f"{cfg.scenario} / {cfg.controller}: {len(plan)} processes on ROS_DOMAIN_ID={domain} (loopback only), "
@@ -258,7 +272,9 @@ def _supervise(cfg: RunConfig, procs: list[_Proc], context, say) -> RunResult:
         node.create_subscription(Clock, "/clock", on_clock, qos("/clock"))
 
     def dead() -> _Proc | None:
-        return next((p for p in procs if not p.alive()), None)
+        # an external client such as the FCC emulator may finish on its own (exit 0)
+        return next((p for p in procs if not p.alive() and not (p.name in MAY_FINISH and p.p.returncode == 0)),
+                    None)
 
     def failed(p: _Proc) -> RunResult:
         return RunResult(ok=False, message=f"node '{p.name}' exited with code {p.p.returncode} before the run "
@@ -276,6 +292,11 @@ def _supervise(cfg: RunConfig, procs: list[_Proc], context, say) -> RunResult:
                 return RunResult(ok=False, message=f"not ready after {cfg.start_timeout:g} s: {last_reason}")
             if cfg.record is not None and not _recorder_ready(node):
                 last_reason = "recorder has not subscribed to every topic"
+                ex.spin_once(timeout_sec=0.1)
+                continue
+            if cfg.fcc_profile is not None and not any(
+                    i.node_name == "fcc_emulator" for i in node.get_subscriptions_info_by_topic("/surface/state")):
+                last_reason = "fcc_emulator has not subscribed to /surface/state"
                 ex.spin_once(timeout_sec=0.1)
                 continue
             if not client.service_is_ready():
@@ -340,6 +361,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out-dir", type=Path, default=Path("runs"), help="where logs go (default ./runs)")
     ap.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: random)")
     ap.add_argument("--start-timeout", type=float, default=60.0, help="seconds to wait for every node")
+    ap.add_argument("--fcc-profile", type=Path, help="run the example FCC emulator with this demand profile")
     ap.add_argument("--kill", action="append", default=[], metavar="NODE@T",
                     help="fault injection: SIGKILL node NODE at simulated time T seconds (repeatable)")
     a = ap.parse_args(argv)
@@ -352,7 +374,8 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--kill {item!r}: expected NODE@SECONDS, e.g. eha_plant@2.5")
     cfg = RunConfig(scenario=a.scenario, controller=a.controller, duration=a.duration, control_rate=a.control_rate,
                     nodes=a.nodes, pacing=a.pacing, speed=a.speed, params_file=a.params, record=a.record,
-                    out_dir=a.out_dir, domain_id=a.domain_id, start_timeout=a.start_timeout, kill=kills)
+                    out_dir=a.out_dir, domain_id=a.domain_id, start_timeout=a.start_timeout, kill=kills,
+                    fcc_profile=a.fcc_profile)
     try:
         res = run_scenario(cfg)
     except RunError as exc:

@@ -1,0 +1,139 @@
+"""fcc_emulator: an example flight-control computer that uses only the documented interface.
+
+It publishes a scripted demand profile on ``/fcc/demand`` (``interfaces/Demand``,
+stamped with simulated time), subscribes to ``/ha/state``, ``/eha/state``,
+``/surface/state`` and ``/controller/status``, prints the live force fighting
+and tracking error about once per wall-clock second, and at the end of the
+profile prints a summary (and writes it as JSON with ``-p summary:=FILE``).
+
+    fcc_emulator --ros-args -p use_sim_time:=true -p profile:=my_profile.yaml
+
+Parameters: ``profile`` (YAML file, default the package's example),
+``summary`` (JSON output file, optional), ``start_delay`` (s of simulated
+time after the first /clock before the profile starts, default 0).
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+from rclpy.node import Node
+
+from actuation_core.ros import from_stamp, qos, run, to_stamp
+from sync_controller.fcc_profile import ProfileError, load_profile
+
+
+def default_profile() -> Path:
+    here = Path(__file__).resolve().parent
+    for candidate in (here.parent / "config" / "fcc_profile.yaml",
+                      here.parents[3] / "share" / "sync_controller" / "config" / "fcc_profile.yaml"):
+        if candidate.is_file():
+            return candidate
+    from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415
+
+    return Path(get_package_share_directory("sync_controller")) / "config" / "fcc_profile.yaml"
+
+
+class FCCEmulator(Node):
+    def __init__(self):
+        super().__init__("fcc_emulator")
+        from interfaces.msg import ActuatorState, ControllerStatus, Demand, SurfaceState  # noqa: PLC0415
+
+        self._Demand = Demand
+        path = self.declare_parameter("profile", str(default_profile())).value
+        self.summary_path = self.declare_parameter("summary", "").value
+        self.start_delay = float(self.declare_parameter("start_delay", 0.0).value)
+        try:
+            self.profile = load_profile(path)
+        except ProfileError as exc:
+            from actuation_core.params import ParameterError  # noqa: PLC0415
+
+            raise ParameterError(f"fcc_emulator: parameter 'profile': {exc}") from None
+        self.done = False
+        self.exit_code = 0
+        self.pub = self.create_publisher(Demand, "/fcc/demand", qos("/fcc/demand"))
+        self.create_subscription(SurfaceState, "/surface/state", self._on_surface, qos("/surface/state"))
+        self.create_subscription(ActuatorState, "/ha/state", lambda m: None, qos("/ha/state"))
+        self.create_subscription(ActuatorState, "/eha/state", lambda m: None, qos("/eha/state"))
+        self.create_subscription(ControllerStatus, "/controller/status", self._on_status, qos("/controller/status"))
+        self.t0: float | None = None      # simulated time the profile starts
+        self.next_k = 0                   # index of the next demand
+        self.seq = 0
+        self.stats = {"samples": 0, "ef_max": 0.0, "ef_sq": 0.0, "err_max": 0.0, "err_sq": 0.0}
+        self.status = None
+        self.last_print = time.monotonic()
+        self.get_logger().info(f"profile {path}: {len(self.profile.segments)} segments, "
+                               f"{self.profile.duration:g} s at {self.profile.rate:g} Hz")
+
+    def _on_status(self, msg) -> None:
+        self.status = msg
+
+    def _on_surface(self, msg) -> None:
+        """Demands are sent against simulated time, read from the surface state stream."""
+        t = from_stamp(msg.header.stamp) * 1e-9
+        if self.t0 is None:
+            self.t0 = t + self.start_delay
+        tau = t - self.t0
+        # publish every demand instant up to now (none are skipped if the sim runs faster than wall time)
+        while self.next_k / self.profile.rate <= tau and self.next_k / self.profile.rate <= self.profile.duration:
+            td = self.next_k / self.profile.rate
+            d = self._Demand()
+            d.header.stamp = to_stamp(round((self.t0 + td) * 1e9))
+            d.seq = self.seq
+            d.position = float(self.profile(td))
+            self.pub.publish(d)
+            self.seq += 1
+            self.next_k += 1
+        if tau >= 0:
+            demand = self.profile(max(0.0, tau - 1.0 / self.profile.rate))
+            ef = msg.force_fighting
+            err = demand - msg.position
+            s = self.stats
+            s["samples"] += 1
+            s["ef_max"] = max(s["ef_max"], abs(ef))
+            s["ef_sq"] += ef * ef
+            s["err_max"] = max(s["err_max"], abs(err))
+            s["err_sq"] += err * err
+            now = time.monotonic()
+            if now - self.last_print >= 1.0:
+                self.last_print = now
+                self.get_logger().info(f"t = {t:6.2f} s  demand {demand * 1e3:7.2f} mm  surface "
+                                       f"{msg.position * 1e3:7.2f} mm  e_f {ef:8.0f} N")
+        if tau > self.profile.duration:
+            self._finish()
+
+    def summary(self) -> dict:
+        s = self.stats
+        n = max(1, s["samples"])
+        st = self.status
+        return {"samples": s["samples"], "demands_sent": self.seq,
+                "force_fighting_max_N": s["ef_max"], "force_fighting_rms_N": math.sqrt(s["ef_sq"] / n),
+                "tracking_error_max_m": s["err_max"], "tracking_error_rms_m": math.sqrt(s["err_sq"] / n),
+                "demands_accepted": int(st.demands_accepted) if st else None,
+                "demands_rejected": int(st.demands_rejected) if st else None,
+                "last_rejection": st.last_rejection if st else None}
+
+    def close(self) -> None:
+        """Called at shutdown: a run stopped before the profile ended still gets its summary."""
+        self._finish()
+
+    def _finish(self) -> None:
+        if self.done:
+            return
+        s = self.summary()
+        self.get_logger().info("summary: " + ", ".join(f"{k} = {v:.6g}" if isinstance(v, float) else f"{k} = {v}"
+                                                       for k, v in s.items()))
+        if self.summary_path:
+            Path(self.summary_path).write_text(json.dumps(s, indent=2))
+        self.done = True
+
+
+def main(args=None) -> None:
+    sys.exit(run(FCCEmulator, args))
+
+
+if __name__ == "__main__":
+    main()

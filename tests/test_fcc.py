@@ -1,0 +1,146 @@
+"""The external FCC interface, from separate processes that know only the documented topics.
+
+- the scripted multi-process test: every node as its own process (resolved like ``ros2 run``),
+  the example FCC emulator as a further process, checked from what the emulator received;
+- a misbehaving FCC (tests/fcc_abuse.py): NaN, infinite, beyond-stroke and beyond-rate demands,
+  a wrong-typed publisher and a 10 kHz flood; every node stays up and the bag stays complete.
+"""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sync_controller.demand import FCCDemand
+from sync_controller.fcc_profile import ProfileError, load_profile
+from sync_controller.runner import RunConfig, free_domain_id, loopback_env, resolve_executable, run_scenario
+
+HERE = Path(__file__).resolve().parent
+PROFILE = HERE.parent / "sync_controller" / "config" / "fcc_profile.yaml"
+
+
+# -- pure parts ---------------------------------------------------------------------------------
+def fcc(**kw) -> FCCDemand:
+    return FCCDemand({f"demand.{k}": v for k, v in kw.items()})
+
+
+def test_demand_validation_names_the_limit():
+    f = fcc()
+    assert f.offer(0.01, 0.0, 0.0) is None
+    assert "not finite" in f.offer(math.nan, 0.01, 0.01)
+    assert "not finite" in f.offer(math.inf, 0.02, 0.02)
+    assert "beyond the stroke [-0.1, 0.1] m" in f.offer(0.2, 0.03, 0.03)
+    assert "demand.max_rate = 5 m/s" in f.offer(-0.05, 0.005, 0.005)  # 60 mm in 5 ms: 12 m/s
+    assert f.value == 0.01 and f.accepted == 1 and f.rejected == 4
+
+
+def test_rate_is_measured_between_accepted_demands():
+    f = fcc(max_rate=1.0)
+    assert f.offer(0.0, 1.0, 1.0) is None
+    assert f.offer(0.009, 1.01, 1.01) is None        # 0.9 m/s
+    assert f.offer(0.03, 1.02, 1.02) is not None      # 2.1 m/s
+    assert f.offer(0.03, 1.05, 1.05) is None          # 0.53 m/s from the last accepted one
+
+
+def test_fcc_deadline_hold_then_safe_state():
+    f = fcc(timeout=0.1, safe_timeout=0.5, safe_position=0.0)
+    assert f.state(0.0) == "waiting" and f.demand(0.0) == 0.0
+    f.offer(0.02, 1.0, 1.0)
+    assert f.state(1.05) == "ok" and f.demand(1.05) == 0.02
+    assert f.state(1.2) == "hold" and f.demand(1.2) == 0.02
+    assert f.state(1.6) == "safe" and f.demand(1.6) == 0.0
+    f.offer(0.02, 1.7, 1.7)
+    assert f.state(1.7) == "ok"
+
+
+def test_profile_file_errors_name_the_segment(tmp_path):
+    p = tmp_path / "p.yaml"
+    p.write_text("segments:\n  - {type: step, duration: 1}\n")
+    with pytest.raises(ProfileError, match="segment 1: 'position' is missing"):
+        load_profile(p)
+    prof = load_profile(PROFILE)
+    assert prof(0.1) == 0.0 and prof(0.5) == 0.02 and prof(2.0) == pytest.approx(0.005)
+
+
+# -- processes ----------------------------------------------------------------------------------
+def test_scripted_run_with_the_fcc_emulator(tmp_path):
+    """Nodes + FCC emulator as separate processes; closed-loop checked from the emulator's view."""
+    domain = free_domain_id()
+    summary = tmp_path / "fcc_summary.json"
+    exe = resolve_executable("sync_controller", "fcc_emulator")
+    log = open(tmp_path / "fcc.log", "wb")
+    emu = subprocess.Popen([str(exe), "--ros-args", "-p", "use_sim_time:=true", "-p", f"profile:={PROFILE}",
+                            "-p", f"summary:={summary}"], env=loopback_env(domain), stdout=log,
+                           stderr=subprocess.STDOUT)
+    try:
+        res = run_scenario(RunConfig(scenario="step", duration=5.5, pacing="realtime", domain_id=domain,
+                                     out_dir=tmp_path, quiet=True,
+                                     extra={"sync_controller": {"demand.source": "topic"}}))
+        assert res.ok, res.message
+        emu.wait(timeout=30)
+    finally:
+        if emu.poll() is None:
+            emu.kill()
+        log.close()
+    assert emu.returncode == 0, (tmp_path / "fcc.log").read_text()
+    s = json.loads(summary.read_text())
+    # what the FCC received: every surface sample of the profile, its demands accepted, bounded behaviour
+    assert s["samples"] >= 5000
+    assert s["demands_sent"] >= 500
+    assert s["demands_rejected"] == 0
+    # PID baseline on a 20 mm step: initial force fighting about 2/3 of the 30 mm step's 8.3 kN
+    assert 3000.0 < s["force_fighting_max_N"] < 7000.0
+    assert s["force_fighting_rms_N"] < 1000.0
+    # PI loops with a 0.2 s time constant: the 20 mm step is the largest error
+    assert s["tracking_error_max_m"] < 0.021
+    assert s["tracking_error_rms_m"] < 0.006
+
+
+def test_misbehaving_fcc_is_rejected_and_nothing_is_lost(tmp_path):
+    from bags.traces import load_trace
+
+    domain = free_domain_id()
+    out = tmp_path / "abuse.json"
+    log = open(tmp_path / "abuse.log", "wb")
+    abuser = subprocess.Popen([sys.executable, str(HERE / "fcc_abuse.py"), str(out)], env=loopback_env(domain),
+                              stdout=log, stderr=subprocess.STDOUT)
+    bag = tmp_path / "bag"
+    try:
+        res = run_scenario(RunConfig(scenario="step", duration=5.5, pacing="realtime", domain_id=domain,
+                                     out_dir=tmp_path, quiet=True, record=bag,
+                                     extra={"sync_controller": {"demand.source": "topic"}}))
+        abuser.wait(timeout=60)
+    finally:
+        if abuser.poll() is None:
+            abuser.kill()
+        log.close()
+    assert res.ok, res.message                      # every node stayed up to the end
+    assert all(code == 0 for code in res.exit_codes.values()), res.exit_codes
+    report = json.loads(out.read_text())
+    assert sorted(report["bad_sent"]) == ["inf", "nan", "rate", "stroke"]
+    assert report["sent"]["flood"] > 10000          # about 10 kHz for 2 s of simulated time
+    reasons = {s["last"] for s in report["statuses"]}
+    assert any("not finite" in r for r in reasons)
+    assert any("beyond the stroke" in r for r in reasons)
+    assert any("demand.max_rate" in r for r in reasons)
+    assert any("another message type" in r for r in reasons)
+    last = report["statuses"][-1]
+    assert last["rejected"] >= 5
+    # the demand in use was never one of the bad ones
+    tr = load_trace(bag)
+    used = np.unique(np.round(tr["demand"], 12))
+    assert set(used) <= {0.0, 0.01}, used
+    assert np.all(np.isfinite(tr["surface_position"]))
+    # nothing recorded was lost: every sample of the run is in the bag
+    assert tr["t"].size == 5501
+    import yaml
+
+    topics = yaml.safe_load((bag / "recording_summary.yaml").read_text())["topics"]
+    assert topics["/fcc/demand"]["count"] > 10000   # the flood is in the bag too
+    for name in ("/ha/state", "/eha/state", "/surface/state", "/actuators/command", "/controller/state"):
+        assert topics[name]["count"] == 5501 and topics[name]["missing"] == 0, (name, topics[name])
