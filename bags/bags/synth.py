@@ -1,7 +1,7 @@
 """Synthetic publisher of every topic of the system, for tests and benchmarks (one process).
 
-Publishes each topic of :data:`actuation_core.topics.TOPICS` once per simulated
-step (``/sim/status`` every ``--status-every`` steps), with the table's QoS,
+Publishes each lock-step topic of :data:`actuation_core.topics.TOPICS` (rate "once per ...")
+once per simulated step and the status/event topics every ``--status-every`` steps, with the table's QoS,
 ``header.stamp`` = simulation time ``k*dt``, ``/clock`` = the same time and
 consecutive ``seq`` from 0 on every sequenced topic. Messages are serialized
 once into templates and only the stamp and seq bytes are patched, so one
@@ -66,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dt", type=float, default=1e-3, help="simulated step [s] (default 0.001)")
     ap.add_argument("--t0", type=float, default=0.0, help="simulated time of step 0 [s]")
     ap.add_argument("--topics", default="", help="comma-separated subset of topics (default: all)")
-    ap.add_argument("--status-every", type=int, default=1000, help="publish /sim/status every N steps")
+    ap.add_argument("--status-every", type=int, default=1000,
+                    help="publish the status/event topics (/sim/status, ...) every N steps (default 1000)")
     ap.add_argument("--wait-subscribers", type=int, default=0,
                     help="wait until every topic has this many subscriptions before starting")
     ap.add_argument("--wait-timeout", type=float, default=20.0, help="seconds to wait for subscribers")
@@ -90,12 +91,14 @@ def main(argv: list[str] | None = None) -> int:
         for t in topics:
             cls = import_msg_type(t.type)
             data, seq_off = _template(t, cls)
-            pubs.append((t, node.create_publisher(cls, t.name, table_qos(t)), data, seq_off))
+            # lock-step topics ("once per ... step/period") every step, status/event topics rarely
+            per_step = "once per" in t.rate
+            pubs.append((t, node.create_publisher(cls, t.name, table_qos(t)), data, seq_off, per_step))
         if args.wait_subscribers > 0:
             deadline = time.monotonic() + args.wait_timeout
-            while any(p.get_subscription_count() < args.wait_subscribers for _, p, _, _ in pubs):
+            while any(p.get_subscription_count() < args.wait_subscribers for _, p, _, _, _ in pubs):
                 if time.monotonic() > deadline:
-                    missing = [t.name for t, p, _, _ in pubs if p.get_subscription_count() < args.wait_subscribers]
+                    missing = [t.name for t, p, _, _, _ in pubs if p.get_subscription_count() < args.wait_subscribers]
                     fail(f"no subscriber on {', '.join(missing)} after {args.wait_timeout:g} s")
                 time.sleep(0.02)
             time.sleep(0.2)  # let the reliable readers finish matching
@@ -116,8 +119,8 @@ def main(argv: list[str] | None = None) -> int:
                         time.sleep(ahead - 0.001)
             stamp = t0_ns + k * step_ns
             sec, nsec = divmod(stamp, 1_000_000_000)
-            for t, pub, data, seq_off in pubs:
-                if t.name == "/sim/status" and k % max(1, args.status_every):
+            for t, pub, data, seq_off, per_step in pubs:
+                if not per_step and k % max(1, args.status_every):
                     continue
                 _TIME.pack_into(data, 4, sec, nsec)
                 if seq_off is not None:

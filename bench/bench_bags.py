@@ -1,0 +1,204 @@
+"""Bag tools benchmark: recorder sustained rate without loss, analyze throughput vs a plain rosbags loop.
+
+1. Recorder: the synthetic publisher (bags.synth, every lock-step topic of the system once per
+   step, 11 messages per step) is ramped in steps per second; at each rate the recorder (its own
+   process, as the runner starts it) records for a few seconds and the bag is checked for every
+   seq. The highest rate with nothing lost on the lock-step topics (history depth 1000) is the
+   sustained rate without loss. Losses on topics the table gives a history of only 10 (/fcc/demand,
+   published here at the step rate although an FCC sends far less) are shown apart: there the
+   publisher's own history overwrites samples after 10 messages of delay, whatever the recorder does. Optionally with N background
+   processes that each keep a core busy for a fraction of the time (the plant nodes of a run).
+2. Analyze: ``bags.analyze.load_series`` + metrics on the largest lossless bag, side by side with a
+   plain rosbags read loop (AnyReader.messages + deserialize) over the same bag, all topics and the
+   four topics analyze reads. Prints messages per second and ratios.
+
+Not a test: numbers depend on the machine and its load. Every process gets
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and its own ROS_DOMAIN_ID.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+PY = sys.executable
+
+
+def _env(domain: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
+    return env
+
+
+def _burn(duty: float, stop_at: float) -> None:  # pragma: no cover - background load
+    period = 0.01
+    while time.time() < stop_at:
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < duty * period:
+            pass
+        time.sleep((1 - duty) * period)
+
+
+def _cpu_seconds(pid: int) -> float:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            parts = f.read().rsplit(")", 1)[1].split()
+        return (int(parts[11]) + int(parts[12])) / os.sysconf("SC_CLK_TCK")
+    except OSError:
+        return float("nan")
+
+
+def record_once(tmp: Path, steps_per_s: float, seconds: float, domain: int) -> dict:
+    """One recorder run at ``steps_per_s``; returns published/recorded counts and losses."""
+    bag = tmp / f"bag_{int(steps_per_s)}_{domain}"
+    log = tmp / f"rec_{int(steps_per_s)}_{domain}.log"
+    with open(log, "w") as f:
+        rec = subprocess.Popen([PY, "-m", "bags.recorder", "--ros-args", "-p", f"output:={bag}",
+                                "-p", "summary:=false"], env=_env(domain), stdout=f, stderr=subprocess.STDOUT)
+    try:
+        end = time.monotonic() + 30
+        while "recorder: ready" not in log.read_text():
+            if rec.poll() is not None or time.monotonic() > end:
+                raise SystemExit(f"bench: recorder did not start:\n{log.read_text()}")
+            time.sleep(0.05)
+        cpu0 = _cpu_seconds(rec.pid)
+        t0 = time.monotonic()
+        steps = int(steps_per_s * seconds)
+        pub = subprocess.run([PY, "-m", "bags.synth", "--rate", str(steps_per_s), "--steps", str(steps),
+                              "--wait-subscribers", "1", "--linger", "1.0"], env=_env(domain), capture_output=True,
+                             text=True, timeout=seconds * 10 + 60)
+        cpu1, t1 = _cpu_seconds(rec.pid), time.monotonic()
+        if pub.returncode != 0:
+            raise SystemExit(f"bench: synthetic publisher failed: {pub.stderr}")
+        p = json.loads(pub.stdout.strip().splitlines()[-1])
+    finally:
+        rec.send_signal(signal.SIGINT)
+        rec.wait(120)
+    import yaml
+
+    from actuation_core.topics import LOCKSTEP_DEPTH, TOPICS
+
+    s = yaml.safe_load((bag / "recording_summary.yaml").read_text())
+    deep = {t.name for t in TOPICS if t.depth >= LOCKSTEP_DEPTH}
+    lost_by_topic = {}
+    for name, n_pub in p["counts"].items():
+        d = s["topics"].get(name, {"count": 0})
+        lost_by_topic[name] = max(0, n_pub - d["count"]) + d.get("missing", 0)
+    lost = sum(v for k, v in lost_by_topic.items() if k in deep)
+    shallow = {k: v for k, v in lost_by_topic.items() if k not in deep and v}
+    return {"steps_per_s": steps_per_s, "target_msg_s": p["messages"] / seconds if seconds else 0,
+            "published": p["messages"], "pub_rate": p["rate"], "recorded": s["messages"], "lost": lost,
+            "lost_shallow": shallow,
+            "recorder_cpu": (cpu1 - cpu0) / (t1 - t0) if t1 > t0 else float("nan"), "bag": bag}
+
+
+def recorder_ramp(tmp: Path, rates: list[float], seconds: float, load: int, duty: float) -> tuple[list[dict], dict | None]:
+    burners = []
+    if load:
+        stop_at = time.time() + 3600
+        burners = [mp.Process(target=_burn, args=(duty, stop_at), daemon=True) for _ in range(load)]
+        for b in burners:
+            b.start()
+    rows, best = [], None
+    try:
+        for r in rates:
+            row = record_once(tmp, r, seconds, random.randint(101, 230))
+            ok = row["lost"] == 0 and row["pub_rate"] >= 0.95 * row["target_msg_s"]
+            row["ok"] = ok
+            rows.append(row)
+            print(f"  {r:7.0f} steps/s: published {row['published']:7d} at {row['pub_rate']:8.0f} msg/s, recorded "
+                  f"{row['recorded']:7d}, lost {row['lost']:6d}, recorder CPU {100 * row['recorder_cpu']:5.1f} %"
+                  + (f" (depth<{1000} topics lost {row['lost_shallow']})" if row["lost_shallow"] else "")
+                  + ("" if ok else "  <- loss or publisher below target"), flush=True)
+            if row["lost"] == 0 and (best is None or row["pub_rate"] > best["pub_rate"]):
+                best = row
+            if row["lost"] > 0:
+                break
+    finally:
+        for b in burners:
+            b.terminate()
+    return rows, best
+
+
+def analyze_throughput(bag: Path, repeats: int = 3) -> dict:
+    from rosbags.highlevel import AnyReader
+
+    from bags.analyze import NEEDED, load_series, series_metrics
+
+    def plain(topics):
+        t0 = time.perf_counter()
+        n = 0
+        with AnyReader([bag]) as r:
+            conns = [c for c in r.connections if topics is None or c.topic in topics]
+            for c, _, raw in r.messages(connections=conns):
+                r.deserialize(raw, c.msgtype)
+                n += 1
+        return n, time.perf_counter() - t0
+
+    def ours():
+        t0 = time.perf_counter()
+        s = load_series(bag, progress=False)
+        series_metrics(s)
+        return s["messages"], time.perf_counter() - t0
+
+    res = {}
+    for name, fn in (("plain_all", lambda: plain(None)), ("plain_needed", lambda: plain(NEEDED)),
+                     ("analyze", ours)):
+        best = min((fn() for _ in range(repeats)), key=lambda x: x[1])
+        res[name] = {"messages": best[0], "seconds": best[1], "msg_s": best[0] / best[1]}
+    with AnyReader([bag]) as r:
+        res["bag_messages"] = sum(c.msgcount for c in r.connections)
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=4.0, help="seconds of publishing per rate (default 4)")
+    ap.add_argument("--rates", default="1000,2000,3000,4000,5000,6000",
+                    help="steps per second to try, comma-separated (x ~11 messages per step)")
+    ap.add_argument("--load", type=int, default=4, help="background busy processes in the loaded ramp (default 4)")
+    ap.add_argument("--duty", type=float, default=0.4, help="fraction of time each background process spins")
+    ap.add_argument("--no-idle", action="store_true", help="skip the ramp without background load")
+    a = ap.parse_args(argv)
+    rates = [float(x) for x in a.rates.split(",") if x.strip()]
+    out = {}
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        best_bag = None
+        ramps = ([("idle machine", 0)] if not a.no_idle else []) + \
+            ([(f"{a.load} background processes at {100 * a.duty:.0f} % CPU each", a.load)] if a.load else [])
+        for title, load in ramps:
+            print(f"bench_bags: recorder ramp, {title} ({os.cpu_count()} cores)", flush=True)
+            rows, best = recorder_ramp(tmp, rates, a.seconds, load, a.duty)
+            out[title] = best["pub_rate"] if best else 0.0
+            if best is not None and (best_bag is None or best["recorded"] > best_bag[1]):
+                best_bag = (best["bag"], best["recorded"])
+        for title, rate in out.items():
+            print(f"bench_bags: recorder max sustained rate without loss, {title}: {rate:,.0f} msg/s "
+                  f"({rate / 12000:.2f} x the system's 12 topics x 1 kHz)")
+        if best_bag is not None:
+            print(f"bench_bags: analyze throughput on {best_bag[0].name} ({best_bag[1]} messages)", flush=True)
+            r = analyze_throughput(best_bag[0])
+            pa, pn, an = r["plain_all"], r["plain_needed"], r["analyze"]
+            print(f"  plain rosbags loop, all topics      : {pa['msg_s']:10,.0f} msg/s ({pa['messages']} msgs, "
+                  f"{pa['seconds']:.2f} s)")
+            print(f"  plain rosbags loop, the 4 topics    : {pn['msg_s']:10,.0f} msg/s ({pn['messages']} msgs, "
+                  f"{pn['seconds']:.2f} s)")
+            print(f"  analyze (read 4 topics + metrics)   : {an['msg_s']:10,.0f} msg/s ({an['messages']} msgs, "
+                  f"{an['seconds']:.2f} s)")
+            print(f"  ratio analyze / plain loop, same 4 topics: {an['msg_s'] / pn['msg_s']:.2f}")
+            print(f"  ratio time(plain loop, whole bag) / time(analyze): {pa['seconds'] / an['seconds']:.2f} "
+                  f"(analyze skips the other topics)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
