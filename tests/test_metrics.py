@@ -74,7 +74,11 @@ def test_run_metrics_known_answers():
     assert m["load_end"] == pytest.approx(3.999)
     assert m["ef_peak_before_load"] == pytest.approx(8350.0)
     assert m["ef_extremum_under_load"] == pytest.approx(-6800.0)
-    under = (r["t"] >= 1.0) & (r["t"] <= 3.999)
+    # the transient when the load is released (load back to 0) is not "under load"
+    r2 = dict(r, force_fighting=np.where((r["t"] >= 2.0) & (r["t"] < 2.01), 7000.0, r["force_fighting"]))
+    assert run_metrics(**r2)["ef_extremum_under_load"] == pytest.approx(-6800.0)
+    assert run_metrics(**r2)["ef_extremum"] == pytest.approx(8350.0)
+    under = r["load"] > 0  # while the load acts: 1-2 s and 3-4 s
     assert m["ef_rms_under_load"] == pytest.approx(np.sqrt(np.mean(r["force_fighting"][under] ** 2)))
     assert m["ef_rms"] == pytest.approx(np.sqrt(np.mean(r["force_fighting"] ** 2)))
     assert m["demand_error_max"] == pytest.approx(0.03)  # at t = 0

@@ -15,8 +15,9 @@ key                        meaning
 load_onset                 first time with ``|F_L| > load_threshold`` [s] (None: no load)
 load_end                   last time with ``|F_L| > load_threshold`` [s]
 ef_peak_before_load        max ``|e_f|`` for ``t < load_onset`` (whole run if no load) [N]
-ef_extremum_under_load     signed ``e_f`` of largest magnitude for ``load_onset <= t <= load_end`` [N]
-ef_rms_under_load          RMS of ``e_f`` over the same window [N]
+ef_extremum_under_load     signed ``e_f`` of largest magnitude over the samples with ``|F_L| > load_threshold``
+                           (the load acts) [N]
+ef_rms_under_load          RMS of ``e_f`` over the same samples [N]
 ef_rms                     RMS of ``e_f`` over the whole run [N]
 ef_extremum                signed ``e_f`` of largest magnitude over the whole run [N]
 demand_error_max / _rms    max ``|X_r - x_d|`` and its RMS [m] (demand held as a zero-order hold)
@@ -171,7 +172,9 @@ def run_metrics(
     onset, end = load_window(ts, fl, load_threshold)
     out["load_onset"], out["load_end"] = onset, end
     before = ts < onset if onset is not None else np.ones(ts.shape, bool)
-    under = (ts >= onset) & (ts <= end) if onset is not None else np.zeros(ts.shape, bool)
+    # "while the load acts": the samples whose step had a load (the transient after a square
+    # load is released happens with the load gone and belongs to no "with load" value)
+    under = np.abs(fl) > load_threshold
     out["ef_peak_before_load"] = peak_abs(ef[before])
     out["ef_extremum_before_load"] = extremum(ef[before])
     out["ef_extremum_under_load"] = extremum(ef[under])
