@@ -23,6 +23,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from operator import attrgetter
+
 import numpy as np
 
 from .bagio import bag_paths, iter_raw, open_reader
@@ -64,13 +66,15 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None) -
         if empty:
             fail(f"bag {str(path)!r}: no messages on {', '.join(empty)}")
         total = sum(conns[t].msgcount for t in NEEDED)
-        cols: dict[str, dict[str, list]] = {
-            "/surface/state": {k: [] for k in ("t", "position", "velocity", "load", "ha_force", "eha_force",
-                                               "force_fighting")},
-            "/ha/state": {k: [] for k in ("t", "position", "load_pressure", "force")},
-            "/eha/state": {k: [] for k in ("t", "position", "load_pressure", "force")},
-            "/controller/state": {k: [] for k in ("t", "demand", "reference_position")},
+        fields = {
+            "/surface/state": ("position", "velocity", "load", "ha_force", "eha_force", "force_fighting"),
+            "/ha/state": ("position", "load_pressure", "force"),
+            "/eha/state": ("position", "load_pressure", "force"),
+            "/controller/state": ("demand", "reference_position"),
         }
+        # one C-level attrgetter per topic: (sec, nanosec, field...) of a message in one call
+        getters = {t: attrgetter("header.stamp.sec", "header.stamp.nanosec", *f) for t, f in fields.items()}
+        rows: dict[str, list[tuple]] = {t: [] for t in NEEDED}
         names: list[str] = []
         show = (total >= PROGRESS_MIN) if progress is None else progress
         bar = None
@@ -80,33 +84,13 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None) -
             bar = tqdm(total=total, unit="msg", unit_scale=True, file=sys.stderr, desc=Path(path).name,
                        mininterval=0.5, leave=False)
         deser = reader.deserialize
-        # bind appenders once: the loop below is the hot path
-        S, H, E, C = (cols[t] for t in NEEDED)
-        s_app = [S[k].append for k in S]
-        h_app = [H[k].append for k in H]
-        e_app = [E[k].append for k in E]
-        c_app = [C[k].append for k in C]
         n = 0
         for conn, _, raw in iter_raw(reader, NEEDED):
             m = deser(raw, conn.msgtype)
-            st = m.header.stamp
-            t = st.sec + st.nanosec * 1e-9
             topic = conn.topic
-            if topic == "/surface/state":
-                for a, v in zip(s_app, (t, m.position, m.velocity, m.load, m.ha_force, m.eha_force,
-                                        m.force_fighting)):
-                    a(v)
-            elif topic == "/ha/state":
-                for a, v in zip(h_app, (t, m.position, m.load_pressure, m.force)):
-                    a(v)
-            elif topic == "/eha/state":
-                for a, v in zip(e_app, (t, m.position, m.load_pressure, m.force)):
-                    a(v)
-            else:
-                for a, v in zip(c_app, (t, m.demand, m.reference_position)):
-                    a(v)
-                if not names:
-                    names.append(str(getattr(m, "controller", "") or ""))
+            rows[topic].append(getters[topic](m))
+            if not names and topic == "/controller/state":
+                names.append(str(getattr(m, "controller", "") or ""))
             n += 1
             if bar is not None and n % 2000 == 0:
                 bar.update(2000)
@@ -115,9 +99,15 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None) -
             bar.close()
     finally:
         reader.close()
+    cols: dict[str, dict[str, np.ndarray]] = {}
+    for topic, f in fields.items():
+        a = np.array(rows[topic], dtype=float).reshape(-1, 2 + len(f))
+        d = {"t": a[:, 0] + a[:, 1] * 1e-9}
+        d.update({k: a[:, 2 + i] for i, k in enumerate(f)})
+        cols[topic] = d
     out: dict[str, Any] = {"path": str(path), "messages": n}
     for topic, key in zip(NEEDED, ("surface", "ha", "eha", "controller")):
-        arrs = {k: np.asarray(v, dtype=float) for k, v in cols[topic].items()}
+        arrs = cols[topic]
         order = np.argsort(arrs["t"], kind="stable")
         out[key] = {k: v[order] for k, v in arrs.items()}
     out["controller"]["name"] = names[0] if names else ""
