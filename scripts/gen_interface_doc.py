@@ -1,0 +1,707 @@
+#!/usr/bin/env python3
+"""Generate docs/interface.md, the interface reference, from the code, so the doc cannot drift.
+
+    source scripts/env.sh && python scripts/gen_interface_doc.py          # (re)write docs/interface.md
+    source scripts/env.sh && python scripts/gen_interface_doc.py --check  # exit 1 if it is out of date
+
+Sources, all read at generation time:
+
+- topics and their QoS: ``actuation_core.topics.TOPICS`` and the QoS profile every node builds from it
+  (``actuation_core.ros.qos``);
+- services: ``actuation_core.topics.SERVICES``, completed by ``_SERVICES_NOT_IN_TOPICS`` below for services
+  the nodes create but the table lacks (a warning names them), and checked against the
+  ``create_service`` calls in the node sources;
+- message and service fields: ``interfaces/msg/*.msg`` and ``interfaces/srv/*.srv`` of this repository
+  (their comments carry the units), other packages' definitions from the ament index;
+- parameters: exactly the ``Spec`` tuples each node passes to ``declare_and_validate`` (the calls are
+  read from the node sources and their arguments evaluated in the node module), with the values of
+  ``actuation_core/config/system.yaml``; the recorder's from its docstring and its ``_param`` calls;
+- the FCC section: ``sync_controller.demand.FCCDemand``'s docstring and ``FCC_SPECS``.
+
+Needs the project venv (the node modules import rclpy). Raises, naming what to update here, when
+the code is declared in a way this script does not understand, rather than writing a wrong doc.
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import difflib
+import importlib
+import inspect
+import re
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+DOC = ROOT / "docs" / "interface.md"
+SYSTEM_YAML = ROOT / "actuation_core" / "config" / "system.yaml"
+REGEN = "source scripts/env.sh && python scripts/gen_interface_doc.py"
+
+#: services the nodes create that ``actuation_core.topics.SERVICES`` does not list (yet):
+#: name -> (type, server node, purpose). Entries present in SERVICES are taken from there.
+_SERVICES_NOT_IN_TOPICS = {
+    "/sim/stop": ("std_srvs/srv/Trigger", "surface_plant",
+                  "stop the running run (state FINISHED); fails with 'not running' otherwise"),
+    "/sim/reset": ("std_srvs/srv/Trigger", "surface_plant",
+                   "back to WAITING: the next /sim/start begins a new run at t = 0"),
+    "/controller/select": ("interfaces/srv/SelectController", "sync_controller",
+                           "select the control strategy; the switch is bumpless"),
+    "/controller/set_mode": ("interfaces/srv/SetMode", "sync_controller",
+                             "set the operating mode (active/active, or one actuator passive)"),
+}
+
+#: ROS node name -> module whose source creates the node's parameters and services
+NODE_MODULES = {
+    "ha_plant": "ha_plant.node",
+    "eha_plant": "eha_plant.node",
+    "surface_plant": "surface_plant.node",
+    "sync_controller": "sync_controller.node",
+}
+NODE_PURPOSE = {
+    "ha_plant": "the HA servo-valve loop, Eqs. (1)-(2)",
+    "eha_plant": "the EHA motor-pump loop, Eqs. (3)-(4)",
+    "surface_plant": "the control surface, Eq. (5), the air load and the simulation master (/clock, lock-step)",
+    "sync_controller": "the controller; it also declares the `ha.`/`eha.` specs as the nominal models of its "
+                       "model-based parts (by default the same `/**` values the plants read)",
+}
+RECORDER_MODULE = "bags.recorder"
+#: nodes that declare plain ROS parameters (no Spec), documented in their module docstring as
+#: ``Parameters: ``name`` (meaning), ...``
+PLAIN_NODES = {"fcc_emulator": ("sync_controller.fcc_emulator", "sync_controller")}
+#: sources whose declare_parameter calls are covered above (the Spec path, the recorder, PLAIN_NODES)
+_COVERED = {"actuation_core/actuation_core/ros.py", "bags/bags/recorder.py",
+            "sync_controller/sync_controller/fcc_emulator.py"}
+
+FCC_EXAMPLE = '''\
+import math
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from interfaces.msg import Demand
+
+rclpy.init()
+node = Node("my_fcc", parameter_overrides=[Parameter("use_sim_time", value=True)])
+pub = node.create_publisher(Demand, "/fcc/demand", QoSProfile(
+    depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE))
+msg = Demand()
+
+def tick():  # every 10 ms of simulated time: with use_sim_time the timer runs on /clock
+    now = node.get_clock().now()
+    msg.header.stamp = now.to_msg()
+    msg.position = 0.02 * math.sin(math.pi * now.nanoseconds * 1e-9)  # X_r [m]
+    pub.publish(msg)
+    msg.seq += 1
+
+node.create_timer(0.01, tick)
+try:
+    rclpy.spin(node)
+except (KeyboardInterrupt, ExternalShutdownException):
+    pass
+finally:
+    rclpy.try_shutdown()
+'''
+
+
+class GenError(RuntimeError):
+    """The code is organised in a way this generator does not understand: fix the generator or the code."""
+
+
+def _warn(msg: str) -> None:
+    print(f"gen_interface_doc: warning: {msg}", file=sys.stderr)
+
+
+# ------------------------------------------------------------------------------------------- helpers
+def cell(x: Any) -> str:
+    """Text for a Markdown table cell."""
+    return str(x).replace("\\", "\\\\").replace("|", "\\|").replace("\n", " ").strip()
+
+
+def code(x: Any) -> str:
+    s = str(x)
+    return f"`` {s} ``" if "`" in s else f"`{s}`"
+
+
+def table(head: list[str], rows: list[list[Any]]) -> list[str]:
+    out = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    out += ["| " + " | ".join(cell(c) for c in r) + " |" for r in rows]
+    return out
+
+
+def fmt_value(v: Any) -> str:
+    if v is None:
+        return "required"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(fmt_value(x) for x in v) + "]"
+    return str(v)
+
+
+def anchor(text: str) -> str:
+    """GitHub's heading anchor."""
+    s = re.sub(r"[^\w\- ]", "", text.strip().lower())
+    return s.replace(" ", "-")
+
+
+# ------------------------------------------------------------------------------- .msg / .srv files
+@dataclass
+class Field:
+    type: str
+    name: str
+    comment: str
+    value: str | None = None  # constants only
+
+    @property
+    def unit(self) -> str:
+        return " or ".join(re.findall(r"\[([^\[\]]+)\]", self.comment))
+
+
+@dataclass
+class Definition:
+    name: str          # "interfaces/msg/ActuatorState"
+    source: str        # where it was read, relative to the repo or "ament index"
+    description: str
+    sections: list[tuple[list[Field], list[Field]]] = field(default_factory=list)  # (constants, fields)
+
+
+_LINE = re.compile(r"^(?P<type>[\w/]+(?:\[[^\]]*\])?)\s+(?P<name>\w+)"
+                   r"(?:\s*=\s*(?P<value>[^#]*?))?(?:\s+(?P<default>[^#\s][^#]*?))?\s*(?:#\s?(?P<comment>.*))?$")
+
+
+def parse_definition(name: str, text: str, source: str) -> Definition:
+    parts = re.split(r"^---\s*$", text, flags=re.M)
+    desc: list[str] = []
+    sections = []
+    for i, part in enumerate(parts):
+        consts: list[Field] = []
+        fields: list[Field] = []
+        started = False
+        for raw in part.splitlines():
+            line = raw.strip()
+            if not line or line.startswith("#"):
+                if line.startswith("#") and not started and i == 0:
+                    desc.append(line.lstrip("#").strip())
+                continue
+            started = True
+            m = _LINE.match(line)
+            if not m:
+                raise GenError(f"{source}: cannot parse line {raw!r}")
+            f = Field(m["type"], m["name"], (m["comment"] or "").strip(), m["value"])
+            (consts if f.value is not None else fields).append(f)
+        sections.append((consts, fields))
+    description = " ".join(d for d in desc if d).strip()
+    return Definition(name, source, description, sections)
+
+
+def _share_dir(pkg: str) -> Path:
+    try:
+        from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415
+
+        return Path(get_package_share_directory(pkg))
+    except Exception:  # noqa: BLE001 - fall back on the venv prefix
+        d = Path(sys.prefix) / "share" / pkg
+        if d.is_dir():
+            return d
+        raise GenError(f"cannot find the definitions of package {pkg!r}: run inside the venv ({REGEN})") from None
+
+
+def load_definition(type_name: str) -> Definition:
+    pkg, sub, cls = type_name.split("/")
+    if pkg == "interfaces":
+        path = ROOT / "interfaces" / sub / f"{cls}.{sub}"
+        source = path.relative_to(ROOT).as_posix()
+    else:
+        path = _share_dir(pkg) / sub / f"{cls}.{sub}"
+        source = f"{pkg} (installed, ament index)"
+    if not path.is_file():
+        raise GenError(f"definition of {type_name} not found at {path}")
+    return parse_definition(type_name, path.read_text(), source)
+
+
+def render_definition(d: Definition, used_by: list[str]) -> list[str]:
+    out = [f"### {code(d.name)}", ""]
+    if d.description:
+        out += [d.description, ""]
+    out += [f"Used by: {', '.join(code(u) for u in used_by)}. Source: {code(d.source)}.", ""]
+    labels = ["Request", "Response"] if len(d.sections) == 2 else [""]
+    for label, (consts, fields) in zip(labels, d.sections):
+        if label:
+            out += [f"**{label}**", ""]
+        if consts:
+            out += table(["constant", "type", "value", "meaning"],
+                         [[code(c.name), code(c.type), code(c.value), c.comment] for c in consts]) + [""]
+        if fields:
+            out += table(["field", "type", "unit", "comment"],
+                         [[code(f.name), code(f.type), f.unit, f.comment] for f in fields]) + [""]
+        elif not consts:
+            out += ["(empty)", ""]
+    return out
+
+
+# --------------------------------------------------------------------------------------- services
+def service_sources() -> dict[str, tuple[str, str]]:
+    """``create_service`` calls in the node sources: service name -> (type class name, node)."""
+    found: dict[str, tuple[str, str]] = {}
+    for node, modname in NODE_MODULES.items():
+        mod = importlib.import_module(modname)
+        tree = ast.parse(Path(inspect.getsourcefile(mod)).read_text())
+        calls = sorted((c for c in ast.walk(tree) if isinstance(c, ast.Call)), key=lambda c: (c.lineno, c.col_offset))
+        for call in calls:
+            if (isinstance(call.func, ast.Attribute)
+                    and call.func.attr == "create_service"):
+                if len(call.args) < 2 or not isinstance(call.args[1], ast.Constant):
+                    raise GenError(f"{modname}: create_service with a non-literal name: {ast.unparse(call)}")
+                found[call.args[1].value] = (ast.unparse(call.args[0]), node)
+    return found
+
+
+def services() -> tuple[dict[str, tuple[str, str, str]], list[str]]:
+    """Every service: name -> (type, node, purpose); and the names missing from topics.SERVICES."""
+    from actuation_core.topics import SERVICES  # noqa: PLC0415
+
+    created = service_sources()
+    out: dict[str, tuple[str, str, str]] = {}
+    missing = []
+    for name in created:  # in node order, then source order
+        if name in SERVICES:
+            out[name] = tuple(SERVICES[name])
+        elif name in _SERVICES_NOT_IN_TOPICS:
+            out[name] = _SERVICES_NOT_IN_TOPICS[name]
+            missing.append(name)
+        else:
+            raise GenError(f"{created[name][1]} creates service {name} which neither actuation_core.topics.SERVICES "
+                           f"nor _SERVICES_NOT_IN_TOPICS in {Path(__file__).name} describes")
+        typ, node, _ = out[name]
+        cls, src_node = created[name]
+        if typ.rsplit("/", 1)[1] != cls or node != src_node:
+            raise GenError(f"service {name}: the table says {typ} on {node}, the source creates {cls} on {src_node}")
+    for name in SERVICES:
+        if name not in created:
+            raise GenError(f"actuation_core.topics.SERVICES lists {name}, but no node creates it")
+    if missing:
+        _warn("services not in actuation_core.topics.SERVICES (described from this script's table): "
+              + ", ".join(missing))
+    return out, missing
+
+
+# ------------------------------------------------------------------------------------- parameters
+@dataclass
+class Group:
+    label: str          # where the specs are defined, e.g. "sync_controller.demand.DEMAND_SPECS"
+    prefix: str
+    specs: tuple
+
+
+def _import_map(tree: ast.Module, modname: str) -> dict[str, str]:
+    """Local name -> ``module.name`` for the ``from X import Y [as Z]`` statements of a module."""
+    out = {}
+    for st in tree.body:
+        if isinstance(st, ast.ImportFrom) and st.module and st.level == 0:
+            for a in st.names:
+                out[a.asname or a.name] = f"{st.module}.{a.name}"
+    return out
+
+
+def _operands(expr: ast.expr) -> list[ast.expr]:
+    if isinstance(expr, ast.BinOp) and isinstance(expr.op, ast.Add):
+        return _operands(expr.left) + _operands(expr.right)
+    return [expr]
+
+
+def _label(expr: ast.expr, imports: dict[str, str], modname: str) -> str:
+    if isinstance(expr, ast.Name):
+        return imports.get(expr.id, f"{modname}.{expr.id}")
+    if isinstance(expr, ast.Call) and isinstance(expr.func, ast.Name) and not expr.args:
+        return imports.get(expr.func.id, f"{modname}.{expr.func.id}") + "()"
+    return ast.unparse(expr)
+
+
+def _declared_groups(modname: str) -> list[Group]:
+    """The spec groups module ``modname`` passes to ``declare_and_validate``, in declaration order."""
+    mod = importlib.import_module(modname)
+    path = Path(inspect.getsourcefile(mod))
+    tree = ast.parse(path.read_text())
+    imports = _import_map(tree, modname)
+    groups = []
+    calls = [c for c in ast.walk(tree) if isinstance(c, ast.Call) and isinstance(c.func, ast.Name)
+             and c.func.id == "declare_and_validate"]
+    for call in sorted(calls, key=lambda c: (c.lineno, c.col_offset)):
+        if len(call.args) < 2:
+            raise GenError(f"{modname}:{call.lineno}: declare_and_validate without specs")
+        prefix = ""
+        for kw in call.keywords:
+            if kw.arg == "prefix":
+                if not isinstance(kw.value, ast.Constant):
+                    raise GenError(f"{modname}:{call.lineno}: non-literal prefix {ast.unparse(kw.value)}")
+                prefix = kw.value.value
+        for op in _operands(call.args[1]):
+            specs = eval(compile(ast.Expression(op), str(path), "eval"), vars(mod))  # noqa: S307 - project code
+            groups.append(Group(_label(op, imports, modname), prefix, tuple(specs)))
+    return groups
+
+
+def _actuator_groups(modname: str) -> list[Group]:
+    """ha_plant/eha_plant: ``ActuatorNode(SPEC)`` declares ``SPEC.specs`` with the prefix ``SPEC.name + '.'``."""
+    mod = importlib.import_module(modname)
+    from actuation_core import actuator_node  # noqa: PLC0415
+
+    tree = ast.parse(Path(inspect.getsourcefile(actuator_node)).read_text())
+    calls = [ast.unparse(c) for c in ast.walk(tree) if isinstance(c, ast.Call) and isinstance(c.func, ast.Name)
+             and c.func.id == "declare_and_validate"]
+    if calls != ["declare_and_validate(self, spec.specs, prefix=f'{spec.name}.')"]:
+        raise GenError(f"actuation_core.actuator_node declares its parameters as {calls}: update "
+                       f"_actuator_groups in {Path(__file__).name}")
+    spec = mod.SPEC
+    imports = _import_map(ast.parse(Path(inspect.getsourcefile(mod)).read_text()), modname)
+    label = next((imports.get(n, f"{modname}.{n}") for n, v in vars(mod).items() if v is spec.specs and n != "SPEC"),
+                 f"{modname}.SPEC.specs")
+    return [Group(label, f"{spec.name}.", tuple(spec.specs))]
+
+
+def node_parameters() -> dict[str, list[Group]]:
+    from actuation_core.actuator_node import ActuatorSpec  # noqa: PLC0415
+
+    out = {}
+    for node, modname in NODE_MODULES.items():
+        mod = importlib.import_module(modname)
+        groups = _actuator_groups(modname) if isinstance(getattr(mod, "SPEC", None), ActuatorSpec) \
+            else _declared_groups(modname)
+        if not groups:
+            raise GenError(f"{modname} declares no parameters through declare_and_validate")
+        names = [g.prefix + s.name for g in groups for s in g.specs]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise GenError(f"{node} would declare {', '.join(dup)} twice (rclpy refuses that at start)")
+        out[node] = groups
+    return out
+
+
+def yaml_values() -> dict[str, dict[str, Any]]:
+    from actuation_core.params import load_section  # noqa: PLC0415
+
+    return {node: load_section(SYSTEM_YAML, node) for node in NODE_MODULES}
+
+
+def recorder_parameters() -> list[tuple[str, Any, str]]:
+    """(name, default in the code, its documentation) of every recorder parameter, in declaration order."""
+    mod = importlib.import_module(RECORDER_MODULE)
+    tree = ast.parse(Path(inspect.getsourcefile(mod)).read_text())
+    code_defaults: dict[str, Any] = {}
+    calls = sorted((c for c in ast.walk(tree) if isinstance(c, ast.Call)), key=lambda c: (c.lineno, c.col_offset))
+    for c in calls:
+        if isinstance(c.func, ast.Name) and c.func.id == "_param":
+            if len(c.args) != 3 or not isinstance(c.args[1], ast.Constant):
+                raise GenError(f"{RECORDER_MODULE}:{c.lineno}: _param call not understood: {ast.unparse(c)}")
+            code_defaults[c.args[1].value] = eval(compile(ast.Expression(c.args[2]), "<default>", "eval"),  # noqa: S307
+                                                  {"__builtins__": {}})
+    doc = mod.__doc__ or ""
+    m = re.search(r"^Parameters\n-+\n(.*?)(?:\n\n(?=\S)(?!\w+ : )|\Z)", doc, flags=re.S | re.M)
+    if not m:
+        raise GenError(f"{RECORDER_MODULE}: no 'Parameters' section in the docstring")
+    entries: dict[str, list[str]] = {}
+    current = None
+    for line in m.group(1).splitlines():
+        h = re.match(r"^(\w+) : (.*)$", line)
+        if h:
+            current = h.group(1)
+            entries[current] = [h.group(2).strip()]
+        elif current and line.strip():
+            entries[current].append(line.strip())
+    if set(entries) != set(code_defaults):
+        raise GenError(f"{RECORDER_MODULE}: the docstring documents {sorted(entries)} but the code declares "
+                       f"{sorted(code_defaults)}")
+    def joined(lines: list[str]) -> str:
+        head, rest = lines[0], " ".join(lines[1:])
+        return head if not rest else f"{head} {rest}" if head.endswith(",") else f"{head}. {rest}"
+
+    return [(name, default, joined(entries[name])) for name, default in code_defaults.items()]
+
+
+def plain_parameters(modname: str) -> list[tuple[str, str, str]]:
+    """(name, default, meaning) of a node that calls ``declare_parameter("name", default)`` itself."""
+    mod = importlib.import_module(modname)
+    tree = ast.parse(Path(inspect.getsourcefile(mod)).read_text())
+    calls = sorted((c for c in ast.walk(tree) if isinstance(c, ast.Call) and isinstance(c.func, ast.Attribute)
+                    and c.func.attr == "declare_parameter"), key=lambda c: (c.lineno, c.col_offset))
+    declared = []
+    for c in calls:
+        if not c.args or not isinstance(c.args[0], ast.Constant):
+            raise GenError(f"{modname}:{c.lineno}: declare_parameter with a non-literal name")
+        d = c.args[1] if len(c.args) > 1 else None
+        try:
+            default = code(repr(ast.literal_eval(d))) if d is not None else "**required**"
+        except ValueError:
+            default = "computed: " + code(ast.unparse(d))
+        declared.append((c.args[0].value, default))
+    docs = dict(re.findall(r"``(\w+)`` \(([^()]*)\)", " ".join((mod.__doc__ or "").split())))
+    undocumented = [n for n, _ in declared if n not in docs]
+    if undocumented:
+        raise GenError(f"{modname} declares {undocumented} but its docstring's 'Parameters: ``name`` (meaning)' "
+                       f"list does not document them")
+    return [(n, d, docs[n]) for n, d in declared]
+
+
+def uncovered_parameter_sources() -> list[str]:
+    """Project sources that declare ROS parameters in a way this generator does not read."""
+    out = []
+    for pkg in sorted(p for p in ROOT.iterdir() if (p / "setup.py").is_file() and (p / p.name).is_dir()):
+        for path in sorted((pkg / pkg.name).rglob("*.py")):
+            rel = path.relative_to(ROOT).as_posix()
+            if rel not in _COVERED and re.search(r"\.declare_parameters?\(", path.read_text()):
+                out.append(rel)
+    return out
+
+
+def render_node_parameters(node: str, groups: list[Group], yaml_vals: dict[str, Any]) -> tuple[list[str], list[str]]:
+    """Lines of the node's parameter section and the required parameters the file lacks."""
+    out = [f"### {code(node)}", "", NODE_PURPOSE.get(node, ""), ""]
+    missing = []
+    for g in groups:
+        title = f"`{g.prefix}` + {code(g.label)}" if g.prefix else code(g.label)
+        out += [f"From {title}:", ""]
+        if not g.specs:
+            out += ["(none yet)", ""]
+            continue
+        rows = []
+        for s in g.specs:
+            name = g.prefix + s.name
+            in_file = yaml_vals.get(name)
+            if s.default is None and in_file is None:
+                missing.append(f"{node}: {name}")
+            rows.append([code(name), s.kind.__name__, fmt_value(s.default) if s.default is not None else "**required**",
+                         "" if in_file is None else fmt_value(in_file), s.unit, s.range_text(), s.description])
+        out += table(["parameter", "type", "default", "system.yaml", "unit", "accepted", "meaning"], rows) + [""]
+    return out, missing
+
+
+# ------------------------------------------------------------------------------------------ topics
+def qos_columns(t) -> tuple[str, str, str, str]:
+    from actuation_core.ros import qos  # noqa: PLC0415
+    from rclpy.duration import Infinite  # noqa: PLC0415
+
+    p = qos(t)
+    rel = p.reliability.name.lower()
+    dur = p.durability.name.lower()
+    dl = p.deadline
+    ns = dl.nanoseconds if hasattr(dl, "nanoseconds") else int(dl)
+    deadline = "none" if ns == 0 or dl == Infinite else f"{ns * 1e-9:g} s"
+    return rel, dur, f"{p.history.name.lower()} {p.depth}", deadline
+
+
+# ------------------------------------------------------------------------------------------ the doc
+def generate() -> str:
+    from actuation_core.topics import LOCKSTEP_DEPTH, TOPICS, by_name  # noqa: PLC0415
+    from sync_controller.demand import FCC_SPECS, FCCDemand  # noqa: PLC0415
+
+    srvs, srv_missing = services()
+    params = node_parameters()
+    yvals = yaml_values()
+    rec = recorder_parameters()
+
+    L: list[str] = [
+        "# Interface reference",
+        "",
+        f"<!-- Generated by scripts/gen_interface_doc.py from the code. Do not edit: run `{REGEN}`. -->",
+        "",
+        "Everything another program needs to talk to the simulator: topics (with QoS), services, message",
+        "fields with units, and every parameter of every node. Generated from the code "
+        "(`actuation_core/actuation_core/topics.py`, `interfaces/msg`, `interfaces/srv`, the nodes' "
+        "parameter specs and `actuation_core/config/system.yaml`); `tests/test_interface_doc.py` fails when "
+        f"this file is out of date: regenerate it with `{REGEN}`.",
+        "",
+        "Conventions: SI units throughout; every `header.stamp` is simulated time (`/clock`, published by "
+        "`surface_plant`) unless said otherwise; a `seq` field is incremented by one per message from one "
+        "publisher and starts at 0, so a gap is a lost message.",
+        "",
+        "- [Topics](#topics)",
+        "- [Services](#services)",
+        "- [Messages](#messages)",
+        "- [Parameters](#parameters)",
+        "- [Connect your own FCC](#connect-your-own-fcc)",
+        "",
+        "## Topics",
+        "",
+    ]
+    rows = []
+    for t in TOPICS:
+        rel, dur, hist, deadline = qos_columns(t)
+        rows.append([code(t.name), f"[{code(t.type)}](#{anchor(code(t.type))})", t.publisher, t.rate, rel, dur,
+                     hist, deadline, "yes" if t.sequenced else "no", t.description])
+    L += table(["topic", "type", "publisher", "rate", "reliability", "durability", "history", "deadline", "seq",
+                "purpose"], rows)
+    L += [
+        "",
+        f"Rates are per simulated second. QoS as every node of the project builds it (`actuation_core.ros.qos`). "
+        f"The lock-step topics keep {LOCKSTEP_DEPTH} samples (one second at 1 kHz) with transient-local "
+        "durability: a subscriber that matches a moment late at start-up still gets the first samples, and a "
+        "briefly slow recorder never loses one. No topic sets a DDS deadline; the demand deadline of "
+        "`/fcc/demand` is enforced by the controller in simulated time (see [Connect your own FCC]"
+        "(#connect-your-own-fcc)).",
+        "",
+        "## Services",
+        "",
+    ]
+    L += table(["service", "type", "server", "purpose"],
+               [[code(n), f"[{code(typ)}](#{anchor(code(typ))})", node, purpose]
+                for n, (typ, node, purpose) in srvs.items()])
+    L += [""]
+    if srv_missing:
+        L += [f"Not yet in `actuation_core.topics.SERVICES` (described by the generator): "
+              f"{', '.join(code(n) for n in srv_missing)}.", ""]
+    L += [
+        "`/sim/start` fails, naming every node and topic not connected yet, until the lock-step graph is "
+        "complete; `duration` 0 keeps the `sim.duration` parameter.",
+        "",
+        "## Messages",
+        "",
+        "`std_msgs/Header header` is `builtin_interfaces/Time stamp` and `string frame_id`.",
+        "",
+    ]
+    used: dict[str, list[str]] = {}
+    for t in TOPICS:
+        used.setdefault(t.type, []).append(t.name)
+    for n, (typ, _, _) in srvs.items():
+        used.setdefault(typ, []).append(n)
+    for typ, users in used.items():
+        L += render_definition(load_definition(typ), users)
+
+    L += [
+        "## Parameters",
+        "",
+        "ROS parameters, SI units. Every node refuses to start (exit code 2) on a missing, non-numeric, NaN or "
+        "out-of-range value and names the parameter and its accepted range. Parameters without a default are "
+        "required: the project's file `actuation_core/config/system.yaml` (installed as "
+        "`share/actuation_core/config/system.yaml`) sets them under `/**` for every node; column "
+        "*system.yaml* shows the value that file gives the node. Pass it with `--ros-args --params-file FILE`, "
+        "override single values with `-p name:=value`. Every node also has ROS's own `use_sim_time` "
+        "(set it `true` on every node except `surface_plant`, which publishes `/clock`).",
+        "",
+    ]
+    missing_required = []
+    for node, groups in params.items():
+        lines, missing = render_node_parameters(node, groups, yvals[node])
+        L += lines
+        missing_required += missing
+    if missing_required:
+        _warn("required parameters that system.yaml does not set: " + ", ".join(missing_required))
+        L += ["**Required but not set in system.yaml:** " + ", ".join(code(m) for m in missing_required), ""]
+    declared = {n: {g.prefix + s.name for g in groups for s in g.specs} for n, groups in params.items()}
+    every = set().union(*declared.values())
+    unknown = sorted(k for node in yvals for k in yvals[node]
+                     if k not in declared[node] and k not in every) if yvals else []
+    if unknown:
+        _warn("system.yaml sets parameters no node declares: " + ", ".join(sorted(set(unknown))))
+        L += ["**system.yaml sets parameters no node declares:** "
+              + ", ".join(code(u) for u in sorted(set(unknown))), ""]
+    L += [
+        f"### {code('recorder')} (package `bags`)",
+        "",
+        "Records every topic (raw CDR) into a rosbag2/MCAP bag. Parameters as documented in "
+        f"`{RECORDER_MODULE}` (defaults from its code):",
+        "",
+    ]
+    L += table(["parameter", "default (code)", "type, accepted values and meaning (docstring)"],
+               [[code(n), "**required**" if "(required)" in doc else code(repr(d) if d == "" else fmt_value(d)), doc]
+                for n, d, doc in rec])
+    L += [""]
+    for node, (modname, pkg) in PLAIN_NODES.items():
+        mod = importlib.import_module(modname)
+        L += [f"### {code(node)} (package `{pkg}`)", "", (mod.__doc__ or "").strip().split("\n\n")[0]
+              .replace("\n", " "), ""]
+        L += table(["parameter", "default (code)", "meaning (docstring)"],
+                   [[code(n), d, m] for n, d, m in plain_parameters(modname)])
+        L += [""]
+    uncovered = uncovered_parameter_sources()
+    if uncovered:
+        _warn("sources that declare parameters this doc does not cover: " + ", ".join(uncovered))
+        L += ["**Not covered by this reference yet** (they declare ROS parameters the generator does not read): "
+              + ", ".join(code(u) for u in uncovered), ""]
+
+    demand = by_name("/fcc/demand")
+    rel, dur, hist, deadline = qos_columns(demand)
+    fcc_specs = {s.name: s for s in FCC_SPECS}
+    status_def = load_definition("interfaces/msg/ControllerStatus")
+    consts = [c for c in status_def.sections[0][0] if c.name.startswith("FCC_")]
+    L += [
+        "## Connect your own FCC",
+        "",
+        f"A flight-control computer commands the surface position on {code(demand.name)} "
+        f"([{code(demand.type)}](#{anchor(code(demand.type))}): `header.stamp`, `seq`, `position` in m).",
+        "",
+        f"1. Start `sync_controller` with `-p demand.source:=topic` (the default `internal` uses the built-in "
+        "step profile and ignores the topic).",
+        f"2. Publish with a QoS that matches the controller's subscription ({rel}, {dur}, {hist}): the publisher "
+        + ("must be **reliable** (a best-effort publisher does not match a reliable subscription); "
+           if rel == "reliable" else "may be reliable or best effort; ")
+        + ("volatile or transient-local durability both match." if dur == "volatile"
+           else "its durability must be transient-local."),
+        "3. Run with `use_sim_time:=true` so that the node's clock, its timers and its stamps follow `/clock` "
+        "(simulated time, published by `surface_plant`). A zero stamp makes the controller use the arrival "
+        "time instead.",
+        "4. Watch `/controller/status` "
+        f"([{code('interfaces/msg/ControllerStatus')}](#{anchor(code('interfaces/msg/ControllerStatus'))})): "
+        "the FCC state, the demand in use, accepted/rejected counts and the last rejection reason.",
+        "",
+        f"The controller samples the latest accepted demand once per control period. Validation "
+        f"(`sync_controller.demand.FCCDemand`):",
+        "",
+        "> " + "\n> ".join(inspect.getdoc(FCCDemand).splitlines()),
+        "",
+    ]
+    L += table(["parameter of sync_controller", "default", "accepted", "meaning"],
+               [[code(s.name), fmt_value(s.default), s.range_text(), s.description] for s in fcc_specs.values()])
+    L += [
+        "",
+        "Deadline behaviour, as reported in `ControllerStatus.fcc` (timeouts in simulated time, counted from "
+        "the arrival of the last valid demand):",
+        "",
+    ]
+    L += table(["fcc", "value", "meaning"], [[code(c.name), c.value, c.comment] for c in consts])
+    L += [
+        "",
+        "A minimal FCC in Python (rclpy), a 0.02 m sine at 0.5 Hz:",
+        "",
+        "```python",
+        FCC_EXAMPLE.rstrip("\n"),
+        "```",
+        "",
+        "`sync_controller/sync_controller/fcc_emulator.py` is a fuller example (scripted profile, live force "
+        "fighting, summary).",
+        "",
+    ]
+    return "\n".join(L)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--check", action="store_true", help="do not write; exit 1 if the file is out of date")
+    ap.add_argument("--output", type=Path, default=DOC, help=f"default {DOC.relative_to(ROOT)}")
+    a = ap.parse_args(argv)
+    try:
+        text = generate()
+    except GenError as exc:
+        print(f"gen_interface_doc: ERROR: {exc}", file=sys.stderr)
+        return 2
+    old = a.output.read_text() if a.output.is_file() else ""
+    if a.check:
+        if old == text:
+            return 0
+        sys.stderr.writelines(difflib.unified_diff(old.splitlines(True), text.splitlines(True),
+                                                   str(a.output), "generated", n=1))
+        print(f"gen_interface_doc: {a.output} is out of date: run `{REGEN}`", file=sys.stderr)
+        return 1
+    if old != text:
+        a.output.parent.mkdir(parents=True, exist_ok=True)
+        a.output.write_text(text)
+        print(f"gen_interface_doc: wrote {a.output}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
