@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
 import sys
 import time
 
@@ -16,10 +17,23 @@ import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
+WRONG_TYPE_FCC = """
+import time, rclpy
+from std_msgs.msg import Float64
+rclpy.init()
+node = rclpy.create_node("fcc_wrong_type")
+pub = node.create_publisher(Float64, "/fcc/demand", 10)
+for _ in range(100):
+    pub.publish(Float64(data=123.0))
+    rclpy.spin_once(node, timeout_sec=0.02)
+node.destroy_node()
+rclpy.try_shutdown()
+"""
 VALID = 0.01
-BAD = {1.0: ("nan", math.nan), 1.2: ("inf", math.inf), 1.4: ("stroke", 0.5), 1.6: ("rate", -0.05)}
-FLOOD = (2.0, 4.0)       # s of simulated time
-WRONG_TYPE_AT = 2.5
+BAD = {0.5: ("nan", math.nan), 0.6: ("inf", math.inf), 0.7: ("stroke", 0.5), 0.8: ("rate", -0.05)}
+FLOOD = (3.2, 5.2)       # s of simulated time
+FLOOD_RATE = 10000.0     # demands per second: 10 x the control rate
+WRONG_TYPE_AT = 1.0      # a second FCC process with a wrong type, for about 2 s
 
 
 def main() -> int:
@@ -27,7 +41,6 @@ def main() -> int:
     rclpy.init()
     from interfaces.msg import ControllerStatus, Demand  # noqa: PLC0415
     from rosgraph_msgs.msg import Clock  # noqa: PLC0415
-    from std_msgs.msg import Float64  # noqa: PLC0415
 
     node = Node("fcc_abuse")
     demand_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
@@ -47,6 +60,7 @@ def main() -> int:
     seq = 0
     next_valid = 0.0
     wrong = None
+    flood_start = None
     started = time.monotonic()
 
     def send(position: float, t: float) -> None:
@@ -79,20 +93,22 @@ def main() -> int:
                     bad_sent.append(name)
                     del BAD[when]
             if FLOOD[0] <= t < FLOOD[1]:
-                t_wall = time.monotonic()
-                while time.monotonic() - t_wall < 1e-3:  # about 10 messages per ms of wall time
+                if flood_start is None:
+                    flood_start = time.monotonic()
+                due = int((time.monotonic() - flood_start) * FLOOD_RATE)
+                while sent["flood"] < due:  # 10 kHz of wall-clock time (realtime pacing: of sim time)
                     send(VALID, t)
                     sent["flood"] += 1
-                    time.sleep(0.00005)
             if t >= WRONG_TYPE_AT and wrong is None:
-                wrong = node.create_publisher(Float64, "/fcc/demand", demand_qos)
-            if wrong is not None and sent["wrong_type"] < 50:
-                wrong.publish(Float64(data=123.0))
-                sent["wrong_type"] += 1
+                # DDS refuses a second type on one topic within a process: another "FCC" process does it
+                wrong = subprocess.Popen([sys.executable, "-c", WRONG_TYPE_FCC])
+                sent["wrong_type"] = 100
         end = time.monotonic() + 1.5
         while time.monotonic() < end:  # collect the last statuses
             rclpy.spin_once(node, timeout_sec=0.05)
     finally:
+        if wrong is not None:
+            wrong.wait(timeout=30)
         with open(out, "w") as f:
             json.dump({"sent": sent, "bad_sent": bad_sent, "statuses": statuses}, f)
         node.destroy_node()

@@ -77,7 +77,10 @@ class ControllerNode(Node):
                                  event_callbacks=events)
         self.create_service(SelectController, "/controller/select", self._on_select)
         self.create_service(SetMode, "/controller/set_mode", self._on_set_mode)
-        self.create_timer(1.0, self._publish_status, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(1.0, self._publish_status, clock=wall)
+        self._wrong_publishers: set[bytes] = set()
+        self.create_timer(0.2, self._check_demand_publishers, clock=wall)
         self._last_fcc = None
         self.get_logger().info(f"controller '{self.sup.controller.name}' at {v['control_rate']:g} Hz, mode "
                                f"{self.sup.mode}, demand from {'/fcc/demand' if self.sup.fcc else 'the scenario'}")
@@ -106,13 +109,21 @@ class ControllerNode(Node):
                                    throttle_duration_sec=1.0)
             self._publish_status()
 
-    def _on_incompatible_type(self, event) -> None:
-        why = "a publisher on /fcc/demand has another message type than interfaces/msg/Demand: ignored"
+    def _on_incompatible_type(self, event=None, who: str = "a publisher") -> None:
+        why = f"{who} on /fcc/demand has another message type than interfaces/msg/Demand: ignored"
         self.get_logger().error(why)
         if self.sup.fcc is not None:
             self.sup.fcc.rejected += 1
             self.sup.fcc.last_rejection = why
         self._publish_status()
+
+    def _check_demand_publishers(self) -> None:
+        """Fast DDS does not raise the incompatible-type event: look for wrong-typed publishers in the graph."""
+        wrong = {bytes(i.endpoint_gid): f"{i.node_namespace.rstrip('/')}/{i.node_name} ({i.topic_type})"
+                 for i in self.get_publishers_info_by_topic("/fcc/demand") if i.topic_type != "interfaces/msg/Demand"}
+        for gid in wrong.keys() - self._wrong_publishers:
+            self._on_incompatible_type(who=f"publisher {wrong[gid]}")
+        self._wrong_publishers = set(wrong)
 
     def _on_incompatible_qos(self, event) -> None:
         self.get_logger().error(f"a publisher on /fcc/demand offers an incompatible QoS (policy "
