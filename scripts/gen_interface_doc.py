@@ -41,16 +41,7 @@ REGEN = "source scripts/env.sh && python scripts/gen_interface_doc.py"
 
 #: services the nodes create that ``actuation_core.topics.SERVICES`` does not list (yet):
 #: name -> (type, server node, purpose). Entries present in SERVICES are taken from there.
-_SERVICES_NOT_IN_TOPICS = {
-    "/sim/stop": ("std_srvs/srv/Trigger", "surface_plant",
-                  "stop the running run (state FINISHED); fails with 'not running' otherwise"),
-    "/sim/reset": ("std_srvs/srv/Trigger", "surface_plant",
-                   "back to WAITING: the next /sim/start begins a new run at t = 0"),
-    "/controller/select": ("interfaces/srv/SelectController", "sync_controller",
-                           "select the control strategy; the switch is bumpless"),
-    "/controller/set_mode": ("interfaces/srv/SetMode", "sync_controller",
-                             "set the operating mode (active/active, or one actuator passive)"),
-}
+_SERVICES_NOT_IN_TOPICS: dict = {}
 
 #: ROS node name -> module whose source creates the node's parameters and services
 NODE_MODULES = {

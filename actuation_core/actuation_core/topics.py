@@ -86,6 +86,14 @@ LOCKSTEP_EDGES: tuple[tuple[str, str, str], ...] = (
 
 SERVICES = {
     "/sim/start": ("interfaces/srv/Start", "surface_plant", "start the lock-step run once every peer is connected"),
+    "/sim/stop": ("std_srvs/srv/Trigger", "surface_plant",
+                  "stop the running run (state FINISHED); fails with 'not running' otherwise"),
+    "/sim/reset": ("std_srvs/srv/Trigger", "surface_plant",
+                   "back to WAITING: the next /sim/start begins a new run at t = 0"),
+    "/controller/select": ("interfaces/srv/SelectController", "sync_controller",
+                           "select the control strategy; the switch is bumpless"),
+    "/controller/set_mode": ("interfaces/srv/SetMode", "sync_controller",
+                             "set the operating mode (active/active, or one actuator passive)"),
 }
 
 

@@ -127,7 +127,7 @@ class ControllerNode(Node):
 
     def _on_incompatible_qos(self, event) -> None:
         self.get_logger().error(f"a publisher on /fcc/demand offers an incompatible QoS (policy "
-                                f"{event.last_policy_kind}): use reliable or best effort, volatile")
+                                f"{event.last_policy_kind}): publish reliable, volatile, keep last")
 
     # -- services ---------------------------------------------------------------------------------
     def _on_select(self, request, response):
