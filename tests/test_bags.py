@@ -558,3 +558,52 @@ def test_help(prog):
     res = subprocess.run([PY, "-m", f"bags.{prog}", "--help"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
     assert prog in res.stdout and ("usage" in res.stdout or "Parameters" in res.stdout)
+
+
+def test_columns_fast_path_equals_deserialising(tmp_path):
+    """Fields read straight from CDR bytes (grouped by length, mixed layouts, big endian) = rosbags."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from bags.columns import Columns
+    from bags.msgdefs import full_definition
+
+    store = get_typestore(Stores.EMPTY)
+    for t in ("interfaces/msg/ControllerState", "interfaces/msg/InterfaceMap"):
+        store.register(get_types_from_msg(full_definition(t), t))
+    CS = store.types["interfaces/msg/ControllerState"]
+    Header = store.types["std_msgs/msg/Header"]
+    Time = store.types["builtin_interfaces/msg/Time"]
+    rng = np.random.default_rng(3)
+    fields = ["header.stamp.sec", "header.stamp.nanosec", "seq", "demand", "reference_position", "eha_saturated"]
+    col = Columns(store, "interfaces/msg/ControllerState", fields)
+    assert col.eligible
+    want = []
+    for k in range(300):
+        # same total length, different split between the strings: the group check must notice
+        ctrl, mode = [("pid", "active_active"), ("pidx", "active_activ"), ("integrated_fuzzy", "ha_active"),
+                      ("", "")][k % 4]
+        m = CS(header=Header(stamp=Time(sec=k // 10, nanosec=(k % 10) * 100_000_000), frame_id="x" * (k % 3)),
+               seq=k, controller=ctrl, mode=mode, demand=float(rng.normal()), reference_position=float(rng.normal()),
+               reference_velocity=0.0, reference_acceleration=0.0, ha_feedforward=0.0, ha_feedback=0.0,
+               ha_force_fighting=0.0, eha_feedforward=0.0, eha_feedback=0.0, eha_force_fighting=0.0,
+               ha_saturated=False, eha_saturated=bool(k % 2))
+        col.add(bytes(store.serialize_cdr(m, "interfaces/msg/ControllerState", little_endian=k % 7 != 0)))
+        want.append([k // 10, (k % 10) * 100_000_000, k, m.demand, m.reference_position, float(k % 2)])
+    got = col.arrays()
+    np.testing.assert_array_equal(np.column_stack([got[f] for f in fields]), np.array(want, dtype=float))
+    # a field after a sequence is not read from the bytes
+    assert not Columns(store, "interfaces/msg/InterfaceMap", ["command_gain"]).eligible
+    assert Columns(store, "interfaces/msg/InterfaceMap", ["force_start"]).eligible
+
+
+def test_analyze_fast_and_deserialising_paths_agree(recorded, bad_inputs):
+    from bags.analyze import load_series
+
+    for bag in (bad_inputs / "good", recorded[0]):
+        a, b = load_series(bag, fast=True), load_series(bag, fast=False)
+        for k in ("surface", "ha", "eha", "controller"):
+            for f, v in a[k].items():
+                if f == "name":
+                    assert v == b[k][f]
+                else:
+                    np.testing.assert_array_equal(v, b[k][f], err_msg=f"{k}.{f}")

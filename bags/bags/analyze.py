@@ -27,27 +27,32 @@ from operator import attrgetter
 
 import numpy as np
 
-from .bagio import bag_paths, iter_raw, open_reader
+from .bagio import bag_paths, fast_scan_supported, iter_raw, open_reader, scan_mcap_raw
+from .columns import Columns
 from .common import BagError, cli, fail
 
 PROG = "analyze"
 NEEDED = ("/surface/state", "/ha/state", "/eha/state", "/controller/state")
+#: fields read per topic (all must exist in the bag's type)
 _EXPECTED_TYPES = {
-    "/surface/state": ("position", "load", "ha_force", "eha_force", "force_fighting"),
-    "/ha/state": ("position", "load_pressure"),
-    "/eha/state": ("position", "load_pressure"),
+    "/surface/state": ("position", "velocity", "load", "ha_force", "eha_force", "force_fighting"),
+    "/ha/state": ("position", "load_pressure", "force"),
+    "/eha/state": ("position", "load_pressure", "force"),
     "/controller/state": ("demand", "reference_position"),
 }
 PROGRESS_MIN = 200_000  # messages: show a progress bar by default from this size on
 
 
-def load_series(path: str | os.PathLike[str], *, progress: bool | None = None) -> dict[str, Any]:
+def load_series(path: str | os.PathLike[str], *, progress: bool | None = None, fast: bool = True) -> dict[str, Any]:
     """Arrays of the four needed topics of a bag, times from header.stamp [s].
+
+    ``fast=False`` deserialises every message (the reference the fast path is tested against).
 
     Returns ``{"surface": {"t": ..., "position": ..., ...}, "ha": {...}, "eha": {...},
     "controller": {..., "name": str}, "path": str, "messages": int}``.
     """
-    reader = open_reader(path)
+    bag, meta = bag_paths(path)
+    reader = open_reader(bag, checked=True)
     try:
         conns = {c.topic: c for c in reader.connections}
         missing = [t for t in NEEDED if t not in conns]
@@ -66,16 +71,16 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None) -
         if empty:
             fail(f"bag {str(path)!r}: no messages on {', '.join(empty)}")
         total = sum(conns[t].msgcount for t in NEEDED)
-        fields = {
-            "/surface/state": ("position", "velocity", "load", "ha_force", "eha_force", "force_fighting"),
-            "/ha/state": ("position", "load_pressure", "force"),
-            "/eha/state": ("position", "load_pressure", "force"),
-            "/controller/state": ("demand", "reference_position"),
-        }
-        # one C-level attrgetter per topic: (sec, nanosec, field...) of a message in one call
-        getters = {t: attrgetter("header.stamp.sec", "header.stamp.nanosec", *f) for t, f in fields.items()}
+        fields = _EXPECTED_TYPES
+        # fast path: fields read straight from the CDR bytes, vectorised (see bags.columns), for every
+        # topic whose embedded layout allows it; otherwise deserialise and take the fields with one
+        # C-level attrgetter per message
+        wanted = {t: ["header.stamp.sec", "header.stamp.nanosec", *f] for t, f in fields.items()}
+        colls = {t: Columns(reader.typestore, conns[t].msgtype, wanted[t]) for t in NEEDED} if fast else {}
+        getters = {t: attrgetter(*wanted[t]) for t in NEEDED}
         rows: dict[str, list[tuple]] = {t: [] for t in NEEDED}
-        names: list[str] = []
+        adders = {t: (colls[t].add if t in colls and colls[t].eligible else None) for t in NEEDED}
+        first_ctrl: list[bytes] = []
         show = (total >= PROGRESS_MIN) if progress is None else progress
         bar = None
         if show:
@@ -85,23 +90,37 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None) -
                        mininterval=0.5, leave=False)
         deser = reader.deserialize
         n = 0
-        for conn, _, raw in iter_raw(reader, NEEDED):
-            m = deser(raw, conn.msgtype)
-            topic = conn.topic
-            rows[topic].append(getters[topic](m))
-            if not names and topic == "/controller/state":
-                names.append(str(getattr(m, "controller", "") or ""))
+        types = {t: conns[t].msgtype for t in NEEDED}
+        if fast and fast_scan_supported(meta):
+            # the arrays are sorted by stamp below: file order is enough, so skip the log-time merge
+            source = ((t, raw) for f in meta["relative_file_paths"] for t, raw in scan_mcap_raw(bag / f, NEEDED))
+        else:
+            source = ((conn.topic, raw) for conn, _, raw in iter_raw(reader, NEEDED))
+        for topic, raw in source:
+            add = adders[topic]
+            if add is not None:
+                add(raw)
+            else:
+                rows[topic].append(getters[topic](deser(raw, types[topic])))
+            if not first_ctrl and topic == "/controller/state":
+                first_ctrl.append(raw)
             n += 1
             if bar is not None and n % 2000 == 0:
                 bar.update(2000)
         if bar is not None:
             bar.update(n % 2000)
             bar.close()
+        names = [str(getattr(deser(first_ctrl[0], conns["/controller/state"].msgtype), "controller", "") or "")] \
+            if first_ctrl else []
     finally:
         reader.close()
     cols: dict[str, dict[str, np.ndarray]] = {}
     for topic, f in fields.items():
-        a = np.array(rows[topic], dtype=float).reshape(-1, 2 + len(f))
+        if adders[topic] is not None:
+            arrs = colls[topic].arrays()
+            a = np.column_stack([arrs[k] for k in wanted[topic]]) if n else np.zeros((0, 2 + len(f)))
+        else:
+            a = np.array(rows[topic], dtype=float).reshape(-1, 2 + len(f))
         d = {"t": a[:, 0] + a[:, 1] * 1e-9}
         d.update({k: a[:, 2 + i] for i, k in enumerate(f)})
         cols[topic] = d

@@ -31,6 +31,7 @@ from .common import BagError, fail
 __all__ = ["BagWriter", "TopicInfo", "open_reader", "bag_paths", "COMPRESSIONS", "read_metadata"]
 
 COMPRESSIONS = ("none", "zstd", "lz4")
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
 @dataclass
@@ -207,7 +208,7 @@ def bag_paths(path: str | os.PathLike[str]) -> tuple[Path, dict[str, Any]]:
 
 def read_metadata(meta_path: Path) -> dict[str, Any]:
     try:
-        doc = yaml.safe_load(meta_path.read_text())
+        doc = yaml.load(meta_path.read_text(), Loader=_YAML_LOADER)  # noqa: S506 - a safe loader
         info = doc["rosbag2_bagfile_information"]
         files = info.get("relative_file_paths") or []
     except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError) as exc:
@@ -221,7 +222,7 @@ def read_metadata(meta_path: Path) -> dict[str, Any]:
     return info
 
 
-def open_reader(path: str | os.PathLike[str]) -> Any:
+def open_reader(path: str | os.PathLike[str], *, checked: bool = False) -> Any:
     """An opened rosbags AnyReader of the bag, using only the definitions embedded in it.
 
     Raises one-line :class:`BagError` for anything that is not a readable bag (truncated MCAP,
@@ -229,7 +230,7 @@ def open_reader(path: str | os.PathLike[str]) -> Any:
     """
     from rosbags.highlevel import AnyReader, AnyReaderError
 
-    p, _ = bag_paths(path)
+    p = Path(path) if checked else bag_paths(path)[0]
     try:
         reader = AnyReader([p])
         reader.open()
@@ -254,3 +255,98 @@ def iter_raw(reader: Any, topics: Sequence[str] | None = None) -> Iterator[tuple
              f"(rebuild what is readable with `recover`)")
 
 
+
+
+# ---------------------------------------------------------------------------------------------
+# Fast raw scan of MCAP files (file order), for bulk readers that do not need log-time order
+# ---------------------------------------------------------------------------------------------
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def fast_scan_supported(meta: dict[str, Any]) -> bool:
+    """True for bags whose data is plain MCAP files (no file or message compression)."""
+    return meta.get("storage_identifier") == "mcap" and not meta.get("compression_mode") \
+        and all(str(f).endswith(".mcap") for f in meta.get("relative_file_paths") or [])
+
+
+def scan_mcap_raw(path: str | os.PathLike[str], topics: Sequence[str]) -> Iterator[tuple[str, bytes]]:
+    """(topic, raw CDR) of every message on ``topics``, in file order, straight from the chunks.
+
+    Checks each chunk's size and CRC; a truncated or damaged file raises a one-line BagError.
+    """
+    import struct
+    import zlib
+
+    p = Path(path)
+    wanted = set(topics)
+    q = struct.Struct("<Q").unpack_from
+    hiqq = struct.Struct("<HIQQ").unpack_from
+    chunk_hdr = struct.Struct("<QQQI").unpack_from
+    u32 = struct.Struct("<I").unpack_from
+    with open(p, "rb") as f:
+        data = f.read()
+    if data[:8] != _MCAP_MAGIC:
+        fail(f"{str(p)!r} is not an MCAP file")
+    topic_of: dict[int, str] = {}
+
+    def channel(body: memoryview) -> None:
+        cid = struct.unpack_from("<H", body, 0)[0]
+        (n,) = u32(body, 4)
+        topic_of[cid] = bytes(body[8:8 + n]).decode()
+
+    def damaged(what: str, off: int) -> None:
+        fail(f"bag file {str(p)!r} is damaged: {what} at byte {off} of {len(data)} "
+             f"(rebuild what is readable with `recover`)")
+
+    off, end = 8, len(data)
+    mv = memoryview(data)
+    while True:
+        if off + 9 > end:
+            damaged("file ends inside a record (no footer)", off)
+        op = data[off]
+        (n,) = q(data, off + 1)
+        body_start = off + 9
+        if body_start + n > end:
+            damaged(f"truncated record 0x{op:02x}", off)
+        if op == 0x06:  # chunk
+            _, _, usize, crc = chunk_hdr(data, body_start)
+            (clen,) = u32(data, body_start + 28)
+            comp = data[body_start + 32:body_start + 32 + clen].decode()
+            o = body_start + 32 + clen
+            (rlen,) = q(data, o)
+            raw = data[o + 8:o + 8 + rlen]
+            if comp == "zstd":
+                import zstandard
+
+                raw = zstandard.ZstdDecompressor().decompress(raw, max_output_size=usize)
+            elif comp == "lz4":
+                import lz4.frame
+
+                raw = lz4.frame.decompress(raw)
+            elif comp:
+                damaged(f"unsupported chunk compression {comp!r}", off)
+            if len(raw) != usize or (crc and zlib.crc32(raw) != crc):
+                damaged("chunk size or CRC mismatch", off)
+            cmv = memoryview(raw)
+            co, cend = 0, len(raw)
+            while co < cend:
+                cop = raw[co]
+                (cn,) = q(raw, co + 1)
+                if cop == 0x05:
+                    cid = hiqq(raw, co + 9)[0]
+                    t = topic_of.get(cid)
+                    if t in wanted:
+                        yield t, bytes(cmv[co + 31:co + 9 + cn])
+                elif cop == 0x04:
+                    channel(cmv[co + 9:co + 9 + cn])
+                co += 9 + cn
+        elif op == 0x05:  # message outside chunks
+            cid = hiqq(data, body_start)[0]
+            t = topic_of.get(cid)
+            if t in wanted:
+                yield t, bytes(mv[body_start + 22:body_start + n])
+        elif op == 0x04:
+            channel(mv[body_start:body_start + n])
+        elif op in (0x0F, 0x02):  # data end / footer: done
+            return
+        off = body_start + n
