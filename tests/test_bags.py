@@ -607,3 +607,43 @@ def test_analyze_fast_and_deserialising_paths_agree(recorded, bad_inputs):
                     assert v == b[k][f]
                 else:
                     np.testing.assert_array_equal(v, b[k][f], err_msg=f"{k}.{f}")
+
+
+def test_recorder_status_tells_when_every_publisher_is_matched(tmp_path):
+    """/recorder/status lets a runner wait for the DDS match, not only for the graph entry."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from bags.readiness import RecorderWatcher
+
+    dom = new_domain()
+    rec = start(recorder_cmd(tmp_path / "b"), dom, tmp_path / "rec.log")
+    pub = None
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=dom)
+    try:
+        wait_line(rec, tmp_path / "rec.log", "recorder: ready")
+        node = rclpy.create_node("watch", context=ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        watcher = RecorderWatcher(node)
+        names = [t.name for t in TOPICS]
+        end = time.monotonic() + 20
+        while time.monotonic() < end and watcher.status is None:
+            ex.spin_once(timeout_sec=0.1)
+        assert watcher.status is not None and watcher.status["matched_publishers"]["/ha/state"] == 0
+        pub = start([PY, "-m", "bags.synth", "--steps", "0", "--linger", "30"], dom, tmp_path / "pub.log")
+        ok, why = False, ""
+        while time.monotonic() < end + 20:
+            ex.spin_once(timeout_sec=0.1)
+            if node.count_publishers("/ha/state") >= 1:
+                ok, why = watcher.matched(node, names)
+                if ok:
+                    break
+        assert ok, why
+        assert all(watcher.status["matched_publishers"][t] == 1 for t in names)
+    finally:
+        if pub is not None:
+            stop(pub, signal.SIGKILL)
+        stop(rec)
+        rclpy.try_shutdown(context=ctx)

@@ -23,6 +23,12 @@ executor : ``drain`` (default) or ``single``
     SingleThreadedExecutor, which takes one message per subscription and wait).
 summary : bool (default true) -- print per-topic counts and seq gaps at the end
 
+Readiness: it publishes on ``/recorder/status`` (std_msgs/String, JSON, transient_local, on every
+change, checked every 50 ms) how many publishers each of its subscriptions has matched. DDS
+matching can lag the graph by seconds on a loaded machine; a runner should start the run only
+when, for every topic, that count equals ``Node.count_publishers(topic)``
+(see :func:`bags.readiness.recorder_matched`).
+
 On SIGINT or SIGTERM the bag is finalised (summary, indexes, metadata.yaml) and the per-topic
 counts and sequence gaps are printed to stderr and written to ``recording_summary.yaml`` in the
 bag directory (and to the bag's ``custom_data``). A line ``recorder: ready`` on stderr tells that
@@ -53,6 +59,8 @@ _WALL_JUMP_NS = 60 * 1_000_000_000
 _MAX_GAPS_LISTED = 20
 #: minimum history depth of the recorder's subscriptions
 RECORDER_DEPTH = 1000
+#: std_msgs/String (JSON, transient_local): {"node", "bag", "matched_publishers": {topic: n}, "messages"}
+STATUS_TOPIC = "/recorder/status"
 
 
 @dataclass
@@ -108,6 +116,8 @@ class Recorder:
         self.started_wall = time.time()
         self.first_rx: int | None = None
         self.last_rx = 0
+        self.status_pub: Any = None
+        self._last_matched: dict[str, int] | None = None
 
     def channel(self, name: str) -> int:
         cid = self.channels.get(name)
@@ -123,6 +133,25 @@ class Recorder:
             cid = self.writer.add_topic(name, t.type, definition=definition, type_hash=thash, qos=offered)
             self.channels[name] = cid
         return cid
+
+    def publish_status(self, subs: list[Any], force: bool = False) -> None:
+        """Publish on STATUS_TOPIC how many publishers each subscription has matched, when it changed.
+
+        A runner compares these counts with the publishers it sees in the graph
+        (``Node.count_publishers``) and starts the run only when the recorder has matched every
+        one: a late DDS match would otherwise lose the first samples beyond the history depth.
+        """
+        if self.status_pub is None:
+            return
+        matched = {s.topic_name: s.get_publisher_count() for s in subs}
+        if matched == self._last_matched and not force:
+            return
+        self._last_matched = matched
+        from std_msgs.msg import String
+
+        self.status_pub.publish(String(data=json.dumps({"node": self.node.get_name(), "bag": str(self.writer.path),
+                                                        "matched_publishers": matched,
+                                                        "messages": self.writer.count})))
 
     def discover(self, pending: list[Any]) -> None:
         """Create the bag channel of every topic that has a publisher now, before its first
@@ -259,6 +288,7 @@ def _spin_drain(node: Any, subs: list[tuple[Any, Any]], rec: Recorder, chunk_int
     last_flush = time.monotonic()
     timeout = int(min(0.05, chunk_interval) * 1e9)
     pending = [s for s, _ in subs]  # subscriptions whose topic has no channel in the bag yet
+    all_subs = list(pending)
     next_discover = 0.0
     while not stop[0] and ctx.ok():
         ws.clear_entities()
@@ -278,8 +308,10 @@ def _spin_drain(node: Any, subs: list[tuple[Any, Any]], rec: Recorder, chunk_int
         if now - last_flush >= chunk_interval:
             rec.writer.flush()
             last_flush = now
-        if pending and now >= next_discover:
-            rec.discover(pending)
+        if now >= next_discover:
+            if pending:
+                rec.discover(pending)
+            rec.publish_status(all_subs)
             next_discover = now + 0.05
 
 
@@ -353,6 +385,14 @@ def run(argv: list[str] | None = None) -> int:
             qos.depth = max(qos.depth, RECORDER_DEPTH)
             sub = node.create_subscription(classes[t.name], t.name, cb, qos, raw=True)
             subs.append((sub, handler))
+        if STATUS_TOPIC:
+            from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+            from std_msgs.msg import String
+
+            rec.status_pub = node.create_publisher(
+                String, STATUS_TOPIC, QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                                 durability=DurabilityPolicy.TRANSIENT_LOCAL))
+            rec.publish_status([s for s, _ in subs], force=True)
         print(f"{PROG}: ready: recording {len(topics)} topics to {output} "
               f"(time_base={time_base}, compression={compression}, executor={executor})",
               file=sys.stderr, flush=True)
@@ -371,6 +411,7 @@ def run(argv: list[str] | None = None) -> int:
                 ex = SingleThreadedExecutor()
                 ex.add_node(node)
                 node.create_timer(chunk_interval, writer.flush)
+                node.create_timer(0.05, lambda: rec.publish_status([s for s, _ in subs]))
                 while not stop[0] and node.context.ok():
                     ex.spin_once(timeout_sec=0.1)
         except (KeyboardInterrupt, ExternalShutdownException):

@@ -1,0 +1,54 @@
+"""For runners: is the recorder matched with every publisher of the topics it records?
+
+The recorder publishes ``/recorder/status`` (std_msgs/String with JSON) whenever the number of
+publishers matched by one of its subscriptions changes. A run must not start before every
+publisher in the graph is matched by the recorder: with a late DDS match the first samples
+beyond the history depth are never recorded (seen on a loaded 2-core machine: a 1.4 s gap at the
+start of /ha/state).
+
+    watcher = RecorderWatcher(node)             # subscribes to /recorder/status
+    ...spin...
+    ok, why = watcher.matched(node, topics)     # True when every publisher is matched
+"""
+from __future__ import annotations
+
+import json
+from typing import Any, Iterable
+
+__all__ = ["RecorderWatcher", "STATUS_TOPIC"]
+
+STATUS_TOPIC = "/recorder/status"
+
+
+class RecorderWatcher:
+    """Keeps the latest recorder status; :meth:`matched` compares it with the graph."""
+
+    def __init__(self, node: Any, topic: str = STATUS_TOPIC) -> None:
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from std_msgs.msg import String
+
+        self.status: dict[str, Any] | None = None
+        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._sub = node.create_subscription(String, topic, self._on, qos)
+
+    def _on(self, msg: Any) -> None:
+        try:
+            self.status = json.loads(msg.data)
+        except ValueError:
+            pass
+
+    def matched(self, node: Any, topics: Iterable[str]) -> tuple[bool, str]:
+        """(True, "") when, for every topic, the recorder matched as many publishers as the graph
+        shows (and at least one where the graph has one); else (False, what is missing)."""
+        if self.status is None:
+            return False, "no status from the recorder yet"
+        m = self.status.get("matched_publishers", {})
+        lacking = []
+        for t in topics:
+            want = node.count_publishers(t)
+            have = int(m.get(t, 0))
+            if have < want:
+                lacking.append(f"{t} ({have}/{want})")
+        if lacking:
+            return False, "recorder not yet matched with the publishers of " + ", ".join(lacking)
+        return True, ""
