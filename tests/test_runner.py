@@ -76,3 +76,19 @@ def test_runner_command_line_exit_codes(tmp_path):
 def test_unknown_scenario_is_refused(tmp_path):
     with pytest.raises(RunError, match="unknown scenario 'gust'"):
         run_scenario(RunConfig(scenario="gust", out_dir=tmp_path))
+
+
+def test_nodes_start_in_any_order(tmp_path):
+    res = run_scenario(RunConfig(scenario="step", duration=0.3, out_dir=tmp_path, quiet=True, reverse=True,
+                                 stagger=0.7))
+    assert res.ok, res.message
+
+
+def test_start_timeout_names_who_is_missing(tmp_path):
+    res = run_scenario(RunConfig(scenario="step", duration=0.3, out_dir=tmp_path, quiet=True,
+                                 omit=("eha_plant",), start_timeout=6.0))
+    assert not res.ok
+    assert "not ready after 6 s" in res.message
+    assert "eha_plant (publisher of /eha/interface_map)" in res.message
+    assert "ha_plant (publisher of /ha/interface_map)" not in res.message
+    assert all(code is not None for code in res.exit_codes.values())

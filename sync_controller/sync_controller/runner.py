@@ -90,6 +90,9 @@ class RunConfig:
     start_timeout: float = 60.0
     extra: dict[str, dict[str, Any]] = field(default_factory=dict)  # more overrides per node
     kill: list[tuple[str, float]] = field(default_factory=list)     # fault injection: (node, sim time [s])
+    stagger: float = 0.0                  # seconds between process starts (start-order tests)
+    reverse: bool = False                 # start the processes in reverse order
+    omit: tuple[str, ...] = ()            # do not start these nodes (tests of the start-up timeout)
     fcc_profile: Path | None = None       # start the example FCC emulator with this profile (demand from topic)
     fcc_summary: Path | None = None       # where the FCC emulator writes its JSON summary
     quiet: bool = False
@@ -220,9 +223,14 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain, args=[])
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    plan = [step for step in plan if step[0] not in cfg.omit]
+    if cfg.reverse:
+        plan.reverse()
     try:
         for name, argv in plan:
             procs.append(_Proc(name, argv, env, logs / f"{name}.log"))
+            if cfg.stagger > 0:
+                time.sleep(cfg.stagger)
         result = _supervise(cfg, procs, context, say)
     finally:
         recorder = [p for p in procs if p.name == "recorder"]
