@@ -1,0 +1,177 @@
+"""Feed-forward (inverse-model) controllers of Sec. 3.2.1 (pure Python, no ROS imports).
+
+HA, Eq. (10), with the model's reading ``x_v = K_i I_s`` of Eq. (1)::
+
+    I_s1 = [ A_h dX_tr + (V_h/(4 E_h) s + K_ce) P_h ] / (K_i K_q),     K_ce = K_c + C_hl
+
+EHA, the analogous law from Eqs. (3)-(4) with L_e neglected (derivation in
+docs/controller.md)::
+
+    w*   = [ A_e dX_tr + (V_e/(4 E_e) s + C_el) P_e ] / V_p            pump speed for dx_e = dX_tr
+    U_e1 = (R_e/K_m) [ (J_m s + B_me) w* + V_p P_e ],                   B_me = B_m + K_e K_m / R_e
+
+Realisation (each choice a parameter of :data:`FEEDFORWARD_SPECS`):
+
+* ``P`` is the MEASURED load pressure of the actuator. Its derivatives come
+  from a second-order state-variable filter ``F(s)`` (default 8 Hz,
+  ``zeta = 0.707``, :class:`~sync_controller.filters.StateVariableFilter`):
+  ``s P -> s F P`` and ``s^2 P -> s^2 F P``. A raw backward difference
+  destabilises the ~45 Hz mode of the surface on the two oil columns (the
+  pressure terms are positive feedback of unit loop gain that cancels the
+  mode's leakage damping); the filter passes the feed-forward only below that
+  mode.
+* Leakage terms (``C_hl P_h``, ``C_el P_e``) integrate into rod position, so
+  their lag would leave a permanent position error ``C_l * lag * dP / A``
+  after every load change. They use ``P_hat = (1 + tau s) F(s) P`` with
+  ``tau = 2 zeta / w`` (the filter's lag): unit DC gain and zero integrated
+  error after a pressure step (``1 - (1 + tau s) F = s^2 / (s^2 + 2 zeta w s + w^2)``).
+  The same filter for both cylinders (``C_hl = C_el`` in Table 5) gives both
+  actuators the same load droop (condition 2 of Eq. 9).
+* Terms that act instantly, not through an integration - the valve's
+  flow/pressure gain ``K_c P_h`` and the load torque ``V_p P_e`` on the motor -
+  use the raw measurement.
+* The trajectory velocity (acceleration) is the mean over the control period
+  (:class:`~sync_controller.trajectory.TrajectorySample`), what a command held
+  over the period must deliver.
+"""
+from __future__ import annotations
+
+import math
+
+from actuation_core.params import Spec, positive
+from eha_plant.model import EHAParams
+from ha_plant.model import HAParams
+from sync_controller.filters import StateVariableFilter
+
+__all__ = ["FEEDFORWARD_SPECS", "ha_feedforward_current", "eha_feedforward_voltage", "HAFeedforward",
+           "EHAFeedforward"]
+
+FEEDFORWARD_SPECS: tuple[Spec, ...] = (
+    Spec("feedforward.pressure_compensation", "-",
+         "use the measured load pressure in Eq. 10 and its EHA analogue (false: velocity/acceleration "
+         "terms only)", kind=bool, default=True),
+    positive("feedforward.pressure_filter.frequency", "Hz",
+             "corner of the state-variable filter that gives P, dP/dt, d2P/dt2: well below the ~45 Hz "
+             "surface/oil-column mode, whose damping the pressure terms would otherwise cancel", default=8.0),
+    positive("feedforward.pressure_filter.damping", "-", "damping of the pressure state-variable filter",
+             default=0.70710678),
+    Spec("feedforward.leakage_lead", "-",
+         "leakage terms use P_hat = P_f + (2 zeta/w) dP_f/dt, removing the filter's lag, which would "
+         "integrate into a rod position error after each load change", kind=bool, default=True),
+    Spec("feedforward.step_mean", "-",
+         "use the trajectory's mean velocity/acceleration over the control period (exact for a command "
+         "held over the period) instead of its value at the sample", kind=bool, default=True),
+)
+
+
+def ha_feedforward_current(p: HAParams, velocity: float, pressure_rate: float = 0.0,
+                           leakage_pressure: float = 0.0, valve_pressure: float | None = None) -> float:
+    """Eq. (10): servo current [A] for rod velocity ``velocity`` against the load pressure.
+
+    ``I = [A v + V/(4E) dP/dt + C_hl P_leak + K_c P_valve] / (K_i K_q)``; with
+    ``P_leak = P_valve = P`` this is Eq. (10) with ``K_ce = K_c + C_hl``.
+    ``valve_pressure`` defaults to ``leakage_pressure``.
+    """
+    c = p.cyl
+    pv = leakage_pressure if valve_pressure is None else valve_pressure
+    return (c.A * velocity + c.V / (4.0 * c.E) * pressure_rate + c.C_l * leakage_pressure + p.K_c * pv) / (
+        p.K_i * p.K_q)
+
+
+def eha_feedforward_voltage(p: EHAParams, velocity: float, acceleration: float = 0.0,
+                            pressure_rate: float = 0.0, pressure_accel: float = 0.0,
+                            leakage_pressure: float = 0.0, leakage_rate: float = 0.0,
+                            torque_pressure: float | None = None) -> float:
+    """EHA analogue of Eq. (10): motor voltage [V] for rod velocity ``velocity``, acceleration ``acceleration``.
+
+    ``w* = [A v + V/(4E) dP + C_el P_leak] / V_p``,
+    ``dw*/dt = [A a + V/(4E) d2P + C_el dP_leak] / V_p``,
+    ``U = (R_e/K_m) [J_m dw*/dt + B_me w* + V_p P_torque]`` (armature inductance
+    neglected, as in the paper). ``torque_pressure`` defaults to ``leakage_pressure``.
+    """
+    c = p.cyl
+    comp = c.V / (4.0 * c.E)
+    w = (c.A * velocity + comp * pressure_rate + c.C_l * leakage_pressure) / p.V_p
+    dw = (c.A * acceleration + comp * pressure_accel + c.C_l * leakage_rate) / p.V_p
+    pt = leakage_pressure if torque_pressure is None else torque_pressure
+    return p.R_e / p.K_m * (p.J_m * dw + p.B_me * w + p.V_p * pt)
+
+
+class _PressureFeedforward:
+    """Common part: the state-variable filter on the measured pressure and the leakage lead."""
+
+    def __init__(self, dt: float, filter_hz: float, filter_zeta: float, leakage_lead: bool,
+                 pressure_compensation: bool):
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"feed-forward: dt = {dt!r} must be a positive finite number of seconds")
+        self.dt = dt
+        self.compensate = bool(pressure_compensation)
+        self.filter = StateVariableFilter(2.0 * math.pi * filter_hz, filter_zeta, dt)
+        self.lead = self.filter.lag if leakage_lead else 0.0
+        self._primed = False
+
+    def reset(self, pressure: float | None = None) -> None:
+        """Forget the filter state; it restarts at rest at ``pressure`` (None: at the next sample)."""
+        if pressure is None:
+            self._primed = False
+        else:
+            self.filter.reset(pressure)
+            self._primed = True
+
+    def _pressure(self, pressure: float) -> tuple[float, float, float]:
+        if not self._primed:
+            self.filter.reset(pressure)
+            self._primed = True
+        return self.filter.step(pressure)
+
+
+class HAFeedforward(_PressureFeedforward):
+    """Eq. (10) on the measured HA load pressure (see the module docstring for the realisation)."""
+
+    def __init__(self, p: HAParams, dt: float, filter_hz: float = 8.0, filter_zeta: float = 0.70710678,
+                 leakage_lead: bool = True, pressure_compensation: bool = True):
+        super().__init__(dt, filter_hz, filter_zeta, leakage_lead, pressure_compensation)
+        c = p.cyl
+        k = 1.0 / (p.K_i * p.K_q)
+        self._kv = k * c.A
+        self._kdp = k * c.V / (4.0 * c.E)
+        self._kleak = k * c.C_l
+        self._kvalve = k * p.K_c
+        self.params = p
+
+    def step(self, velocity: float, pressure: float) -> float:
+        """Servo current [A] for reference velocity ``velocity`` and measured pressure ``pressure``."""
+        if not self.compensate:
+            return self._kv * velocity
+        pf, dpf, _ = self._pressure(pressure)
+        return (self._kv * velocity + self._kdp * dpf + self._kleak * (pf + self.lead * dpf)
+                + self._kvalve * pressure)
+
+
+class EHAFeedforward(_PressureFeedforward):
+    """EHA analogue of Eq. (10) on the measured EHA load pressure."""
+
+    def __init__(self, p: EHAParams, dt: float, filter_hz: float = 8.0, filter_zeta: float = 0.70710678,
+                 leakage_lead: bool = True, pressure_compensation: bool = True):
+        super().__init__(dt, filter_hz, filter_zeta, leakage_lead, pressure_compensation)
+        c = p.cyl
+        g = p.R_e / (p.K_m * p.V_p)
+        self._kv = g * p.B_me * c.A            # per m/s of rod velocity
+        self._ka = g * p.J_m * c.A             # per m/s^2 of rod acceleration
+        comp = c.V / (4.0 * c.E)
+        self._kb_dp = g * p.B_me * comp        # B_me * compressibility * dP
+        self._kb_leak = g * p.B_me * c.C_l     # B_me * leakage * P_leak
+        self._kj_ddp = g * p.J_m * comp        # J_m * compressibility * d2P
+        self._kj_leak = g * p.J_m * c.C_l      # J_m * leakage * dP_leak
+        self._ktorque = p.R_e / p.K_m * p.V_p  # load torque
+        self.params = p
+
+    def step(self, velocity: float, acceleration: float, pressure: float) -> float:
+        """Motor voltage [V] for reference velocity/acceleration and measured pressure ``pressure``."""
+        u = self._kv * velocity + self._ka * acceleration
+        if not self.compensate:
+            return u
+        pf, dpf, ddpf = self._pressure(pressure)
+        lead = self.lead
+        return (u + self._kb_dp * dpf + self._kb_leak * (pf + lead * dpf) + self._kj_ddp * ddpf
+                + self._kj_leak * (dpf + lead * ddpf) + self._ktorque * pressure)
