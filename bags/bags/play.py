@@ -7,8 +7,8 @@ Messages go out in bag-time order (MCAP log time: simulation time for bags of ou
 receive time for ``ros2 bag record`` bags), message k at ``wall_start + (t_k - t_first) / R``.
 The recorded ``/clock`` is republished with the rest (so nodes with ``use_sim_time`` follow the
 bag), also when ``--topics`` names other topics (``--no-clock`` to leave it out). Publishers use
-the QoS the bag recorded as offered (reliability, durability), with the topic table's history
-depth for the system's topics. Publishing needs the message types installed (type support);
+the topic table's QoS for the system's topics and the QoS the bag recorded as offered for any
+other (``--qos recorded``: the recorded offer for all, as ``ros2 bag play``). Publishing needs the message types installed (type support);
 decoding does not happen. Ctrl-C stops.
 """
 from __future__ import annotations
@@ -51,9 +51,15 @@ def _run(argv: list[str] | None = None) -> int:
                     help="before starting, wait until every played topic has N subscriptions")
     ap.add_argument("--wait-timeout", type=float, default=30.0, help="seconds --wait-subscribers waits (default 30)")
     ap.add_argument("--delay", type=float, default=0.0, help="seconds to wait after creating the publishers")
+    ap.add_argument("--qos", choices=("auto", "recorded"), default="auto",
+                    help="auto (default): the topic table's QoS for the system's topics, the recorded offer "
+                         "for others; recorded: always the recorded offer (as ros2 bag play)")
     ap.add_argument("--no-priority", dest="priority", action="store_false",
                     help="do not ask for real-time scheduling (SCHED_FIFO, used when permitted: it keeps the "
                          "timing within ~0.1 ms on a busy machine)")
+    ap.add_argument("--preload-max", type=int, default=2_000_000, metavar="N",
+                    help="read the selected messages into memory first when there are at most N (default "
+                         "2000000); larger bags are streamed")
     ap.add_argument("--quiet", "-q", action="store_true", help="no summary at the end")
     a = ap.parse_args(argv)
     if not (0 < a.rate <= 1000):
@@ -85,6 +91,12 @@ def _run(argv: list[str] | None = None) -> int:
         reader.close()
 
 
+def _chain(first: Any, rest: Any) -> Any:
+    if first is not None:
+        yield first
+        yield from rest
+
+
 def _raise_priority() -> None:
     """Real-time scheduling (SCHED_FIFO) for the timing thread when allowed, else a lower nice value."""
     try:
@@ -98,13 +110,22 @@ def _raise_priority() -> None:
         pass
 
 
-def _qos_for(topic: str, conn: Any) -> Any:
+def _qos_for(topic: str, conn: Any, mode: str = "auto") -> Any:
+    """QoS to republish ``topic`` with.
+
+    ``auto``: the topic table's QoS for the system's topics (what today's nodes request: a bag
+    recorded when a topic was still volatile would otherwise not match their transient_local
+    subscriptions), the recorded offer for any other topic. ``recorded``: always the recorded offer
+    (reliability, durability; history depth from the table or at least 10), as ``ros2 bag play``.
+    """
     from actuation_core.topics import by_name
 
     try:
         base = table_qos(by_name(topic))
     except KeyError:
         base = None
+    if mode == "auto" and base is not None:
+        return base
     offered = list(getattr(conn.ext, "offered_qos_profiles", []) or [])
     if not offered:
         return base or qos_from_dict({})
@@ -143,7 +164,7 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
     t_wall0 = time.perf_counter()
     try:
         node = rclpy.create_node("bag_player")
-        pubs = {t: node.create_publisher(classes[t], t, _qos_for(t, conns[t])) for t in topics}
+        pubs = {t: node.create_publisher(classes[t], t, _qos_for(t, conns[t], a.qos)) for t in topics}
         if a.wait_subscribers:
             deadline = time.monotonic() + a.wait_timeout
             while any(p.get_subscription_count() < a.wait_subscribers for p in pubs.values()):
@@ -158,16 +179,24 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
             time.sleep(a.delay)
         first_ns = start_ns + int(round(a.start_offset * 1e9))
         rate = a.rate
+        n_sel = sum(conns[t].msgcount for t in topics)
+        # Small enough bags are read into memory first: reading a chunk takes milliseconds, which
+        # would delay the messages due meanwhile. Larger ones stream (lateness at chunk borders).
+        preload = None
+        if n_sel <= a.preload_max:
+            pubs_of = {t: pubs[t] for t in topics}
+            preload = [(pubs_of[c.topic], ts, raw) for c, ts, raw in iter_raw(reader, topics) if ts >= first_ns]
         pass_no = 0
         while not stop[0]:
             pass_no += 1
-            wall0 = time.perf_counter() + 0.005
             t_first = None
             n_pass = 0
             last_ns = first_ns
-            for conn, ts, raw in iter_raw(reader, topics):
-                if ts < first_ns:
-                    continue
+            source = iter(preload) if preload is not None else \
+                ((pubs[c.topic], ts, raw) for c, ts, raw in iter_raw(reader, topics) if ts >= first_ns)
+            first = next(source, None)  # the first read (a chunk) happens before the clock starts
+            wall0 = time.perf_counter() + 0.002
+            for pub, ts, raw in _chain(first, source):
                 if t_first is None:
                     t_first = ts
                 target = wall0 + (ts - t_first) / 1e9 / rate
@@ -181,7 +210,7 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
                         pass
                 if stop[0]:
                     break
-                pubs[conn.topic].publish(raw)
+                pub.publish(raw)
                 late = time.perf_counter() - target  # how late the message went out
                 late_sum += late
                 if late > late_max:
