@@ -47,3 +47,31 @@ def test_distributed_pid_reproduces_paper_rows(distributed, scenario, loaded):
     under = ef[tr["load"] != 0.0]
     assert before == pytest.approx(8350.0, rel=0.05)
     assert under[np.argmax(np.abs(under))] == pytest.approx(loaded, rel=0.05)
+
+
+@pytest.mark.parametrize("scenario", ["square", "sine"])
+def test_distributed_integrated_fuzzy_matches_monolithic(distributed, scenario):
+    tr = load_trace(distributed(scenario, "integrated_fuzzy"))
+    ref = simulate(System.from_file(None, scenario), "integrated_fuzzy", duration=5.0, coupling="exact")
+    assert tr["t"].size == ref["t"].size
+    ef = tr["ha_force"] - tr["eha_force"]
+    assert np.max(np.abs(tr["surface_position"] - ref["surface_position"])) < 0.05e-3
+    assert np.max(np.abs(ef - ref["force_fighting"])) < 20.0
+
+
+def _summary(tr):
+    ef = tr["ha_force"] - tr["eha_force"]
+    under = tr["load"] != 0.0
+    return {"initial": np.max(np.abs(ef[tr["t"] < 1.0])),
+            "extremum": ef[under][np.argmax(np.abs(ef[under]))],
+            "deviation": np.max(np.abs(tr["surface_position"][under] - tr["reference_position"][under]))}
+
+
+@pytest.mark.parametrize("scenario, reduction", [("square", 0.79), ("sine", 0.90)])
+def test_distributed_integrated_fuzzy_beats_pid_as_in_tables_6_and_7(distributed, scenario, reduction):
+    pid = _summary(load_trace(distributed(scenario, "pid")))
+    fuzzy = _summary(load_trace(distributed(scenario, "integrated_fuzzy")))
+    assert fuzzy["initial"] <= 0.05 * pid["initial"]
+    assert abs(fuzzy["extremum"]) <= (1.0 - reduction) * abs(pid["extremum"])
+    # surface deviation from the trajectory while the load acts (the PID's trajectory is the demand)
+    assert fuzzy["deviation"] < pid["deviation"]

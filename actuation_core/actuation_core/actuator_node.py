@@ -148,6 +148,8 @@ class ActuatorNode(Node):
         m.offset = float_array(imap.offset)
         m.surface_gain = float_array(imap.surface_gain)
         m.command_gain = float_array(imap.command_gain)
+        m.mode = self._State.MODE_DAMPING if self.mode == "damping" else self._State.MODE_ACTIVE
+        m.state = float_array(self._x)
         self._pub_map.publish(m)
         self._seq_map += 1
 

@@ -16,3 +16,6 @@ float64 force_start      # F at t0 [N]
 float64[] offset         # M values [N]
 float64[] surface_gain   # M x M, row-major, lower triangular [N/m]
 float64[] command_gain   # M values [N/A] (HA) or [N/V] (EHA)
+uint8 mode               # ActuatorState.MODE_* of the actuator over this step
+float64[] state          # the actuator's model state at t0 (x [m], v [m/s], P [Pa], then its own states):
+                         # lets the surface take over with a damping model if this actuator's node is lost

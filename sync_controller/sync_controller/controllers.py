@@ -5,14 +5,16 @@ from typing import Any, Mapping
 
 from sync_controller.control import Controller, Limits, PIDBaseline
 
-__all__ = ["CONTROLLERS", "make_controller", "controller_specs", "available_controllers"]
+__all__ = ["CONTROLLERS", "make_controller", "controller_specs"]
 
 CONTROLLERS = ("pid", "integrated_fuzzy")
 
 
 def controller_specs() -> tuple:
     """Parameter specs of every controller besides the PID's."""
-    return ()
+    from sync_controller.integrated import INTEGRATED_SPECS  # noqa: PLC0415
+
+    return INTEGRATED_SPECS
 
 
 def make_controller(name: str, dt: float, values: Mapping[str, Any], limits: Limits, **models: Any) -> Controller:
@@ -22,16 +24,9 @@ def make_controller(name: str, dt: float, values: Mapping[str, Any], limits: Lim
     """
     if name == "pid":
         return PIDBaseline(dt, values, limits)
-    raise ValueError(f"controller {name!r} is not available yet; choose one of: pid")
+    if name == "integrated_fuzzy":
+        from sync_controller.integrated import IntegratedFuzzy  # noqa: PLC0415
 
+        return IntegratedFuzzy(dt, values, limits, ha=models.get("ha"), eha=models.get("eha"))
+    raise ValueError(f"controller {name!r}: choose one of {', '.join(CONTROLLERS)}")
 
-def available_controllers() -> tuple[str, ...]:
-    """The controllers that can be built in this installation."""
-    out = []
-    for name in CONTROLLERS:
-        try:
-            make_controller(name, 1e-3, {}, Limits())
-        except ValueError:
-            continue
-        out.append(name)
-    return tuple(out)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sync_controller.controllers import available_controllers
+from sync_controller.controllers import CONTROLLERS
 from sync_controller.monolithic import System, simulate
 from sync_controller.runner import RunConfig, RunError, run_scenario
 
@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="demo", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=Path("bags_out"), help="where bags and the report go")
     ap.add_argument("--scenarios", nargs="+", default=["square", "sine"])
-    ap.add_argument("--controllers", nargs="+", default=list(available_controllers()))
+    ap.add_argument("--controllers", nargs="+", default=list(CONTROLLERS))
     ap.add_argument("--duration", type=float, default=5.0)
     a = ap.parse_args(argv)
     session = a.out / datetime.now().strftime("%Y%m%d-%H%M%S")
