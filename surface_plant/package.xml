@@ -13,6 +13,8 @@
   <exec_depend>interfaces</exec_depend>
   <exec_depend>actuation_core</exec_depend>
   <exec_depend>std_srvs</exec_depend>
+  <exec_depend>ha_plant</exec_depend>
+  <exec_depend>eha_plant</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

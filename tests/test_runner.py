@@ -45,11 +45,11 @@ def test_node_refuses_bad_parameter_file(tmp_path, path, value, words):
 
 
 def test_runner_names_a_node_that_refuses_to_start(tmp_path):
-    params = bad_params(tmp_path, ["eha", "cylinder", "volume"], 0.0)
+    params = bad_params(tmp_path, ["surface", "damping"], -1.0)  # only surface_plant reads surface.*
     res = run_scenario(RunConfig(scenario="step", duration=0.5, params_file=params, out_dir=tmp_path, quiet=True))
     assert not res.ok
-    assert "eha_plant" in res.message and "eha.cylinder.volume" in res.message
-    assert res.exit_codes["eha_plant"] == 2
+    assert "surface_plant" in res.message and "surface.damping" in res.message
+    assert res.exit_codes["surface_plant"] == 2
     assert all(code is not None for code in res.exit_codes.values()), "no process left running"
 
 

@@ -22,7 +22,10 @@ from actuation_core.params import Spec, non_negative, positive
 from actuation_core.topics import LOCKSTEP_EDGES
 from actuation_core.ros import declare_and_validate, float_array, from_stamp, qos, run, to_stamp
 from surface_plant.loads import LOAD_SPECS, LoadProfile
+from eha_plant.model import SPECS as EHA_SPECS, EHAParams, eha_model
+from ha_plant.model import SPECS as HA_SPECS, HAParams, ha_model
 from surface_plant.model import SPECS, SurfaceParams, surface_model
+from surface_plant.substitute import Substitute
 
 SIM_SPECS = (
     positive("exchange.step", "s", "exchange step h = control period; the controller's rate must match", default=1e-3,
@@ -37,6 +40,8 @@ SIM_SPECS = (
          kind=bool, default=False),
     positive("sim.stall_timeout", "s", "wall-clock time without progress after which the run is declared failed",
              default=10.0),
+    positive("sim.peer_timeout", "s", "wall-clock time an actuator's force map may be late before the surface "
+             "takes the actuator over with its damping model (lost node)", default=0.5),
 )
 
 
@@ -51,8 +56,16 @@ class SurfaceNode(Node):
         from std_srvs.srv import Trigger  # noqa: PLC0415
         from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: PLC0415
 
-        self._msgs = dict(traj=InterfaceTrajectory, load=Load, status=SimStatus, state=SurfaceState, clock=ClockMsg)
+        from interfaces.msg import ActuatorState, FaultEvent  # noqa: PLC0415
+
+        self._msgs = dict(traj=InterfaceTrajectory, load=Load, status=SimStatus, state=SurfaceState, clock=ClockMsg,
+                          astate=ActuatorState, fault=FaultEvent)
         v = declare_and_validate(self, SPECS + LOAD_SPECS + SIM_SPECS)
+        # the actuators' own models, to stand in for a lost one (same /** values as the actuators use)
+        hp = HAParams.from_values(declare_and_validate(self, HA_SPECS, prefix="ha."))
+        ep = EHAParams.from_values(declare_and_validate(self, EHA_SPECS, prefix="eha."))
+        self.actuator_models = {"ha": lambda mode: ha_model(hp, mode), "eha": lambda mode: eha_model(ep, mode)}
+        self.peer_timeout = v["sim.peer_timeout"]
         self.params = SurfaceParams.from_values(v)
         self.load = LoadProfile.from_values(v)
         self.model = surface_model(self.params)
@@ -77,6 +90,8 @@ class SurfaceNode(Node):
         self.pub_load = self.create_publisher(Load, "/surface/load", qos("/surface/load"))
         self.pub_clock = self.create_publisher(ClockMsg, "/clock", qos("/clock"))
         self.pub_status = self.create_publisher(SimStatus, "/sim/status", qos("/sim/status"))
+        self.pub_fault = self.create_publisher(FaultEvent, "/faults", qos("/faults"))
+        self.pub_standin: dict[str, object] = {}
         self._map_subs = {
             "ha": self.create_subscription(MapMsg, "/ha/interface_map", lambda m: self._on_map("ha", m),
                                            qos("/ha/interface_map")),
@@ -90,6 +105,7 @@ class SurfaceNode(Node):
         self.create_service(Trigger, "/sim/reset", self._on_reset)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(1.0, self._on_status_timer, clock=wall)
+        self.create_timer(0.05, self._watch_peers, clock=wall)
         self.autostart = v["sim.autostart"]
         self.get_logger().info(
             f"surface ready: step {self.h * 1e3:g} ms, {self.nodes} interface nodes, {self.duration:g} s, "
@@ -106,6 +122,8 @@ class SurfaceNode(Node):
         self.seq = 0
         self.wall_start = 0.0
         self.last_progress = time.monotonic()
+        self.substitutes: dict[str, Substitute] = {}
+        self.last_step: dict[str, object] = {}   # what a substitute needs of the last solved step
 
     def missing_peers(self) -> list[str]:
         """Lock-step connections not yet seen in the ROS graph, as ``node (role topic)``."""
@@ -186,13 +204,23 @@ class SurfaceNode(Node):
         if self.state_code != self._msgs["status"].STATE_RUNNING:
             return
         t_ns = self.k * self.h_ns
-        if t_ns not in self.commands or t_ns not in self.maps["ha"] or t_ns not in self.maps["eha"]:
+        if t_ns not in self.commands or any(t_ns not in self.maps[w] for w in ("ha", "eha")
+                                            if w not in self.substitutes):
             return
         uh, ue = self.commands.pop(t_ns)
-        mh, me = (_as_map(self.maps[w].pop(t_ns), self.nodes) for w in ("ha", "eha"))
+        xd0 = float(self.xs[0])
+        msgs = {w: self.maps[w].pop(t_ns) for w in ("ha", "eha") if w not in self.substitutes}
+        mh, me = (self.substitutes[w].interface_map(xd0) if w in self.substitutes else _as_map(msgs[w], self.nodes)
+                  for w in ("ha", "eha"))
+        if self.substitutes:
+            uh = 0.0 if "ha" in self.substitutes else uh
+            ue = 0.0 if "eha" in self.substitutes else ue
         load = self.load.step_value(t_ns * 1e-9, self.h)
         sol = self.coupling.solve(self.xs, mh, me, uh, ue, load)
         self.xs = sol.state
+        self.last_step = {"xd0": xd0, "positions": sol.positions, "maps": msgs, "u": {"ha": uh, "eha": ue}}
+        for w, sub in self.substitutes.items():
+            sub.advance(xd0, sol.positions)
         self.force_h, self.force_e = float(sol.ha_forces[-1]), float(sol.eha_forces[-1])
         self.k += 1
         self.last_progress = time.monotonic()
@@ -203,6 +231,8 @@ class SurfaceNode(Node):
         final = self.k >= self.steps
         self._publish_time_and_state(self.k * self.h_ns, sol.positions, next_nodes=0 if final else self.nodes,
                                      load=load)
+        for w in self.substitutes:
+            self._publish_standin_state(w)
         if final:
             self.state_code = self._msgs["status"].STATE_FINISHED
             self.message = f"finished {self.k * self.h:g} s"
@@ -242,6 +272,61 @@ class SurfaceNode(Node):
             lm.force = self.load.step_value(t_ns * 1e-9, self.h)
             lm.profile = self.load.profile
             self.pub_load.publish(lm)
+
+    # -- lost actuators ---------------------------------------------------------------------------
+    def _watch_peers(self) -> None:
+        """Take over an actuator whose force map is late by more than sim.peer_timeout (its node is lost)."""
+        if self.state_code != self._msgs["status"].STATE_RUNNING or self.k == 0:
+            return
+        if time.monotonic() - self.last_progress < self.peer_timeout:
+            return
+        t_ns = self.k * self.h_ns
+        late = [w for w in ("ha", "eha") if w not in self.substitutes and t_ns not in self.maps[w]]
+        if not late or not self.last_step:
+            return
+        for w in late:
+            last = self.last_step["maps"].get(w)
+            if last is None:
+                continue
+            mode = "damping" if last.mode == self._msgs["astate"].MODE_DAMPING else "active"
+            self.substitutes[w] = Substitute(self.actuator_models[w], self.h, self.nodes, np.asarray(last.state),
+                                             mode, self.last_step["xd0"], self.last_step["positions"],
+                                             self.last_step["u"][w])
+            alive = w + "_plant" in self.get_node_names()
+            why = (f"{w}_plant sent no force map for t = {t_ns * 1e-9:.3f} s within {self.peer_timeout:g} s "
+                   f"(node {'still in the graph but silent' if alive else 'gone from the graph'}): surface_plant "
+                   f"continues it with its damping model and publishes its state with mode FAILED")
+            self.get_logger().error(why)
+            self.message = why
+            self._fault("actuator_lost", f"{w}_plant", why)
+            self.pub_standin[w] = self.create_publisher(self._msgs["astate"], f"/{w}/state", qos(f"/{w}/state"))
+            self._publish_standin_state(w)
+        self._publish_status()
+        self._try_step()
+
+    def _publish_standin_state(self, w: str) -> None:
+        sub = self.substitutes[w]
+        xd = float(self.xs[0])
+        y = sub.outputs(xd)
+        st = self._msgs["astate"]()
+        st.header.stamp = to_stamp(self.k * self.h_ns)
+        st.header.frame_id = w
+        st.seq = self.k
+        st.mode = st.MODE_FAILED
+        st.force, st.position, st.velocity, st.load_pressure = (float(v) for v in y[:4])
+        if w == "eha":
+            st.motor_speed = float(sub.x[3])
+        self.pub_standin[w].publish(st)
+        if w == "ha":
+            self.force_h = st.force
+        else:
+            self.force_e = st.force
+
+    def _fault(self, kind: str, target: str, detail: str) -> None:
+        ev = self._msgs["fault"]()
+        ev.header.stamp = to_stamp(self.k * self.h_ns)
+        ev.source, ev.kind, ev.target, ev.detail = "surface_plant", kind, target, detail
+        self.pub_fault.publish(ev)
 
     # -- status -----------------------------------------------------------------------------------
     def _rtf(self) -> float:

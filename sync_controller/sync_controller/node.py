@@ -43,7 +43,7 @@ class ControllerNode(Node):
     def __init__(self):
         super().__init__("sync_controller")
         from interfaces.msg import (ActuatorCommand, ActuatorState, ControllerState,  # noqa: PLC0415
-                                    ControllerStatus, Demand, SurfaceState)
+                                    ControllerStatus, Demand, FaultEvent, SurfaceState)
         from interfaces.srv import SelectController, SetMode  # noqa: PLC0415
 
         self._Cmd, self._CState, self._Status, self._AState = ActuatorCommand, ControllerState, ControllerStatus, \
@@ -67,6 +67,10 @@ class ControllerNode(Node):
         self.pub_cmd = self.create_publisher(ActuatorCommand, "/actuators/command", qos("/actuators/command"))
         self.pub_state = self.create_publisher(ControllerState, "/controller/state", qos("/controller/state"))
         self.pub_status = self.create_publisher(ControllerStatus, "/controller/status", qos("/controller/status"))
+        self.pub_fault = self.create_publisher(FaultEvent, "/faults", qos("/faults"))
+        self._Fault = FaultEvent
+        self.last_controlled = -1
+        self.lost: set[str] = set()
         for topic, typ in (("/ha/state", ActuatorState), ("/eha/state", ActuatorState),
                            ("/surface/state", SurfaceState)):
             key = topic.split("/")[1]
@@ -93,11 +97,37 @@ class ControllerNode(Node):
             self.sup.reset()
             self.sup.set_mode(self.initial_mode, 0.0, "start")
             self.seq = 0
+            self.last_controlled = -1
+            self.lost = set()
+        if t_ns <= self.last_controlled:  # a stand-in repeating a sample already used
+            return
+        if key != "surface" and msg.mode == self._AState.MODE_FAILED and key not in self.lost:
+            self._actuator_lost(key, t_ns * 1e-9)
         slot = self.samples.setdefault(t_ns, {})
         slot[key] = msg
         if len(slot) == 3:
             del self.samples[t_ns]
+            self.last_controlled = t_ns
             self._control(t_ns, slot)
+
+    def _actuator_lost(self, key: str, t: float) -> None:
+        """An actuator's state comes from the surface's stand-in: continue with the other one (A/P)."""
+        self.lost.add(key)
+        other = "eha" if key == "ha" else "ha"
+        why = f"{key}_plant lost at t = {t:.3f} s (its state now comes from surface_plant's damping model)"
+        if other in self.lost:
+            self.get_logger().error(why + "; both actuators are lost: the surface is uncontrolled")
+            return
+        self.get_logger().error(why + f": switching to {other}_active")
+        self.sup.set_mode(f"{other}_active", t, why)
+        self._fault("mode_change", f"{key}_plant", f"active_active -> {other}_active: {why}")
+        self._publish_status()
+
+    def _fault(self, kind: str, target: str, detail: str) -> None:
+        ev = self._Fault()
+        ev.header.stamp = to_stamp(round(self.t_now * 1e9))
+        ev.source, ev.kind, ev.target, ev.detail = "sync_controller", kind, target, detail
+        self.pub_fault.publish(ev)
 
     def _on_demand(self, msg) -> None:
         fcc = self.sup.fcc
@@ -142,7 +172,14 @@ class ControllerNode(Node):
 
     def _on_set_mode(self, request, response):
         try:
+            needs = {"active_active": {"ha", "eha"}, "ha_active": {"ha"}, "eha_active": {"eha"}}.get(request.mode, set())
+            if needs & self.lost:
+                raise ValueError(f"mode {request.mode!r} needs {', '.join(sorted(needs & self.lost))}_plant, "
+                                 f"which is lost")
+            before = self.sup.mode
             response.message = self.sup.set_mode(request.mode, self.t_now)
+            if self.sup.mode != before:
+                self._fault("mode_change", "sync_controller", f"{before} -> {self.sup.mode} by the operator")
             response.success = True
         except ValueError as exc:
             response.success, response.message = False, str(exc)
@@ -207,7 +244,7 @@ class ControllerNode(Node):
         if fcc is not None:
             s.demands_accepted, s.demands_rejected, s.last_rejection = fcc.accepted, fcc.rejected, \
                 fcc.last_rejection
-        s.ha_alive = s.eha_alive = True
+        s.ha_alive, s.eha_alive = "ha" not in self.lost, "eha" not in self.lost
         self.pub_status.publish(s)
 
 

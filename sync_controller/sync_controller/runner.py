@@ -36,6 +36,8 @@ PLANT_NODES = (("surface_plant", "surface_plant"), ("ha_plant", "ha_plant"), ("e
 
 #: processes that may end by themselves before the run does
 MAY_FINISH = ("fcc_emulator",)
+#: nodes the simulation survives: surface_plant stands in for a lost actuator with its damping model
+SURVIVABLE = ("ha_plant", "eha_plant")
 
 
 class RunError(RuntimeError):
@@ -279,10 +281,20 @@ def _supervise(cfg: RunConfig, procs: list[_Proc], context, say) -> RunResult:
 
         node.create_subscription(Clock, "/clock", on_clock, qos("/clock"))
 
+    lost: list[str] = []
+
     def dead() -> _Proc | None:
-        # an external client such as the FCC emulator may finish on its own (exit 0)
-        return next((p for p in procs if not p.alive() and not (p.name in MAY_FINISH and p.p.returncode == 0)),
-                    None)
+        for p in procs:
+            if p.alive() or (p.name in MAY_FINISH and p.p.returncode == 0):
+                continue  # an external client such as the FCC emulator may finish on its own
+            if p.name in SURVIVABLE and started:
+                if p.name not in lost:
+                    lost.append(p.name)
+                    say(f"{p.name} exited with code {p.p.returncode} during the run; the run goes on with "
+                        f"surface_plant's damping-model stand-in")
+                continue
+            return p
+        return None
 
     def failed(p: _Proc) -> RunResult:
         return RunResult(ok=False, message=f"node '{p.name}' exited with code {p.p.returncode} before the run "
@@ -333,6 +345,11 @@ def _supervise(cfg: RunConfig, procs: list[_Proc], context, say) -> RunResult:
                     ex.spin_once(timeout_sec=0.05)
                 say(f"finished: real-time factor {msg.real_time_factor:.2f} "
                     f"({time.monotonic() - t_start:.1f} s wall)")
+                if lost:
+                    codes = ", ".join(f"{n} (exit {next(p for p in procs if p.name == n).p.returncode})" for n in lost)
+                    return RunResult(ok=False, real_time_factor=msg.real_time_factor,
+                                     message=f"the run finished, but node(s) failed during it: {codes}; "
+                                             f"surface_plant stood in for them")
                 return RunResult(ok=True, message="finished", real_time_factor=msg.real_time_factor)
             if (p := dead()) is not None:
                 return failed(p)
