@@ -56,13 +56,14 @@ def _cpu_seconds(pid: int) -> float:
         return float("nan")
 
 
-def record_once(tmp: Path, steps_per_s: float, seconds: float, domain: int) -> dict:
+def record_once(tmp: Path, steps_per_s: float, seconds: float, domain: int, extra: tuple[str, ...] = ()) -> dict:
     """One recorder run at ``steps_per_s``; returns published/recorded counts and losses."""
     bag = tmp / f"bag_{int(steps_per_s)}_{domain}"
     log = tmp / f"rec_{int(steps_per_s)}_{domain}.log"
     with open(log, "w") as f:
         rec = subprocess.Popen([PY, "-m", "bags.recorder", "--ros-args", "-p", f"output:={bag}",
-                                "-p", "summary:=false"], env=_env(domain), stdout=f, stderr=subprocess.STDOUT)
+                                "-p", "summary:=false", *[x for p in extra for x in ("-p", p)]],
+                               env=_env(domain), stdout=f, stderr=subprocess.STDOUT)
     try:
         end = time.monotonic() + 30
         while "recorder: ready" not in log.read_text():
@@ -73,7 +74,7 @@ def record_once(tmp: Path, steps_per_s: float, seconds: float, domain: int) -> d
         t0 = time.monotonic()
         steps = int(steps_per_s * seconds)
         pub = subprocess.run([PY, "-m", "bags.synth", "--rate", str(steps_per_s), "--steps", str(steps),
-                              "--wait-subscribers", "1", "--linger", "1.0"], env=_env(domain), capture_output=True,
+                              "--wait-subscribers", "1", "--wait-recorder", "--linger", "1.0"], env=_env(domain), capture_output=True,
                              text=True, timeout=seconds * 10 + 60)
         cpu1, t1 = _cpu_seconds(rec.pid), time.monotonic()
         if pub.returncode != 0:

@@ -120,7 +120,8 @@ def recorded(tmp_path_factory):
     try:
         wait_line(rec, d / "recorder.log", "recorder: ready")
         pub = subprocess.run([PY, "-m", "bags.synth", "--rate", "1000", "--steps", str(STEPS),
-                              "--wait-subscribers", "1"], env=ros_env(dom), capture_output=True, text=True,
+                              "--wait-subscribers", "1", "--wait-recorder"], env=ros_env(dom), capture_output=True,
+                             text=True,
                              timeout=120)
         assert pub.returncode == 0, pub.stderr
         published = json.loads(pub.stdout.strip().splitlines()[-1])
@@ -248,7 +249,7 @@ def test_recorder_zstd_and_receive_time_base(tmp_path):
         wait_line(rec, tmp_path / "r.log", "recorder: ready")
         t0 = time.time_ns()
         pub = subprocess.run([PY, "-m", "bags.synth", "--rate", "500", "--steps", "500", "--topics",
-                              "/clock,/surface/state,/ha/state", "--wait-subscribers", "1"],
+                              "/clock,/surface/state,/ha/state", "--wait-subscribers", "1", "--wait-recorder"],
                              env=ros_env(dom), capture_output=True, text=True, timeout=60)
         assert pub.returncode == 0, pub.stderr
     finally:

@@ -333,6 +333,12 @@ def run(argv: list[str] | None = None) -> int:
     writer: BagWriter | None = None
     rec: Recorder | None = None
     stop = [False]
+
+    def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
+        stop[0] = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
     try:
         node = rclpy.create_node("recorder")
         output = str(_param(node, "output", "") or "")
@@ -397,11 +403,6 @@ def run(argv: list[str] | None = None) -> int:
               f"(time_base={time_base}, compression={compression}, executor={executor})",
               file=sys.stderr, flush=True)
 
-        def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
-            stop[0] = True
-
-        signal.signal(signal.SIGTERM, on_signal)
-        signal.signal(signal.SIGINT, on_signal)
         try:
             if executor == "drain":
                 _spin_drain(node, subs, rec, chunk_interval, stop)
@@ -454,6 +455,9 @@ def main(argv: list[str] | None = None) -> int:
     except BagError as err:
         print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:  # e.g. the disk is full
+        print(f"{PROG}: error: writing the bag failed: {err}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

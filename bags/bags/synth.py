@@ -70,6 +70,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="publish the status/event topics (/sim/status, ...) every N steps (default 1000)")
     ap.add_argument("--wait-subscribers", type=int, default=0,
                     help="wait until every topic has this many subscriptions before starting")
+    ap.add_argument("--wait-recorder", action="store_true",
+                    help="also wait until /recorder/status shows every publisher matched by the recorder")
     ap.add_argument("--wait-timeout", type=float, default=20.0, help="seconds to wait for subscribers")
     ap.add_argument("--linger", type=float, default=1.0, help="seconds to stay up after the last message")
     args = ap.parse_args(argv)
@@ -102,6 +104,25 @@ def main(argv: list[str] | None = None) -> int:
                     fail(f"no subscriber on {', '.join(missing)} after {args.wait_timeout:g} s")
                 time.sleep(0.02)
             time.sleep(0.2)  # let the reliable readers finish matching
+        if args.wait_recorder:
+            # the writers seeing the recorder is not enough: the recorder's readers must have matched
+            # the writers too, or the first samples are dropped (see bags.readiness)
+            from rclpy.executors import SingleThreadedExecutor
+
+            from .readiness import RecorderWatcher
+
+            ex = SingleThreadedExecutor()
+            ex.add_node(node)
+            watcher = RecorderWatcher(node)
+            deadline = time.monotonic() + args.wait_timeout
+            names = [t.name for t in topics]
+            while True:
+                ex.spin_once(timeout_sec=0.05)
+                ok, why = watcher.matched(node, names)
+                if ok and watcher.status and all(watcher.status["matched_publishers"].get(n, 0) >= 1 for n in names):
+                    break
+                if time.monotonic() > deadline:
+                    fail(f"recorder not ready after {args.wait_timeout:g} s: {why or 'no publisher matched'}")
         counts = {t.name: 0 for t in topics}
         seqs = {t.name: 0 for t in topics}
         step_ns = int(round(args.dt * 1e9))
