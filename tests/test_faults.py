@@ -72,3 +72,93 @@ def test_surface_stays_near_the_demand_and_the_bag_is_whole(killed_run):
     kinds = [(f.source, f.kind, f.target) for f in faults]
     assert ("surface_plant", "actuator_lost", victim) in kinds
     assert ("sync_controller", "mode_change", victim) in kinds
+
+
+def _run(tmp, name, **kw):
+    bag = tmp / name
+    res = run_scenario(RunConfig(duration=5.0, record=bag, out_dir=tmp, quiet=True, **kw))
+    assert res.ok, res.message
+    return bag
+
+
+@pytest.fixture(scope="module")
+def clean_fuzzy(tmp_path_factory):
+    return _run(tmp_path_factory.mktemp("clean"), "bag", scenario="square", controller="integrated_fuzzy")
+
+
+def test_ten_percent_drop_on_an_actuator_state_degrades_within_bounds(tmp_path, clean_fuzzy):
+    """Measured: peak |e_f| 981 -> 1031 N, largest e_f difference 124 N, surface within 0.006 mm."""
+    bag = _run(tmp_path, "drop", scenario="square", controller="integrated_fuzzy",
+               extra={"sync_controller": {"fault.input.topic": "/eha/state", "fault.input.kind": "drop",
+                                          "fault.input.probability": 0.1, "fault.input.seed": 7}})
+    a, b = load_trace(clean_fuzzy), load_trace(bag)
+    ef_a, ef_b = a["ha_force"] - a["eha_force"], b["ha_force"] - b["eha_force"]
+    assert b["t"].size == 5001
+    assert np.max(np.abs(ef_b)) <= 1.15 * np.max(np.abs(ef_a))
+    assert np.max(np.abs(ef_b - ef_a)) < 300.0
+    assert np.max(np.abs(b["surface_position"] - a["surface_position"])) < 0.05e-3
+    assert {m.mode for m in read(bag, "/controller/state")} == {"active_active"}, "no false watchdog trip"
+    events = read(bag, "/faults")
+    assert [(e.kind, e.target) for e in events] == [("sensor_drop", "/eha/state")]
+
+
+def test_plant_faults_are_injected_and_recorded(tmp_path):
+    bag = _run(tmp_path, "plant", scenario="step",
+               extra={"ha_plant": {"fault.kind": "valve_jam", "fault.time": 2.0},
+                      "eha_plant": {"fault.kind": "torque_loss", "fault.time": 3.0, "fault.factor": 0.5}})
+    events = {(e.source, e.kind): stamp(e) for e in read(bag, "/faults")}
+    assert events[("ha_plant", "valve_jam")] == pytest.approx(2.0)
+    assert events[("eha_plant", "torque_loss")] == pytest.approx(3.0)
+    tr = load_trace(bag)
+    # the HA's command keeps changing but its valve no longer follows: its applied current is frozen
+    ha = read(bag, "/ha/state")
+    applied = {round(stamp(m), 3): m.command for m in ha if stamp(m) > 2.01}
+    assert len(set(applied.values())) == 1
+    assert np.all(np.isfinite(tr["surface_position"]))
+
+
+def test_commanded_mode_changes_are_bumpless(tmp_path):
+    """A/A -> A/P (EHA passive) at about 2.5 s and back at about 3.5 s, through the service, with the
+    integrated fuzzy controller. Bounds (measured 1.25 mm and 0.4 mm on the monolithic run): the surface
+    leaves the un-switched run by less than 2 mm; the active actuator's command has no step."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from sync_controller.monolithic import System, simulate
+    from sync_controller.runner import free_domain_id, loopback_env
+
+    domain = free_domain_id()
+    answers = tmp_path / "operator.json"
+    op = subprocess.Popen([sys.executable, str(Path(__file__).parent / "operator.py"), str(answers),
+                           "2.5:/controller/set_mode:ha_active", "3.5:/controller/set_mode:active_active"],
+                          env=loopback_env(domain))
+    try:
+        bag = _run(tmp_path, "modes", scenario="step", controller="integrated_fuzzy", domain_id=domain,
+                   pacing="realtime")
+        op.wait(timeout=30)
+    finally:
+        if op.poll() is None:
+            op.kill()
+    calls = json.loads(answers.read_text())
+    assert [c["success"] for c in calls] == [True, True], calls
+    states = read(bag, "/controller/state")
+    modes = [(stamp(m), m.mode) for m in states]
+    t_ap = next(t for t, m in modes if m == "ha_active")
+    t_aa = next(t for t, m in modes if m == "active_active" and t > t_ap)
+    assert 2.5 <= t_ap < 2.7 and 3.5 <= t_aa < 3.7
+    tr = load_trace(bag)
+    ref = simulate(System.from_file(None, "step"), "integrated_fuzzy", duration=5.0)
+    assert np.max(np.abs(tr["surface_position"] - ref["surface_position"])) < 2e-3
+    # the distributed run equals the monolithic run with the same switching instants
+    same = simulate(System.from_file(None, "step"), "integrated_fuzzy", duration=5.0,
+                    events=[(t_ap, "mode", "ha_active"), (t_aa, "mode", "active_active")])
+    assert np.max(np.abs(tr["surface_position"] - same["surface_position"])) < 1e-6
+    # no step in the active actuator's command at the switches
+    i_ap, i_aa = (int(round(t * 1000)) for t in (t_ap, t_aa))
+    du = np.abs(np.diff(tr["ha_current"][:-1]))
+    typical = np.max(du[i_ap - 50:i_ap - 1])
+    assert du[i_ap - 1] <= 5 * typical + 1e-4 and du[i_aa - 1] <= 5 * typical + 1e-4
+    faults = [(e.kind, e.detail) for e in read(bag, "/faults")]
+    assert [k for k, _ in faults] == ["mode_change", "mode_change"]

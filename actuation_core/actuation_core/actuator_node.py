@@ -34,9 +34,22 @@ class ActuatorSpec:
 
     name: str                                  # "ha" or "eha"
     specs: tuple[Spec, ...]                    # physical parameters
-    build: Callable[[dict], tuple[Callable[[str], LinearModel], Callable[[np.ndarray, float], dict]]]
-    # build(values) -> (model(mode), extra(x, u)); extra gives the additional ActuatorState fields
+    build: Callable[[dict], tuple[Callable[[str, bool], LinearModel], Callable[[np.ndarray, float], dict]]]
+    # build(values) -> (model(mode, faulty), extra(x, u)); extra gives the additional ActuatorState fields
     command_field: str                         # field of ActuatorCommand: "ha_current" / "eha_voltage"
+    faults: tuple[str, ...] = ()               # plant faults this actuator can be given (fault.kind)
+    fault_help: str = ""
+
+
+def fault_specs(spec: ActuatorSpec) -> tuple[Spec, ...]:
+    """Plant-fault parameters of an actuator node (``fault.kind``, ``fault.time``, ``fault.factor``)."""
+    return (
+        Spec("fault.kind", "-", f"plant fault to inject: {spec.fault_help}", kind=str,
+             choices=("none",) + spec.faults, default="none"),
+        Spec("fault.time", "s", "simulated time the fault starts", low=0.0, default=1.0),
+        Spec("fault.factor", "-", "fraction of the faulty quantity that remains (0: total loss)", low=0.0, high=1.0,
+             default=0.0),
+    )
 
 
 class ActuatorNode(Node):
@@ -44,13 +57,18 @@ class ActuatorNode(Node):
 
     def __init__(self, spec: ActuatorSpec):
         super().__init__(f"{spec.name}_plant")
-        from interfaces.msg import ActuatorCommand, ActuatorState, InterfaceMap, InterfaceTrajectory  # noqa: PLC0415
+        from interfaces.msg import (ActuatorCommand, ActuatorState, FaultEvent, InterfaceMap,  # noqa: PLC0415
+                                    InterfaceTrajectory)
 
-        self._State, self._Map = ActuatorState, InterfaceMap
+        self._State, self._Map, self._Fault = ActuatorState, InterfaceMap, FaultEvent
         self.spec = spec
         values = declare_and_validate(self, spec.specs, prefix=f"{spec.name}.")
-        make_model, self._extra = spec.build(values)
-        self.models = {mode: make_model(mode) for mode in MODES}
+        values.update(declare_and_validate(self, fault_specs(spec)))
+        self._make_model, self._extra = spec.build(values)
+        self.models = {mode: self._make_model(mode, False) for mode in MODES}
+        self._fault_kind, self._fault_ns = values["fault.kind"], round(values["fault.time"] * 1e9)
+        self._fault_on = False
+        self._jammed: float | None = None
         self.mode = "active"             # mode of the current step
         self._next_mode = "active"       # mode asked for by the last command: from the next step on
         self._couplings: dict[tuple[str, float, int], ActuatorCoupling] = {}
@@ -68,6 +86,7 @@ class ActuatorNode(Node):
         self._pub_state = self.create_publisher(ActuatorState, f"/{spec.name}/state", qos(f"/{spec.name}/state"))
         self._pub_map = self.create_publisher(InterfaceMap, f"/{spec.name}/interface_map",
                                               qos(f"/{spec.name}/interface_map"))
+        self._pub_fault = self.create_publisher(FaultEvent, "/faults", qos("/faults"))
         self.create_subscription(ActuatorCommand, "/actuators/command", self._on_command, qos("/actuators/command"))
         self.create_subscription(InterfaceTrajectory, "/surface/interface_trajectory", self._on_trajectory,
                                  qos("/surface/interface_trajectory"))
@@ -86,6 +105,10 @@ class ActuatorNode(Node):
             self._u = 0.0
             self.mode = self._next_mode = "active"
             self._commands.clear()
+            if self._fault_on:
+                self.models = {mode: self._make_model(mode, False) for mode in MODES}
+                self._couplings.clear()
+            self._fault_on, self._jammed = False, None
             self._seq_state = self._seq_map = 0
             self._t_ns = from_stamp(msg.header.stamp)
             self._publish(msg.next_step, msg.next_nodes)
@@ -105,6 +128,8 @@ class ActuatorNode(Node):
             return
         self._trajectory = None
         u, self._next_mode = self._commands.pop(self._t_ns)
+        if self._jammed is not None:  # the spool is stuck where it was: the current has no effect
+            u = self._jammed
         xd_nodes = np.asarray(traj.position)
         self._x = self._coupling.advance(self._x, self._xd, xd_nodes, u)
         self._xd = float(xd_nodes[-1])
@@ -128,6 +153,8 @@ class ActuatorNode(Node):
         self._seq_state += 1
         if next_nodes == 0:  # the run is over
             return
+        if self._fault_kind != "none" and not self._fault_on and self._t_ns >= self._fault_ns:
+            self._inject_fault()
         if self._next_mode != self.mode:
             self.get_logger().info(f"{self.spec.name}: {self.mode} -> {self._next_mode} mode at "
                                    f"t = {self._t_ns * 1e-9:.3f} s")
@@ -152,6 +179,24 @@ class ActuatorNode(Node):
         m.state = float_array(self._x)
         self._pub_map.publish(m)
         self._seq_map += 1
+
+    def _inject_fault(self) -> None:
+        """The plant fault starts with the step beginning now."""
+        self._fault_on = True
+        kind = self._fault_kind
+        if kind == "valve_jam":
+            self._jammed = self._u
+            detail = f"servo-valve spool stuck at the opening of {self._u * 1e3:.3f} mA"
+        else:
+            self.models = {mode: self._make_model(mode, True) for mode in MODES}
+            self._couplings.clear()
+            detail = self.spec.fault_help
+        t = self._t_ns * 1e-9
+        self.get_logger().warn(f"fault injected at t = {t:.3f} s: {kind}: {detail}")
+        ev = self._Fault()
+        ev.header.stamp = to_stamp(self._t_ns)
+        ev.source, ev.kind, ev.target, ev.detail = self.get_name(), kind, self.get_name(), detail
+        self._pub_fault.publish(ev)
 
     def _fail(self, why: str) -> None:
         self.get_logger().fatal(why)

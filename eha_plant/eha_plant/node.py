@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 
 from actuation_core.actuator_node import ActuatorNode, ActuatorSpec
 from actuation_core.ros import run
@@ -10,11 +11,14 @@ from eha_plant.model import SPECS, EHAParams, eha_model, motor_current
 
 def _build(values):
     p = EHAParams.from_values(values)
-    return (lambda mode: eha_model(p, mode)), (
+    # motor torque loss: the torque constant falls to fault.factor of its value
+    faulty = replace(p, K_m=p.K_m * values["fault.factor"])
+    return (lambda mode, fault: eha_model(faulty if fault else p, mode)), (
         lambda x, u: {"motor_speed": float(x[3]), "motor_current": motor_current(p, x, u)})
 
 
-SPEC = ActuatorSpec(name="eha", specs=SPECS, build=_build, command_field="eha_voltage")
+SPEC = ActuatorSpec(name="eha", specs=SPECS, build=_build, command_field="eha_voltage",
+                    faults=("torque_loss",), fault_help="torque_loss (torque constant K_m times fault.factor)")
 
 
 def main(args=None) -> None:

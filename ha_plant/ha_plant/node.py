@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 
 from actuation_core.actuator_node import ActuatorNode, ActuatorSpec
 from actuation_core.ros import run
@@ -10,10 +11,14 @@ from ha_plant.model import SPECS, HAParams, ha_model
 
 def _build(values):
     p = HAParams.from_values(values)
-    return (lambda mode: ha_model(p, mode)), (lambda x, u: {})
+    # supply pressure loss: the valve's flow gain falls to fault.factor of its value
+    faulty = replace(p, K_q=p.K_q * values["fault.factor"])
+    return (lambda mode, fault: ha_model(faulty if fault else p, mode)), (lambda x, u: {})
 
 
-SPEC = ActuatorSpec(name="ha", specs=SPECS, build=_build, command_field="ha_current")
+SPEC = ActuatorSpec(name="ha", specs=SPECS, build=_build, command_field="ha_current",
+                    faults=("valve_jam", "supply_loss"),
+                    fault_help="valve_jam (spool stuck at its opening), supply_loss (flow gain K_q times fault.factor)")
 
 
 def main(args=None) -> None:

@@ -27,6 +27,7 @@ from eha_plant.model import SPECS as EHA_SPECS, EHAParams
 from ha_plant.model import SPECS as HA_SPECS, HAParams
 from sync_controller.controllers import CONTROLLERS, controller_specs
 from sync_controller.demand import DEMAND_SPECS, FCC_SPECS, DemandProfile, FCCDemand
+from sync_controller.faults import INPUT_FAULT_SPECS, WATCHDOG_SPECS, InputFault, Sample, Watchdog
 from sync_controller.supervisor import MODES, Supervisor
 
 NODE_SPECS = (
@@ -49,7 +50,10 @@ class ControllerNode(Node):
         self._Cmd, self._CState, self._Status, self._AState = ActuatorCommand, ControllerState, ControllerStatus, \
             ActuatorState
         v = declare_and_validate(self, NODE_SPECS + DEMAND_SPECS + FCC_SPECS + LIMIT_SPECS + PID_SPECS
-                                 + controller_specs())
+                                 + controller_specs() + WATCHDOG_SPECS + INPUT_FAULT_SPECS)
+        self.input_fault = InputFault(v)
+        self.watchdog = Watchdog(v)
+        self.used: dict[str, Sample] = {}
         # nominal plant models of the model-based controllers (the same /** values as the plants by default)
         models = {"ha": HAParams.from_values(declare_and_validate(self, HA_SPECS, prefix="ha.")),
                   "eha": EHAParams.from_values(declare_and_validate(self, EHA_SPECS, prefix="eha."))}
@@ -99,6 +103,9 @@ class ControllerNode(Node):
             self.seq = 0
             self.last_controlled = -1
             self.lost = set()
+            self.input_fault.reset()
+            self.watchdog.reset()
+            self.used = {}
         if t_ns <= self.last_controlled:  # a stand-in repeating a sample already used
             return
         if key != "surface" and msg.mode == self._AState.MODE_FAILED and key not in self.lost:
@@ -110,11 +117,11 @@ class ControllerNode(Node):
             self.last_controlled = t_ns
             self._control(t_ns, slot)
 
-    def _actuator_lost(self, key: str, t: float) -> None:
-        """An actuator's state comes from the surface's stand-in: continue with the other one (A/P)."""
+    def _actuator_lost(self, key: str, t: float, why: str | None = None) -> None:
+        """An actuator is lost (stand-in state or stale samples): continue with the other one (A/P)."""
         self.lost.add(key)
         other = "eha" if key == "ha" else "ha"
-        why = f"{key}_plant lost at t = {t:.3f} s (its state now comes from surface_plant's damping model)"
+        why = why or f"{key}_plant lost at t = {t:.3f} s (its state now comes from surface_plant's damping model)"
         if other in self.lost:
             self.get_logger().error(why + "; both actuators are lost: the surface is uncontrolled")
             return
@@ -188,12 +195,34 @@ class ControllerNode(Node):
         return response
 
     # -- the control step -------------------------------------------------------------------------
+    def _inputs(self, t: float, s: dict) -> dict[str, Sample]:
+        """The samples the control law sees: after the injected sensor-path fault, with the watchdog."""
+        raw = {"ha": Sample(t, s["ha"].position, s["ha"].velocity, s["ha"].load_pressure, s["ha"].force,
+                            s["ha"].mode == self._AState.MODE_FAILED),
+               "eha": Sample(t, s["eha"].position, s["eha"].velocity, s["eha"].load_pressure, s["eha"].force,
+                             s["eha"].mode == self._AState.MODE_FAILED),
+               "surface": Sample(t, s["surface"].position, s["surface"].velocity)}
+        f = self.input_fault
+        if f.active and f.acting(t) and not f.announced:
+            f.announced = True
+            self._fault(f"sensor_{f.kind}", f.topic, f.describe())
+        for key, sample in raw.items():
+            got = f.apply(key, sample) if f.active else sample
+            fresh = got is not None and not sample.failed
+            if got is not None or key not in self.used:
+                self.used[key] = got if got is not None else sample
+            if key != "surface" and self.watchdog.update(key, fresh) and key not in self.lost:
+                self._actuator_lost(key, t, f"{key}_plant: no fresh sample for {self.watchdog.limit} control "
+                                            f"periods at t = {t:.3f} s (watchdog.periods)")
+        return self.used
+
     def _control(self, t_ns: int, s: dict) -> None:
-        ha, eha, sf = s["ha"], s["eha"], s["surface"]
         t = self.t_now = t_ns * 1e-9
+        u = self._inputs(t, s)
+        ha, eha, sf = u["ha"], u["eha"], u["surface"]
         m = Measurement(t=t, demand=0.0, ha_position=ha.position, ha_velocity=ha.velocity,
-                        ha_pressure=ha.load_pressure, ha_force=ha.force, eha_position=eha.position,
-                        eha_velocity=eha.velocity, eha_pressure=eha.load_pressure, eha_force=eha.force,
+                        ha_pressure=ha.pressure, ha_force=ha.force, eha_position=eha.position,
+                        eha_velocity=eha.velocity, eha_pressure=eha.pressure, eha_force=eha.force,
                         surface_position=sf.position, surface_velocity=sf.velocity)
         d = self.sup.step(m)
         c = d.command

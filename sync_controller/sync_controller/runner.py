@@ -387,9 +387,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: random)")
     ap.add_argument("--start-timeout", type=float, default=60.0, help="seconds to wait for every node")
     ap.add_argument("--fcc-profile", type=Path, help="run the example FCC emulator with this demand profile")
+    ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                    help="set a ROS parameter of one node, e.g. ha_plant.fault.kind=valve_jam or "
+                         "sync_controller.fault.input.topic=/eha/state (repeatable)")
     ap.add_argument("--kill", action="append", default=[], metavar="NODE@T",
                     help="fault injection: SIGKILL node NODE at simulated time T seconds (repeatable)")
     a = ap.parse_args(argv)
+    extra: dict[str, dict[str, Any]] = {}
+    for item in a.set:
+        target, eq, value = item.partition("=")
+        node_name, dot, param = target.partition(".")
+        if not (eq and dot and param and node_name in {n for n, _ in PLANT_NODES} | {"recorder"}):
+            ap.error(f"--set {item!r}: expected NODE.PARAM=VALUE with NODE one of "
+                     f"{', '.join(n for n, _ in PLANT_NODES)}")
+        import yaml  # noqa: PLC0415
+
+        extra.setdefault(node_name, {})[param] = yaml.safe_load(value)
     kills = []
     for item in a.kill:
         name, _, when = item.partition("@")
@@ -400,7 +413,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = RunConfig(scenario=a.scenario, controller=a.controller, duration=a.duration, control_rate=a.control_rate,
                     nodes=a.nodes, pacing=a.pacing, speed=a.speed, params_file=a.params, record=a.record,
                     out_dir=a.out_dir, domain_id=a.domain_id, start_timeout=a.start_timeout, kill=kills,
-                    fcc_profile=a.fcc_profile)
+                    fcc_profile=a.fcc_profile, extra=extra)
     try:
         res = run_scenario(cfg)
     except RunError as exc:
