@@ -26,6 +26,8 @@ case ":${AMENT_PREFIX_PATH:-}:" in
   *) export AMENT_PREFIX_PATH="$_actsim_root/.venv${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}" ;;
 esac
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+# Fast DDS on UDPv4 127.0.0.1 only, without shared memory (actuation_core/config/fastdds_loopback.xml)
+export FASTRTPS_DEFAULT_PROFILES_FILE="${FASTRTPS_DEFAULT_PROFILES_FILE:-$_actsim_root/actuation_core/config/fastdds_loopback.xml}"
 if [ -z "${ROS_DOMAIN_ID:-}" ]; then
   ROS_DOMAIN_ID=$(( $(printf '%s' "$_actsim_root" | cksum | cut -d' ' -f1) % 100 + 1 ))
   export ROS_DOMAIN_ID

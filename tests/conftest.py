@@ -7,6 +7,8 @@ from pathlib import Path
 import pytest
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE",
+                      str(Path(__file__).resolve().parents[1] / "actuation_core" / "config" / "fastdds_loopback.xml"))
 
 
 @pytest.fixture(scope="session")

@@ -59,11 +59,17 @@ def resolve_executable(package: str, executable: str) -> Path:
     return exe
 
 
+def fastdds_profile() -> Path:
+    """The Fast DDS profile of a run: UDPv4 on 127.0.0.1 only, no shared memory (see the file's comment)."""
+    return default_params_file().parent / "fastdds_loopback.xml"
+
+
 def loopback_env(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
-    """Environment for a DDS process of this run: own domain, discovery on loopback only."""
+    """Environment for a DDS process of this run: own domain, discovery and traffic on loopback only."""
     env = dict(os.environ if base is None else base)
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(fastdds_profile()))
     env.pop("ROS_STATIC_PEERS", None)
     env["PYTHONUNBUFFERED"] = "1"
     return env
@@ -222,9 +228,10 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     procs: list[_Proc] = []
     t_wall0 = time.monotonic()
     result = RunResult(ok=False, message="not started", logs=logs, bag=cfg.record)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", env["FASTRTPS_DEFAULT_PROFILES_FILE"])
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain, args=[])
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     plan = [step for step in plan if step[0] not in cfg.omit]
     if cfg.reverse:
         plan.reverse()
