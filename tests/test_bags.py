@@ -231,7 +231,7 @@ def test_bag_decodes_with_only_its_embedded_definitions(recorded, tmp_path):
     bag, published, _ = recorded
     script = tmp_path / "check.py"
     script.write_text(CHECK_WITHOUT_PROJECT)
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "AMENT_PREFIX_PATH")}
+    env = {k: v for k, v in ros_env(new_domain()).items() if k not in ("PYTHONPATH", "AMENT_PREFIX_PATH")}
     res = subprocess.run([PY, "-I", str(script), str(bag)], capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout.strip().splitlines()[-1])
@@ -375,10 +375,10 @@ def test_recover_after_sigkill(tmp_path):
     assert not (bag / "metadata.yaml").exists()
     before = tree_hash(bag)
     # the unfinished bag is refused by the readers with a hint
-    res = subprocess.run([PY, "-m", "bags.analyze", str(bag)], capture_output=True, text=True)
+    res = subprocess.run([PY, "-m", "bags.analyze", str(bag)], capture_output=True, text=True, env=ros_env(new_domain()))
     assert res.returncode == 2 and "recover" in res.stderr and len(res.stderr.strip().splitlines()) == 1
     out = tmp_path / "killed.recovered"
-    res = subprocess.run([PY, "-m", "bags.recover", str(bag), "--json"], capture_output=True, text=True, timeout=120)
+    res = subprocess.run([PY, "-m", "bags.recover", str(bag), "--json"], capture_output=True, text=True, timeout=120, env=ros_env(new_domain()))
     assert res.returncode == 0, res.stderr
     assert tree_hash(bag) == before, "recover changed its input"
     report = json.loads(res.stdout)
@@ -390,7 +390,7 @@ def test_recover_after_sigkill(tmp_path):
         s = seqs[name]
         assert s == list(range(len(s))), f"{name}: recovered seqs are not 0..n-1"
     # a second run refuses to overwrite
-    res = subprocess.run([PY, "-m", "bags.recover", str(bag)], capture_output=True, text=True)
+    res = subprocess.run([PY, "-m", "bags.recover", str(bag)], capture_output=True, text=True, env=ros_env(new_domain()))
     assert res.returncode == 2 and "already exists" in res.stderr
 
 
@@ -453,7 +453,7 @@ def test_analyze_gives_the_metrics_of_metrics_py(tmp_path):
                                     t_ha=a["t"], ha_load_pressure=a["ph"], t_eha=a["t"], eha_load_pressure=a["pe"]))
     out = tmp_path / "report"
     res = subprocess.run([PY, "-m", "bags.analyze", *map(str, bags), "--output-dir", str(out), "--progress"],
-                         capture_output=True, text=True, timeout=180)
+                         capture_output=True, text=True, timeout=180, env=ros_env(new_domain()))
     assert res.returncode == 0, res.stderr
     doc = json.loads((out / "comparison.json").read_text())
     assert [b["label"] for b in doc["bags"]] == ["pid", "integrated_fuzzy"]
@@ -535,7 +535,7 @@ def test_bad_input_gives_one_clear_line(bad_inputs, cmd, words):
 
 def test_recover_truncated_bag_keeps_complete_chunks(bad_inputs, tmp_path):
     res = subprocess.run([PY, "-m", "bags.recover", str(bad_inputs / "truncated"), "--output", str(tmp_path / "r")],
-                         capture_output=True, text=True, timeout=60)
+                         capture_output=True, text=True, timeout=60, env=ros_env(new_domain()))
     assert res.returncode == 0, res.stderr
     seqs = read_seqs(tmp_path / "r")
     assert seqs["/surface/state"] == list(range(len(seqs["/surface/state"]))) and len(seqs["/surface/state"]) > 100
@@ -556,7 +556,7 @@ def test_recorder_refuses_existing_output_and_bad_parameters(tmp_path):
 
 @pytest.mark.parametrize("prog", ["analyze", "play", "recover", "recorder"])
 def test_help(prog):
-    res = subprocess.run([PY, "-m", f"bags.{prog}", "--help"], capture_output=True, text=True, timeout=60)
+    res = subprocess.run([PY, "-m", f"bags.{prog}", "--help"], capture_output=True, text=True, timeout=60, env=ros_env(new_domain()))
     assert res.returncode == 0, res.stderr
     assert prog in res.stdout and ("usage" in res.stdout or "Parameters" in res.stdout)
 
@@ -648,3 +648,45 @@ def test_recorder_status_tells_when_every_publisher_is_matched(tmp_path):
             stop(pub, signal.SIGKILL)
         stop(rec)
         rclpy.try_shutdown(context=ctx)
+
+
+def test_analyze_reads_a_bag_of_another_writer(tmp_path):
+    """A bag written by rosbags' own writer (like `ros2 bag record`: receive-time log times, definitions
+    generated without comments, schemas inside the chunks, no CRCs) gives the same metrics."""
+    from rclpy.serialization import serialize_message
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from bags.analyze import analyze_bag
+    from bags.msgdefs import full_definition
+    from interfaces.msg import ActuatorState, ControllerState, SurfaceState
+
+    a = _run_arrays("pid")
+    ours = tmp_path / "ours"
+    _write_run_bag(ours, "pid")
+    store = get_typestore(Stores.EMPTY)
+    types = {"/surface/state": "interfaces/msg/SurfaceState", "/ha/state": "interfaces/msg/ActuatorState",
+             "/eha/state": "interfaces/msg/ActuatorState", "/controller/state": "interfaces/msg/ControllerState"}
+    for t in set(types.values()):
+        store.register(get_types_from_msg(full_definition(t), t))
+    other = tmp_path / "other"
+    wall0 = 1_765_000_000 * 10**9
+    with Writer(other, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {name: w.add_connection(name, t, typestore=store) for name, t in types.items()}
+        for k, tk in enumerate(a["t"]):
+            ns = int(round(tk * 1e9))
+            sec, nsec = divmod(ns, 10**9)
+            msgs = {"/surface/state": SurfaceState(seq=k, position=a["xd"][k], load=a["load"][k],
+                                                   force_fighting=a["ef"][k]),
+                    "/ha/state": ActuatorState(seq=k, position=a["xh"][k], load_pressure=a["ph"][k]),
+                    "/eha/state": ActuatorState(seq=k, position=a["xe"][k], load_pressure=a["pe"][k]),
+                    "/controller/state": ControllerState(seq=k, controller="pid", demand=a["demand"][k],
+                                                         reference_position=a["ref"][k])}
+            for name, m in msgs.items():
+                m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
+                w.write(conns[name], wall0 + ns + 37_000 * (k % 5), serialize_message(m))
+    (_, m_ours), (_, m_other) = analyze_bag(ours), analyze_bag(other)
+    from actuation_core.metrics import METRIC_KEYS
+
+    for k in METRIC_KEYS:
+        assert m_other[k] == pytest.approx(m_ours[k], rel=1e-12, abs=1e-12), k
