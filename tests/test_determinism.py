@@ -6,7 +6,7 @@ from mcap.reader import make_reader
 from sync_controller.runner import RunConfig, run_scenario
 
 # content depends on the wall clock (real-time factor, status timer): not part of the simulation
-WALL_CLOCK_TOPICS = {"/sim/status", "/controller/status"}
+WALL_CLOCK_TOPICS = {"/sim/status", "/controller/status", "/recorder/status"}
 
 
 def contents(bag):

@@ -69,6 +69,9 @@ TOPICS: tuple[Topic, ...] = (
           depth=10, sequenced=False),
     Topic("/faults", "interfaces/msg/FaultEvent", "any node", "on event",
           "injected or detected faults and mode changes", depth=100, sequenced=False),
+    Topic("/recorder/status", "std_msgs/msg/String", "recorder", "when a subscription's match count changes",
+          "JSON: publishers matched per recorded topic, bag path, message count (runners wait on it)",
+          depth=1, sequenced=False),
     Topic("/fcc/demand", "interfaces/msg/Demand", "external FCC", "any, sampled once per control period",
           "position demand X_r from a flight-control computer", durability="volatile", depth=10),
 )

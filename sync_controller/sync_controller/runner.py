@@ -270,6 +270,11 @@ def _supervise(cfg: RunConfig, procs: list[_Proc], context, say) -> RunResult:
     status: dict[str, Any] = {}
     node.create_subscription(SimStatus, "/sim/status", lambda m: status.update(msg=m), qos("/sim/status"))
     client = node.create_client(Start, "/sim/start")
+    watcher = None
+    if cfg.record is not None:
+        from bags.readiness import RecorderWatcher  # noqa: PLC0415
+
+        watcher = RecorderWatcher(node)
     kills = sorted(cfg.kill, key=lambda k: k[1])
     unknown = [n for n, _ in kills if n not in {p.name for p in procs}]
     if unknown:
@@ -317,10 +322,12 @@ def _supervise(cfg: RunConfig, procs: list[_Proc], context, say) -> RunResult:
                 return failed(p)
             if time.monotonic() > deadline:
                 return RunResult(ok=False, message=f"not ready after {cfg.start_timeout:g} s: {last_reason}")
-            if cfg.record is not None and not _recorder_ready(node):
-                last_reason = "recorder has not subscribed to every topic"
-                ex.spin_once(timeout_sec=0.1)
-                continue
+            if cfg.record is not None:
+                ready, why = _recorder_ready(node, watcher)
+                if not ready:
+                    last_reason = why
+                    ex.spin_once(timeout_sec=0.1)
+                    continue
             if cfg.fcc_profile is not None and not any(
                     i.node_name == "fcc_emulator" for i in node.get_subscriptions_info_by_topic("/surface/state")):
                 last_reason = "fcc_emulator has not subscribed to /surface/state"
@@ -371,12 +378,21 @@ def _supervise(cfg: RunConfig, procs: list[_Proc], context, say) -> RunResult:
         ex.shutdown()
 
 
-def _recorder_ready(node) -> bool:
+def _recorder_ready(node, watcher) -> tuple[bool, str]:
+    """The recorder has matched every publisher of the run's nodes (seen in the graph is not enough:
+    a late DDS match lost the first samples although the lock-step topics are transient-local)."""
     try:
         subs = dict(node.get_subscriber_names_and_types_by_node("recorder", "/"))
     except Exception:  # the recorder is not discovered yet
-        return False
-    return all(t.name in subs for t in TOPICS)
+        return False, "recorder not discovered yet"
+    if not all(t.name in subs for t in TOPICS):
+        return False, "recorder has not subscribed to every topic"
+    nodes = {n for n, _ in PLANT_NODES}
+    own = [t.name for t in TOPICS if t.publisher in nodes]
+    unseen = [t for t in own if node.count_publishers(t) == 0]
+    if unseen:
+        return False, f"publishers of {', '.join(unseen)} not in the graph yet"
+    return watcher.matched(node, own)
 
 
 def main(argv: list[str] | None = None) -> int:
