@@ -345,14 +345,16 @@ def _actuator_groups(modname: str) -> list[Group]:
     tree = ast.parse(Path(inspect.getsourcefile(actuator_node)).read_text())
     calls = [ast.unparse(c) for c in ast.walk(tree) if isinstance(c, ast.Call) and isinstance(c.func, ast.Name)
              and c.func.id == "declare_and_validate"]
-    if calls != ["declare_and_validate(self, spec.specs, prefix=f'{spec.name}.')"]:
+    if calls != ["declare_and_validate(self, spec.specs, prefix=f'{spec.name}.')",
+                 "declare_and_validate(self, fault_specs(spec))"]:
         raise GenError(f"actuation_core.actuator_node declares its parameters as {calls}: update "
                        f"_actuator_groups in {Path(__file__).name}")
     spec = mod.SPEC
     imports = _import_map(ast.parse(Path(inspect.getsourcefile(mod)).read_text()), modname)
     label = next((imports.get(n, f"{modname}.{n}") for n, v in vars(mod).items() if v is spec.specs and n != "SPEC"),
                  f"{modname}.SPEC.specs")
-    return [Group(label, f"{spec.name}.", tuple(spec.specs))]
+    return [Group(label, f"{spec.name}.", tuple(spec.specs)),
+            Group("actuation_core.actuator_node.fault_specs(SPEC)", "", actuator_node.fault_specs(spec))]
 
 
 def node_parameters() -> dict[str, list[Group]]:
