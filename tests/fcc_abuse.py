@@ -23,7 +23,7 @@ from std_msgs.msg import Float64
 rclpy.init()
 node = rclpy.create_node("fcc_wrong_type")
 pub = node.create_publisher(Float64, "/fcc/demand", 10)
-for _ in range(100):
+for _ in range(200):
     pub.publish(Float64(data=123.0))
     rclpy.spin_once(node, timeout_sec=0.02)
 node.destroy_node()
@@ -33,7 +33,7 @@ VALID = 0.01
 BAD = {0.5: ("nan", math.nan), 0.6: ("inf", math.inf), 0.7: ("stroke", 0.5), 0.8: ("rate", -0.05)}
 FLOOD = (3.2, 5.2)       # s of simulated time
 FLOOD_RATE = 10000.0     # demands per second: 10 x the control rate
-WRONG_TYPE_AT = 1.0      # a second FCC process with a wrong type, for about 2 s
+WRONG_TYPE_AT = 1.0      # a second FCC process with a wrong type, for about 4 s
 
 
 def main() -> int:
@@ -102,7 +102,7 @@ def main() -> int:
             if t >= WRONG_TYPE_AT and wrong is None:
                 # DDS refuses a second type on one topic within a process: another "FCC" process does it
                 wrong = subprocess.Popen([sys.executable, "-c", WRONG_TYPE_FCC])
-                sent["wrong_type"] = 100
+                sent["wrong_type"] = 200
         end = time.monotonic() + 1.5
         while time.monotonic() < end:  # collect the last statuses
             rclpy.spin_once(node, timeout_sec=0.05)
