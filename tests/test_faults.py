@@ -162,3 +162,20 @@ def test_commanded_mode_changes_are_bumpless(tmp_path):
     assert du[i_ap - 1] <= 5 * typical + 1e-4 and du[i_aa - 1] <= 5 * typical + 1e-4
     faults = [(e.kind, e.detail) for e in read(bag, "/faults")]
     assert [k for k, _ in faults] == ["mode_change", "mode_change"]
+
+
+def test_analysis_report_has_the_fault_timeline(killed_run, tmp_path):
+    import json
+
+    from bags.analyze import main as analyze
+
+    victim, _, bag = killed_run
+    out = tmp_path / "report"
+    assert analyze([str(bag), "--output-dir", str(out), "--no-plots"]) == 0
+    doc = json.loads((out / "comparison.json").read_text())
+    events = doc["bags"][0]["faults"]
+    assert {(e["source"], e["kind"]) for e in events} == {("surface_plant", "actuator_lost"),
+                                                         ("sync_controller", "mode_change")}
+    assert all(2.5 <= e["t"] < 3.0 and e["ef_extremum_window"] is not None for e in events)
+    md = (out / "comparison.md").read_text()
+    assert "Fault timeline" in md and "actuator_lost" in md and victim in md

@@ -133,6 +133,43 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None, f
     return out
 
 
+FAULTS = "/faults"
+#: half-width of the window around a fault event in which the force fighting is reported [s]
+FAULT_WINDOW = 0.1
+
+
+def load_faults(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
+    """The events of ``/faults`` (injected faults, lost nodes, mode changes), in time order; [] without the topic."""
+    bag, _ = bag_paths(path)
+    reader = open_reader(bag, checked=True)
+    try:
+        conns = [c for c in reader.connections if c.topic == FAULTS]
+        events = []
+        for conn, _, raw in reader.messages(connections=conns):
+            m = reader.deserialize(raw, conn.msgtype)
+            events.append({"t": m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, "source": m.source,
+                           "kind": m.kind, "target": m.target, "detail": m.detail})
+    finally:
+        reader.close()
+    return sorted(events, key=lambda e: e["t"])
+
+
+def fault_timeline(s: dict[str, Any], events: list[dict[str, Any]], window: float = FAULT_WINDOW) -> list[dict]:
+    """Each event with the force fighting just before it and its extremum in ``[t - window, t + window]``."""
+    sf = s["surface"]
+    t, ef, x = sf["t"], sf["force_fighting"], sf["position"]
+    out = []
+    for e in events:
+        before = t < e["t"]
+        win = (t >= e["t"] - window) & (t <= e["t"] + window)
+        row = dict(e)
+        row["ef_before"] = float(ef[before][-1]) if before.any() else None
+        row["ef_extremum_window"] = float(ef[win][np.argmax(np.abs(ef[win]))]) if win.any() else None
+        row["surface_position_span_window"] = float(np.ptp(x[win])) if win.any() else None
+        out.append(row)
+    return out
+
+
 def series_metrics(s: dict[str, Any], *, load_threshold: float = 1e-6, band: float = 0.02) -> dict[str, Any]:
     from actuation_core.metrics import run_metrics
 
@@ -173,7 +210,7 @@ def _labels(series: list[dict[str, Any]]) -> list[str]:
 
 
 def markdown(labels: list[str], metrics: list[dict[str, Any]], reds: dict[str, dict[str, Any]],
-             paths: list[str]) -> str:
+             paths: list[str], timelines: list[list[dict[str, Any]]] | None = None) -> str:
     from actuation_core.metrics import LABELS, METRIC_KEYS
 
     lines = ["# Force fighting comparison", ""]
@@ -206,11 +243,25 @@ def markdown(labels: list[str], metrics: list[dict[str, Any]], reds: dict[str, d
         for k in METRIC_KEYS:
             title = LABELS[k][0].replace("|", "\\|")
             lines.append(f"| {title} | " + " | ".join(_fmt(reds[lab].get(k), 1.0, 3) for lab in labels[1:]) + " |")
+    for lab, events in zip(labels, timelines or []):
+        if not events:
+            continue
+        lines.append("")
+        lines.append(f"## Fault timeline of `{lab}`")
+        lines.append("")
+        lines.append(f"| t (s) | source | event | target | e_f before (N) | e_f extremum +-{FAULT_WINDOW * 1e3:g} ms (N) "
+                     f"| x_d span +-{FAULT_WINDOW * 1e3:g} ms (mm) | detail |")
+        lines.append("|---:|---|---|---|---:|---:|---:|---|")
+        for e in events:
+            detail = e["detail"].replace("|", "\\|")
+            lines.append(f"| {e['t']:.3f} | {e['source']} | {e['kind']} | {e['target']} | {_fmt(e['ef_before'])} | "
+                         f"{_fmt(e['ef_extremum_window'])} | {_fmt(e['surface_position_span_window'], 1e3)} | "
+                         f"{detail} |")
     lines.append("")
     return "\n".join(lines)
 
 
-def plot_bag(s: dict[str, Any], label: str, path: Path) -> None:
+def plot_bag(s: dict[str, Any], label: str, path: Path, events: list[dict[str, Any]] | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -236,6 +287,11 @@ def plot_bag(s: dict[str, Any], label: str, path: Path) -> None:
     ax[2].legend(loc="best", fontsize=8)
     for a in ax:
         a.grid(True, alpha=0.3)
+        for e in events or []:
+            a.axvline(e["t"], color="C3", lw=0.8, ls="--", alpha=0.7)
+    for e in events or []:
+        ax[0].annotate(e["kind"], (e["t"], 1.0), xycoords=("data", "axes fraction"), rotation=90, fontsize=7,
+                       va="top", ha="right", color="C3")
     fig.suptitle(f"{label}: positions, force fighting, load pressures")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -308,6 +364,7 @@ def _run(argv: list[str] | None = None) -> int:
         fail(f"output directory {str(out_dir)!r} is one of the input bags")
     series = [load_series(d, progress=args.progress) for d in dirs]
     metrics = [series_metrics(s, load_threshold=args.load_threshold, band=args.band) for s in series]
+    timelines = [fault_timeline(s, load_faults(d)) for s, d in zip(series, dirs)]
     labels = _labels(series)
     reds = {lab: reductions(metrics[0], m) for lab, m in zip(labels, metrics)}
     try:
@@ -317,15 +374,15 @@ def _run(argv: list[str] | None = None) -> int:
     doc = {
         "baseline": labels[0],
         "bags": [{"label": lab, "path": str(d), "controller": s["controller"]["name"], "messages": s["messages"],
-                  "metrics": m} for lab, d, s, m in zip(labels, dirs, series, metrics)],
+                  "metrics": m, "faults": tl} for lab, d, s, m, tl in zip(labels, dirs, series, metrics, timelines)],
         "reductions_percent": {lab: reds[lab] for lab in labels[1:]},
     }
     (out_dir / "comparison.json").write_text(json.dumps(doc, indent=2))
-    md = markdown(labels, metrics, reds, [str(d) for d in dirs])
+    md = markdown(labels, metrics, reds, [str(d) for d in dirs], timelines)
     (out_dir / "comparison.md").write_text(md)
     if not args.no_plots:
-        for s, lab in zip(series, labels):
-            plot_bag(s, lab, out_dir / f"{_safe(lab)}.png")
+        for s, lab, tl in zip(series, labels, timelines):
+            plot_bag(s, lab, out_dir / f"{_safe(lab)}.png", tl)
         plot_overlay(series, labels, out_dir / "overlay.png")
     print(md)
     print(f"{PROG}: wrote {out_dir}/comparison.md, comparison.json" + ("" if args.no_plots else ", *.png"),
@@ -341,4 +398,4 @@ def main(argv: list[str] | None = None) -> int:
 if __name__ == "__main__":
     sys.exit(main())
 
-__all__ = ["load_series", "series_metrics", "analyze_bag", "main", "BagError"]
+__all__ = ["load_series", "load_faults", "fault_timeline", "series_metrics", "analyze_bag", "main", "BagError"]

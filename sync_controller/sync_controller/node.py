@@ -127,12 +127,12 @@ class ControllerNode(Node):
             return
         self.get_logger().error(why + f": switching to {other}_active")
         self.sup.set_mode(f"{other}_active", t, why)
-        self._fault("mode_change", f"{key}_plant", f"active_active -> {other}_active: {why}")
+        self._fault("mode_change", f"{key}_plant", f"active_active -> {other}_active: {why}", t)
         self._publish_status()
 
-    def _fault(self, kind: str, target: str, detail: str) -> None:
+    def _fault(self, kind: str, target: str, detail: str, t: float | None = None) -> None:
         ev = self._Fault()
-        ev.header.stamp = to_stamp(round(self.t_now * 1e9))
+        ev.header.stamp = to_stamp(round((self.t_now if t is None else t) * 1e9))
         ev.source, ev.kind, ev.target, ev.detail = "sync_controller", kind, target, detail
         self.pub_fault.publish(ev)
 
@@ -205,7 +205,7 @@ class ControllerNode(Node):
         f = self.input_fault
         if f.active and f.acting(t) and not f.announced:
             f.announced = True
-            self._fault(f"sensor_{f.kind}", f.topic, f.describe())
+            self._fault(f"sensor_{f.kind}", f.topic, f.describe(), t)
         for key, sample in raw.items():
             got = f.apply(key, sample) if f.active else sample
             fresh = got is not None and not sample.failed
