@@ -35,6 +35,48 @@ def fidelity(bag: Path, scenario: str, controller: str, duration: float) -> dict
             "peak_force_fighting_N": float(np.max(np.abs(ref["force_fighting"][:n])))}
 
 
+#: the paper's published values, printed beside the measured ones for comparison (never used in a computation)
+PAPER = {"square": {"table": 6, "pid": (8350.0, -6800.0), "integrated_fuzzy": (0.0, -1400.0)},
+         "sine": {"table": 7, "pid": (8350.0, -4430.0), "integrated_fuzzy": (0.0, -400.0)}}
+
+
+def paper_table(session: Path, scenarios: list[str], checks: dict) -> str:
+    """Tables 6/7 of the paper next to the measured distributed runs, plus the fidelity checks."""
+    lines = ["# Force fighting: distributed runs against the paper", ""]
+    for scenario in scenarios:
+        path = session / f"report-{scenario}" / "comparison.json"
+        if not path.is_file():
+            continue
+        doc = json.loads(path.read_text())
+        paper = PAPER.get(scenario, {})
+        lines += [f"## {scenario} load (Table {paper.get('table', '-')})", "",
+                  "| strategy | without load: peak \\|e_f\\| (N) | paper | with load: e_f (N) | paper | "
+                  "reduction vs PID, with load | paper |", "|---|---:|---:|---:|---:|---:|---:|"]
+        base = None
+        for b in doc["bags"]:
+            m = b["metrics"]
+            ctrl = b["controller"]
+            pp = paper.get(ctrl, (None, None))
+            if base is None:
+                base = m
+            red = 100.0 * (1.0 - abs(m["ef_extremum_under_load"]) / abs(base["ef_extremum_under_load"]))
+            p_red = (100.0 * (1.0 - abs(pp[1]) / abs(paper["pid"][1]))) if pp[1] is not None and "pid" in paper else None
+            fmt = (lambda v: "-" if v is None else f"{v:.0f}")
+            lines.append(f"| {ctrl} | {m['ef_peak_before_load']:.0f} | {fmt(pp[0])} | "
+                         f"{m['ef_extremum_under_load']:.0f} | {fmt(pp[1])} | "
+                         f"{'-' if b is doc['bags'][0] else f'{red:.1f} %'} | "
+                         f"{'-' if b is doc['bags'][0] or p_red is None else f'{p_red:.1f} %'} |")
+        lines.append("")
+    lines += ["## Distributed run against the monolithic reference (same equations, one process)", "",
+              "| run | samples | max \\|x_d error\\| (mm) | max \\|e_f error\\| (N) | real-time factor |",
+              "|---|---:|---:|---:|---:|"]
+    for run, f in checks.items():
+        lines.append(f"| {run} | {f['samples']} | {f['max_position_error_m'] * 1e3:.2e} | "
+                     f"{f['max_force_fighting_error_N']:.2f} | {f['real_time_factor']:.2f} |")
+    lines.append("")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="demo", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=Path("bags_out"), help="where bags and the report go")
@@ -77,6 +119,11 @@ def main(argv: list[str] | None = None) -> int:
         group = [bags[(scenario, c)] for c in a.controllers if (scenario, c) in bags]
         if group:
             code |= analyze([*map(str, group), "--output-dir", str(session / f"report-{scenario}")]) or 0
+    summary = paper_table(session, a.scenarios, checks)
+    (session / "report.md").write_text(summary)
+    print(summary)
+    print(f"demo: report {session / 'report.md'}; per scenario: {session}/report-<scenario>/comparison.md and "
+          f"plots; bags in {session}", file=sys.stderr)
     if failed:
         print(f"demo: failed runs: {', '.join(failed)}", file=sys.stderr)
         return 1
