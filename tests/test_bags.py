@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import yaml
 
-from actuation_core.topics import TOPICS
+from actuation_core.topics import RECORDED as TOPICS  # what the recorder records by default
 
 PY = sys.executable
 SEQUENCED = [t.name for t in TOPICS if t.sequenced]

@@ -15,6 +15,8 @@ WATCHDOG_PERIODS = 5
 def read(bag, topic: str) -> list:
     with AnyReader([bag]) as r:
         conns = [c for c in r.connections if c.topic == topic]
+        if not conns:  # rosbags reads every topic when given no connection
+            return []
         return [r.deserialize(raw, c.msgtype) for c, _, raw in r.messages(connections=conns)]
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["Topic", "TOPICS", "SERVICES", "LOCKSTEP_EDGES", "by_name", "LOCKSTEP_DEPTH"]
+__all__ = ["Topic", "TOPICS", "SERVICES", "LOCKSTEP_EDGES", "by_name", "LOCKSTEP_DEPTH", "RECORDED"]
 
 #: history depth of the lock-step topics: one second at 1 kHz, so a briefly
 #: slow subscriber (the recorder) never loses a sample
@@ -86,6 +86,9 @@ LOCKSTEP_EDGES: tuple[tuple[str, str, str], ...] = (
     ("/ha/interface_map", "pub", "ha_plant"), ("/eha/interface_map", "pub", "eha_plant"),
     ("/ha/interface_map", "sub", "surface_plant"), ("/eha/interface_map", "sub", "surface_plant"),
 )
+
+#: the system's traffic, which the recorder records by default (everything but its own status)
+RECORDED: tuple[Topic, ...] = tuple(t for t in TOPICS if t.publisher != "recorder")
 
 SERVICES = {
     "/sim/start": ("interfaces/srv/Start", "surface_plant", "start the lock-step run once every peer is connected"),

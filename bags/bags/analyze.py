@@ -143,8 +143,10 @@ def load_faults(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     bag, _ = bag_paths(path)
     reader = open_reader(bag, checked=True)
     try:
-        conns = [c for c in reader.connections if c.topic == FAULTS]
+        conns = [c for c in reader.connections if c.topic == FAULTS and c.msgtype.endswith("/FaultEvent")]
         events = []
+        if not conns:  # rosbags reads every topic when given no connection
+            return events
         for conn, _, raw in reader.messages(connections=conns):
             m = reader.deserialize(raw, conn.msgtype)
             events.append({"t": m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, "source": m.source,

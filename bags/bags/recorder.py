@@ -7,7 +7,7 @@ Parameters
 ----------
 output : str (required)
     Bag directory to create; it must not exist yet.
-topics : string array or comma-separated string (default: every topic of actuation_core.topics.TOPICS)
+topics : string array or comma-separated string (default: actuation_core.topics.RECORDED, every topic but its own status)
 compression : ``none`` (default), ``zstd`` or ``lz4`` (MCAP chunk compression)
 time_base : ``sim`` (default) or ``receive``
     ``sim``: the bag time (MCAP log time) of a message is its header.stamp (``/clock``: its clock),
@@ -320,7 +320,7 @@ def run(argv: list[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
-    from actuation_core.topics import TOPICS, by_name
+    from actuation_core.topics import RECORDED, by_name
 
     args = sys.argv if argv is None else argv
     if any(a in ("-h", "--help") for a in args[1:]) and "--ros-args" not in args:
@@ -365,7 +365,7 @@ def run(argv: list[str] | None = None) -> int:
         if not 0.01 <= chunk_interval <= 3600:
             fail(f"parameter 'chunk_interval' = {chunk_interval}; expected 0.01 .. 3600 s")
         try:
-            topics = [by_name(n) for n in names] if names else list(TOPICS)
+            topics = [by_name(n) for n in names] if names else list(RECORDED)
         except KeyError as exc:
             fail(f"parameter 'topics': {exc.args[0]}")
         classes = {t.name: import_msg_type(t.type) for t in topics}

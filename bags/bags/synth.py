@@ -58,7 +58,7 @@ def _template(topic, msg_cls):  # noqa: ANN001
 
 
 def main(argv: list[str] | None = None) -> int:
-    from actuation_core.topics import TOPICS, by_name
+    from actuation_core.topics import RECORDED, by_name
 
     ap = argparse.ArgumentParser(prog="synth", description=__doc__.split("\n\n")[0])
     ap.add_argument("--rate", type=float, default=1000.0, help="simulated steps per wall second (default 1000)")
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--linger", type=float, default=1.0, help="seconds to stay up after the last message")
     args = ap.parse_args(argv)
 
-    topics = list(TOPICS)
+    topics = list(RECORDED)
     if args.topics:
         try:
             topics = [by_name(t.strip()) for t in args.topics.split(",") if t.strip()]

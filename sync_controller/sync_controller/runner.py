@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from actuation_core.params import default_params_file
-from actuation_core.topics import TOPICS
+from actuation_core.topics import RECORDED
 from sync_controller.scenarios import SCENARIOS, scenario_overrides
 
 __all__ = ["RunConfig", "RunResult", "run_scenario", "resolve_executable", "loopback_env", "main"]
@@ -385,10 +385,10 @@ def _recorder_ready(node, watcher) -> tuple[bool, str]:
         subs = dict(node.get_subscriber_names_and_types_by_node("recorder", "/"))
     except Exception:  # the recorder is not discovered yet
         return False, "recorder not discovered yet"
-    if not all(t.name in subs for t in TOPICS):
+    if not all(t.name in subs for t in RECORDED):
         return False, "recorder has not subscribed to every topic"
     nodes = {n for n, _ in PLANT_NODES}
-    own = [t.name for t in TOPICS if t.publisher in nodes]
+    own = [t.name for t in RECORDED if t.publisher in nodes]
     unseen = [t for t in own if node.count_publishers(t) == 0]
     if unseen:
         return False, f"publishers of {', '.join(unseen)} not in the graph yet"
