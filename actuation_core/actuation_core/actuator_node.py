@@ -75,6 +75,7 @@ class ActuatorNode(Node):
         self.done = False
         self.exit_code = 0
         self._coupling: ActuatorCoupling | None = None
+        self._gain_sent_for: ActuatorCoupling | None = None
         self._x = np.zeros(self.models["active"].A.shape[0])
         self._xd = 0.0                     # surface position at the start of the current step
         self._t_ns: int | None = None      # start of the current step
@@ -111,6 +112,7 @@ class ActuatorNode(Node):
             self._fault_on, self._jammed = False, None
             self._seq_state = self._seq_map = 0
             self._t_ns = from_stamp(msg.header.stamp)
+            self._gain_sent_for = None
             self._publish(msg.next_step, msg.next_nodes)
             return
         self._trajectory = msg
@@ -173,7 +175,9 @@ class ActuatorNode(Node):
         m.nodes = int(next_nodes)
         m.force_start = imap.force_start
         m.offset = float_array(imap.offset)
-        m.surface_gain = float_array(imap.surface_gain)
+        if c is not self._gain_sent_for:  # constant for a given model and step: send it when it changes
+            m.surface_gain = float_array(imap.surface_gain)
+            self._gain_sent_for = c
         m.command_gain = float_array(imap.command_gain)
         m.mode = self._State.MODE_DAMPING if self.mode == "damping" else self._State.MODE_ACTIVE
         m.state = float_array(self._x)

@@ -123,6 +123,7 @@ class SurfaceNode(Node):
         self.wall_start = 0.0
         self.last_progress = time.monotonic()
         self.substitutes: dict[str, Substitute] = {}
+        self.gains: dict[str, np.ndarray] = {}
         self.last_step: dict[str, object] = {}   # what a substitute needs of the last solved step
 
     def missing_peers(self) -> list[str]:
@@ -182,6 +183,11 @@ class SurfaceNode(Node):
 
     # -- exchange ---------------------------------------------------------------------------------
     def _on_map(self, who: str, msg) -> None:
+        if len(msg.surface_gain) not in (0, self.nodes * self.nodes) or (not len(msg.surface_gain)
+                                                                          and who not in self.gains):
+            self._fail(f"{who}_plant sent an interface map with {len(msg.surface_gain)} surface gains; "
+                       f"expected {self.nodes * self.nodes} (or none after its first map)")
+            return
         if msg.nodes != self.nodes or abs(msg.step - self.h) > 1e-12:
             self._fail(f"{who}_plant sent an interface map for M = {msg.nodes}, step {msg.step} s; "
                        f"the exchange runs M = {self.nodes}, step {self.h} s")
@@ -210,7 +216,7 @@ class SurfaceNode(Node):
         uh, ue = self.commands.pop(t_ns)
         xd0 = float(self.xs[0])
         msgs = {w: self.maps[w].pop(t_ns) for w in ("ha", "eha") if w not in self.substitutes}
-        mh, me = (self.substitutes[w].interface_map(xd0) if w in self.substitutes else _as_map(msgs[w], self.nodes)
+        mh, me = (self.substitutes[w].interface_map(xd0) if w in self.substitutes else self._as_map(w, msgs[w])
                   for w in ("ha", "eha"))
         if self.substitutes:
             uh = 0.0 if "ha" in self.substitutes else uh
@@ -272,6 +278,13 @@ class SurfaceNode(Node):
             lm.force = self.load.step_value(t_ns * 1e-9, self.h)
             lm.profile = self.load.profile
             self.pub_load.publish(lm)
+
+    def _as_map(self, who: str, msg) -> InterfaceMap:
+        """The coupling map of a message; an empty surface_gain repeats the actuator's previous one."""
+        if len(msg.surface_gain):
+            self.gains[who] = np.asarray(msg.surface_gain).reshape(self.nodes, self.nodes)
+        return InterfaceMap(force_start=msg.force_start, offset=np.asarray(msg.offset),
+                            surface_gain=self.gains[who], command_gain=np.asarray(msg.command_gain))
 
     # -- lost actuators ---------------------------------------------------------------------------
     def _watch_peers(self) -> None:
@@ -371,10 +384,6 @@ class SurfaceNode(Node):
         self.exit_code = 1
 
 
-def _as_map(msg, nodes: int) -> InterfaceMap:
-    return InterfaceMap(force_start=msg.force_start, offset=np.asarray(msg.offset),
-                        surface_gain=np.asarray(msg.surface_gain).reshape(nodes, nodes),
-                        command_gain=np.asarray(msg.command_gain))
 
 
 def main(args=None) -> None:
