@@ -75,3 +75,21 @@ def test_distributed_integrated_fuzzy_beats_pid_as_in_tables_6_and_7(distributed
     assert abs(fuzzy["extremum"]) <= (1.0 - reduction) * abs(pid["extremum"])
     # surface deviation from the trajectory while the load acts (the PID's trajectory is the demand)
     assert fuzzy["deviation"] < pid["deviation"]
+
+
+def test_recorded_inputs_drive_a_fresh_run(distributed, tmp_path):
+    """A PID bag's demand and load drive an integrated-fuzzy run: the same inputs, so the fresh run
+    equals the integrated-fuzzy run of the scenario itself."""
+    from bags.traces import recorded_inputs
+    from sync_controller.runner import RunConfig, run_scenario
+
+    extra = recorded_inputs(distributed("sine", "pid"))
+    assert extra["surface_plant"]["load.profile"] == "table"
+    bag = tmp_path / "replayed"
+    res = run_scenario(RunConfig(scenario="step", controller="integrated_fuzzy", duration=5.0, record=bag,
+                                 out_dir=tmp_path, quiet=True, extra=extra))
+    assert res.ok, res.message
+    fresh, orig = load_trace(bag), load_trace(distributed("sine", "integrated_fuzzy"))
+    assert np.array_equal(fresh["load"], orig["load"])
+    assert np.array_equal(fresh["demand"][:-1], orig["demand"][:-1])
+    assert np.max(np.abs(fresh["surface_position"] - orig["surface_position"])) < 1e-12

@@ -68,6 +68,10 @@ class Spec:
     def range_text(self) -> str:
         if self.kind is bool:
             return "true or false"
+        if self.kind is list:
+            lo = "(" if self.low_open else "["
+            hi = ")" if self.high_open else "]"
+            return f"a list of numbers in {lo}{self.low:g}, {self.high:g}{hi} {self.unit}".rstrip()
         if self.kind is str:
             return "one of " + ", ".join(repr(c) for c in self.choices) if self.choices else "any string"
         lo = "(" if self.low_open else "["
@@ -89,6 +93,11 @@ class Spec:
             if not isinstance(value, str) or (self.choices and value not in self.choices):
                 raise ParameterError(f"{where} = {value!r} is not accepted; expected {self.range_text()}")
             return value
+        if self.kind is list:
+            if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+                raise ParameterError(f"{where} = {value!r} is not a list of numbers; expected {self.range_text()}")
+            element = Spec(self.name, self.unit, self.description, self.low, self.high, self.low_open, self.high_open)
+            return tuple(element.check(v, owner) for v in value)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ParameterError(f"{where} = {value!r} is not a number; expected {self.range_text()}")
         x = float(value)

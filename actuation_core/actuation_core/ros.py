@@ -57,7 +57,7 @@ def declare_and_validate(node: Node, specs: Iterable[Spec], prefix: str = "") ->
     specs = tuple(specs)
     for spec in specs:
         name = prefix + spec.name
-        default = spec.default
+        default = spec.default if spec.kind is not list else None  # an empty list has no ROS type
         param = node.declare_parameter(name, default, _descriptor(spec, name))
         values[spec.name] = None if param.type_ == Parameter.Type.NOT_SET else param.value
     try:

@@ -105,16 +105,10 @@ _INFINITE_NS = 0x7FFFFFFFFFFFFFFF
 
 
 def table_qos(topic: Any) -> Any:
-    """rclpy QoSProfile of a :class:`actuation_core.topics.Topic`."""
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    """rclpy QoSProfile of a :class:`actuation_core.topics.Topic`: the one every node builds."""
+    from actuation_core.ros import qos
 
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=int(topic.depth),
-        reliability=ReliabilityPolicy.RELIABLE if topic.reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT,
-        durability=(DurabilityPolicy.TRANSIENT_LOCAL if topic.durability == "transient_local"
-                    else DurabilityPolicy.VOLATILE),
-    )
+    return qos(topic)
 
 
 def _dur(d: Any) -> dict[str, int]:

@@ -13,7 +13,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-__all__ = ["TRACE_TOPICS", "load_trace", "TraceError"]
+__all__ = ["TRACE_TOPICS", "load_trace", "recorded_inputs", "TraceError"]
 
 
 class TraceError(ValueError):
@@ -72,3 +72,42 @@ def load_trace(bag: Path | str, progress: Callable[[int], None] | None = None,
                     col[i] = v[j]
             out[key] = col
     return out
+
+
+def recorded_inputs(bag: Path | str) -> dict[str, dict[str, object]]:
+    """Parameter overrides that drive a fresh run with the demand and load recorded in ``bag``.
+
+    The load comes from ``/surface/load`` (the value held over each step), the demand from
+    ``/controller/state`` (the demand in use at each control step); both become piecewise-constant
+    tables, keeping only the samples where the value changes. Raises :class:`TraceError` naming a
+    missing topic.
+    """
+    from rosbags.highlevel import AnyReader  # noqa: PLC0415
+
+    series: dict[str, list[tuple[int, float]]] = {"/surface/load": [], "/controller/state": []}
+    field = {"/surface/load": "force", "/controller/state": "demand"}
+    with AnyReader([Path(bag)]) as reader:
+        have = {c.topic for c in reader.connections}
+        missing = [t for t in series if t not in have]
+        if missing:
+            raise TraceError(f"{bag}: bag has no topic {', '.join(missing)} (needed to replay its inputs)")
+        conns = [c for c in reader.connections if c.topic in series]
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            series[conn.topic].append((_stamp_ns(msg), float(getattr(msg, field[conn.topic]))))
+
+    def table(rows: list[tuple[int, float]]) -> tuple[list[float], list[float]]:
+        times, values = [], []
+        for t_ns, v in sorted(rows):
+            if not values or v != values[-1]:
+                times.append(t_ns * 1e-9)
+                values.append(v)
+        return times, values
+
+    lt, lv = table(series["/surface/load"])
+    dt_, dv = table(series["/controller/state"])
+    if not lt or not dt_:
+        raise TraceError(f"{bag}: no recorded load or demand samples")
+    return {"surface_plant": {"load.profile": "table", "load.table.time": lt, "load.table.force": lv},
+            "sync_controller": {"demand.source": "internal", "demand.profile": "table", "demand.table.time": dt_,
+                                "demand.table.position": dv}}

@@ -12,10 +12,12 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from actuation_core.params import Spec, non_negative, validate
+from actuation_core.tables import check_table, table_value
 
 __all__ = ["LOAD_SPECS", "LoadProfile", "PROFILES"]
 
-PROFILES = ("none", "constant", "square", "sine")
+
+PROFILES = ("none", "constant", "square", "sine", "table")
 
 LOAD_SPECS = (
     Spec("load.profile", "-", "air-load profile", kind=str, choices=PROFILES, default="none"),
@@ -25,6 +27,10 @@ LOAD_SPECS = (
     non_negative("load.start", "s", "time the load starts acting", default=1.0),
     non_negative("load.stop", "s", "time the load stops acting (0: never)", default=0.0),
     Spec("load.duty", "-", "fraction of the square-wave period the load is on", low=0.0, high=1.0, default=0.5),
+    Spec("load.table.time", "s", "table profile: times from which each value holds (increasing)", kind=list,
+         low=0.0, default=()),
+    Spec("load.table.force", "N", "table profile: the load from each time on (e.g. recorded /surface/load)",
+         kind=list, low=-1e6, high=1e6, default=()),
 )
 
 
@@ -44,13 +50,19 @@ class LoadProfile:
     start: float = 1.0
     stop: float = 0.0
     duty: float = 0.5
+    table_time: tuple = ()
+    table_force: tuple = ()
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any], owner: str = "surface_plant") -> "LoadProfile":
         p = validate(LOAD_SPECS, values, owner)
-        return cls(**{k.split(".", 1)[1]: v for k, v in p.items()})
+        out = cls(**{k.split(".", 1)[1].replace(".", "_"): v for k, v in p.items()})
+        check_table(out.profile == "table", out.table_time, out.table_force, "load.table", owner)
+        return out
 
     def __call__(self, t: float) -> float:
+        if self.profile == "table":
+            return table_value(self.table_time, self.table_force, t)
         if self.profile == "none" or t < self.start or (self.stop > 0.0 and t >= self.stop):
             return 0.0
         tau = t - self.start

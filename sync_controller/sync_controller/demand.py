@@ -11,16 +11,21 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from actuation_core.params import Spec, non_negative, validate
+from actuation_core.tables import check_table, table_value
 
 __all__ = ["DEMAND_SPECS", "DemandProfile", "FCC_SPECS", "FCCDemand"]
 
 DEMAND_SPECS = (
     Spec("demand.source", "-", "where the demand comes from: the built-in profile or the /fcc/demand topic",
          kind=str, choices=("internal", "topic"), default="internal"),
-    Spec("demand.profile", "-", "built-in profile", kind=str, choices=("step", "none"), default="step"),
+    Spec("demand.profile", "-", "built-in profile", kind=str, choices=("step", "none", "table"), default="step"),
     Spec("demand.amplitude", "m", "step size of the built-in profile (the paper: 30 mm)", low=-0.5, high=0.5,
          default=0.03),
     non_negative("demand.time", "s", "time of the step", default=0.0),
+    Spec("demand.table.time", "s", "table profile: times from which each demand holds (increasing)", kind=list,
+         low=0.0, default=()),
+    Spec("demand.table.position", "m", "table profile: the demand from each time on (e.g. a recorded run's)",
+         kind=list, low=-0.5, high=0.5, default=()),
 )
 
 
@@ -32,13 +37,19 @@ class DemandProfile:
     profile: str = "step"
     amplitude: float = 0.03
     time: float = 0.0
+    table_time: tuple = ()
+    table_position: tuple = ()
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any], owner: str = "sync_controller") -> "DemandProfile":
         p = validate(DEMAND_SPECS, values, owner)
-        return cls(**{k.split(".", 1)[1]: v for k, v in p.items()})
+        out = cls(**{k.split(".", 1)[1].replace(".", "_"): v for k, v in p.items()})
+        check_table(out.profile == "table", out.table_time, out.table_position, "demand.table", owner)
+        return out
 
     def __call__(self, t: float) -> float:
+        if self.profile == "table":
+            return table_value(self.table_time, self.table_position, t)
         if self.profile == "none" or t < self.time:
             return 0.0
         return self.amplitude

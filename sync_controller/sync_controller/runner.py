@@ -133,6 +133,8 @@ def _overrides(cfg: RunConfig) -> dict[str, dict[str, Any]]:
 def _ros_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(repr(float(x)) for x in v) + "]"
     if isinstance(v, float):
         return repr(v)
     return str(v)
@@ -410,6 +412,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: random)")
     ap.add_argument("--start-timeout", type=float, default=60.0, help="seconds to wait for every node")
     ap.add_argument("--fcc-profile", type=Path, help="run the example FCC emulator with this demand profile")
+    ap.add_argument("--inputs-from", type=Path, metavar="BAG",
+                    help="drive the run with the demand and load recorded in BAG (compare controllers on the "
+                         "same recorded inputs)")
     ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
                     help="set a ROS parameter of one node, e.g. ha_plant.fault.kind=valve_jam or "
                          "sync_controller.fault.input.topic=/eha/state (repeatable)")
@@ -426,6 +431,15 @@ def main(argv: list[str] | None = None) -> int:
         import yaml  # noqa: PLC0415
 
         extra.setdefault(node_name, {})[param] = yaml.safe_load(value)
+    if a.inputs_from is not None:
+        from bags.traces import TraceError, recorded_inputs  # noqa: PLC0415
+
+        try:
+            for node_name, vals in recorded_inputs(a.inputs_from).items():
+                extra.setdefault(node_name, {}).update(vals)
+        except (TraceError, OSError, ValueError) as exc:
+            print(f"run: --inputs-from {a.inputs_from}: {exc}", file=sys.stderr)
+            return 2
     kills = []
     for item in a.kill:
         name, _, when = item.partition("@")
