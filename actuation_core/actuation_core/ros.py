@@ -6,9 +6,11 @@ to rclpy.
 from __future__ import annotations
 
 import array
+import faulthandler
 import math
 import os
 import sys
+import threading
 from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
@@ -109,13 +111,29 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         code = getattr(node, "exit_code", 0)
     finally:
+        # clean-up must not hang a run: if it takes longer than this, say where it hangs and leave
+        guard = threading.Timer(SHUTDOWN_GRACE, _hard_exit, args=(code,))
+        guard.daemon = True
+        guard.start()
         if node is not None:
             close = getattr(node, "close", None)
             if close is not None:
                 close()
             node.destroy_node()
         rclpy.try_shutdown()
+        guard.cancel()
     return code
+
+
+#: seconds the clean-up after spinning may take before the process leaves anyway
+SHUTDOWN_GRACE = 3.0
+
+
+def _hard_exit(code: int) -> None:
+    print(f"[WARN] clean-up took more than {SHUTDOWN_GRACE:g} s; stacks of all threads:", file=sys.stderr, flush=True)
+    faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def _executor():
