@@ -261,19 +261,22 @@ def _topic_list(value: Any) -> list[str]:
     return [str(x) for x in value]
 
 
+def _take_all(sub: Any, handler: Any) -> int:
+    """Hand every message queued on ``sub`` to ``handler`` (raw bytes, message info); returns how many."""
+    take = sub.handle.take_message
+    cls = sub.msg_type
+    n = 0
+    while True:
+        got = take(cls, True)
+        if got is None:
+            return n
+        handler(got[0], got[1])
+        n += 1
+
+
 def _drain_all(subs: list[tuple[Any, Any]]) -> int:
     """Take every message queued on any subscription right now; returns how many."""
-    n = 0
-    for sub, handler in subs:
-        take = sub.handle.take_message
-        cls = sub.msg_type
-        while True:
-            got = take(cls, True)
-            if got is None:
-                break
-            handler(got[0], got[1])
-            n += 1
-    return n
+    return sum(_take_all(sub, handler) for sub, handler in subs)
 
 
 def _spin_drain(node: Any, subs: list[tuple[Any, Any]], rec: Recorder, chunk_interval: float,
@@ -296,14 +299,7 @@ def _spin_drain(node: Any, subs: list[tuple[Any, Any]], rec: Recorder, chunk_int
             ws.add_subscription(h)
         ws.wait(timeout)
         for ptr in ws.get_ready_entities("subscription"):
-            sub, handler = by_ptr[ptr]
-            take = sub.handle.take_message
-            cls = sub.msg_type
-            while True:
-                got = take(cls, True)
-                if got is None:
-                    break
-                handler(got[0], got[1])
+            _take_all(*by_ptr[ptr])
         now = time.monotonic()
         if now - last_flush >= chunk_interval:
             rec.writer.flush()

@@ -35,6 +35,26 @@ def _stamp_ns(msg) -> int:
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
+def _read(bag: Path | str, fields: dict[str, list[str]], purpose: str,
+          progress: Callable[[int], None] | None = None) -> dict[str, dict[int, tuple]]:
+    """``{topic: {stamp_ns: (field values...)}}`` of ``bag``, decoded with its embedded definitions."""
+    from rosbags.highlevel import AnyReader  # noqa: PLC0415
+
+    series: dict[str, dict[int, tuple]] = {t: {} for t in fields}
+    with AnyReader([Path(bag)]) as reader:
+        have = {c.topic for c in reader.connections}
+        missing = [t for t in fields if t not in have]
+        if missing:
+            raise TraceError(f"{bag}: bag has no topic {', '.join(missing)} (needed {purpose})")
+        conns = [c for c in reader.connections if c.topic in series]
+        for n, (conn, _, raw) in enumerate(reader.messages(connections=conns), 1):
+            msg = reader.deserialize(raw, conn.msgtype)
+            series[conn.topic][_stamp_ns(msg)] = tuple(float(getattr(msg, f)) for f in fields[conn.topic])
+            if progress is not None and n % 1000 == 0:
+                progress(n)
+    return series
+
+
 def load_trace(bag: Path | str, progress: Callable[[int], None] | None = None,
                topics: Iterable[str] = tuple(TRACE_TOPICS)) -> dict[str, np.ndarray]:
     """Arrays of one run from ``bag``; samples are those of ``/surface/state``.
@@ -42,22 +62,9 @@ def load_trace(bag: Path | str, progress: Callable[[int], None] | None = None,
     ``progress(n)`` is called with the number of messages read so far (every 1000).
     Raises :class:`TraceError` naming a missing topic.
     """
-    from rosbags.highlevel import AnyReader  # noqa: PLC0415
-
     wanted = list(topics)
-    series: dict[str, dict[int, tuple]] = {t: {} for t in wanted}
-    with AnyReader([Path(bag)]) as reader:
-        have = {c.topic for c in reader.connections}
-        missing = [t for t in wanted if t not in have]
-        if missing:
-            raise TraceError(f"{bag}: bag has no topic {', '.join(missing)} (needed for the force-fighting series)")
-        conns = [c for c in reader.connections if c.topic in series]
-        for n, (conn, _, raw) in enumerate(reader.messages(connections=conns), 1):
-            msg = reader.deserialize(raw, conn.msgtype)
-            fields = TRACE_TOPICS[conn.topic]
-            series[conn.topic][_stamp_ns(msg)] = tuple(float(getattr(msg, f)) for _, f in fields)
-            if progress is not None and n % 1000 == 0:
-                progress(n)
+    series = _read(bag, {t: [f for _, f in TRACE_TOPICS[t]] for t in wanted}, "for the force-fighting series",
+                   progress)
     stamps = np.array(sorted(series["/surface/state"]), dtype=np.int64)
     if stamps.size == 0:
         raise TraceError(f"{bag}: /surface/state holds no message")
@@ -82,23 +89,11 @@ def recorded_inputs(bag: Path | str) -> dict[str, dict[str, object]]:
     tables, keeping only the samples where the value changes. Raises :class:`TraceError` naming a
     missing topic.
     """
-    from rosbags.highlevel import AnyReader  # noqa: PLC0415
+    series = _read(bag, {"/surface/load": ["force"], "/controller/state": ["demand"]}, "to replay its inputs")
 
-    series: dict[str, list[tuple[int, float]]] = {"/surface/load": [], "/controller/state": []}
-    field = {"/surface/load": "force", "/controller/state": "demand"}
-    with AnyReader([Path(bag)]) as reader:
-        have = {c.topic for c in reader.connections}
-        missing = [t for t in series if t not in have]
-        if missing:
-            raise TraceError(f"{bag}: bag has no topic {', '.join(missing)} (needed to replay its inputs)")
-        conns = [c for c in reader.connections if c.topic in series]
-        for conn, _, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
-            series[conn.topic].append((_stamp_ns(msg), float(getattr(msg, field[conn.topic]))))
-
-    def table(rows: list[tuple[int, float]]) -> tuple[list[float], list[float]]:
+    def table(rows: dict[int, tuple]) -> tuple[list[float], list[float]]:
         times, values = [], []
-        for t_ns, v in sorted(rows):
+        for t_ns, (v,) in sorted(rows.items()):
             if not values or v != values[-1]:
                 times.append(t_ns * 1e-9)
                 values.append(v)
