@@ -19,7 +19,8 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.duration import Duration
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
 from actuation_core.params import ParameterError, Spec, validate
 from actuation_core.topics import Topic, by_name
@@ -32,11 +33,17 @@ NS_PER_S = 1_000_000_000
 def qos(topic: Topic | str) -> QoSProfile:
     """The QoS profile of ``topic`` from the topic table."""
     t = by_name(topic) if isinstance(topic, str) else topic
-    return QoSProfile(
+    profile = QoSProfile(
         history=HistoryPolicy.KEEP_LAST, depth=t.depth,
         reliability=ReliabilityPolicy.RELIABLE if t.reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT,
         durability=(DurabilityPolicy.TRANSIENT_LOCAL if t.durability == "transient_local"
                     else DurabilityPolicy.VOLATILE))
+    if t.deadline > 0:
+        profile.deadline = Duration(nanoseconds=round(t.deadline * 1e9))
+    if t.lease > 0:
+        profile.liveliness = LivelinessPolicy.AUTOMATIC
+        profile.liveliness_lease_duration = Duration(nanoseconds=round(t.lease * 1e9))
+    return profile
 
 
 def _descriptor(spec: Spec, name: str) -> ParameterDescriptor:

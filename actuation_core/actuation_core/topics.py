@@ -33,6 +33,8 @@ class Topic:
     durability: str = "transient_local"
     depth: int = LOCKSTEP_DEPTH
     sequenced: bool = True  # carries a seq field incremented by one per message
+    deadline: float = 0.0   # offered/requested DDS deadline [s of wall-clock time]; 0: none
+    lease: float = 0.0      # DDS liveliness lease (automatic) [s]; 0: none
 
     @property
     def type_module(self) -> tuple[str, str]:
@@ -45,9 +47,9 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/clock", "rosgraph_msgs/msg/Clock", "surface_plant", "once per exchange step",
           "simulation time; the time base of every node (use_sim_time)", sequenced=False),
     Topic("/ha/state", "interfaces/msg/ActuatorState", "ha_plant", "once per exchange step",
-          "HA rod position, velocity, load pressure, force, applied current"),
+          "HA rod position, velocity, load pressure, force, applied current", deadline=0.25, lease=1.0),
     Topic("/eha/state", "interfaces/msg/ActuatorState", "eha_plant", "once per exchange step",
-          "EHA rod position, velocity, load pressure, force, applied voltage, motor speed"),
+          "EHA rod position, velocity, load pressure, force, applied voltage, motor speed", deadline=0.25, lease=1.0),
     Topic("/surface/state", "interfaces/msg/SurfaceState", "surface_plant", "once per exchange step",
           "surface position, velocity, acceleration, load, both forces and the force fighting"),
     Topic("/surface/load", "interfaces/msg/Load", "surface_plant", "once per exchange step",

@@ -15,12 +15,14 @@ mode, FCC state, rejected demands) on ``/controller/status``.
 from __future__ import annotations
 
 import sys
+import time
 
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from actuation_core.params import Spec, positive
+from actuation_core.topics import by_name
 from actuation_core.ros import declare_and_validate, from_stamp, qos, run, to_stamp
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
 from eha_plant.model import SPECS as EHA_SPECS, EHAParams
@@ -75,10 +77,16 @@ class ControllerNode(Node):
         self._Fault = FaultEvent
         self.last_controlled = -1
         self.lost: set[str] = set()
+        self.silent: set[str] = set()      # actuators whose DDS deadline or liveliness was missed
+        self._last_sample_wall = 0.0
         for topic, typ in (("/ha/state", ActuatorState), ("/eha/state", ActuatorState),
                            ("/surface/state", SurfaceState)):
             key = topic.split("/")[1]
-            self.create_subscription(typ, topic, lambda m, key=key: self._on_sample(key, m), qos(topic))
+            watch = SubscriptionEventCallbacks(
+                deadline=lambda e, key=key: self._on_deadline(key, e),
+                liveliness=lambda e, key=key: self._on_liveliness(key, e)) if key != "surface" else None
+            self.create_subscription(typ, topic, lambda m, key=key: self._on_sample(key, m), qos(topic),
+                                     event_callbacks=watch)
         events = SubscriptionEventCallbacks(incompatible_type=self._on_incompatible_type,
                                             incompatible_qos=self._on_incompatible_qos)
         self.create_subscription(Demand, "/fcc/demand", self._on_demand, qos("/fcc/demand"),
@@ -110,6 +118,9 @@ class ControllerNode(Node):
             return
         if key != "surface" and msg.mode == self._AState.MODE_FAILED and key not in self.lost:
             self._actuator_lost(key, t_ns * 1e-9)
+        self._last_sample_wall = time.monotonic()
+        if key in self.silent and msg.mode != self._AState.MODE_FAILED:
+            self.silent.discard(key)
         slot = self.samples.setdefault(t_ns, {})
         slot[key] = msg
         if len(slot) == 3:
@@ -144,6 +155,23 @@ class ControllerNode(Node):
         if why is not None:
             self.get_logger().warn(f"rejected demand seq {msg.seq}: {why}; holding {fcc.value:.6g} m",
                                    throttle_duration_sec=1.0)
+            self._publish_status()
+
+    # -- DDS watchdogs (wall clock): they tell why the lock-step stalls; the sim-time watchdog acts --
+    def _running(self) -> bool:
+        return self.last_controlled >= 0 and time.monotonic() - self._last_sample_wall < 5.0
+
+    def _on_deadline(self, key: str, event) -> None:
+        if self._running() and key not in self.silent:
+            self.silent.add(key)
+            self.get_logger().warn(f"{key}_plant: no /{key}/state sample for {by_name(f'/{key}/state').deadline:g} s "
+                                   f"(DDS deadline missed {event.total_count} times): the lock-step waits for it")
+            self._publish_status()
+
+    def _on_liveliness(self, key: str, event) -> None:
+        if event.alive_count == 0 and event.not_alive_count_change > 0:
+            self.get_logger().warn(f"{key}_plant lost its DDS liveliness (lease expired): its process may be gone")
+            self.silent.add(key)
             self._publish_status()
 
     def _on_incompatible_type(self, event=None, who: str = "a publisher") -> None:
@@ -273,7 +301,8 @@ class ControllerNode(Node):
         if fcc is not None:
             s.demands_accepted, s.demands_rejected, s.last_rejection = fcc.accepted, fcc.rejected, \
                 fcc.last_rejection
-        s.ha_alive, s.eha_alive = "ha" not in self.lost, "eha" not in self.lost
+        s.ha_alive = not ({"ha"} & (self.lost | self.silent))
+        s.eha_alive = not ({"eha"} & (self.lost | self.silent))
         self.pub_status.publish(s)
 
 
