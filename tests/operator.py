@@ -20,6 +20,7 @@ def main() -> int:
     rclpy.init()
     from interfaces.srv import SelectController, SetMode  # noqa: PLC0415
     from rosgraph_msgs.msg import Clock  # noqa: PLC0415
+    from std_srvs.srv import Trigger  # noqa: PLC0415
 
     node = Node("operator")
     now = {"t": -1.0}
@@ -27,7 +28,9 @@ def main() -> int:
                              QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                                         durability=DurabilityPolicy.TRANSIENT_LOCAL))
     clients = {"/controller/set_mode": (node.create_client(SetMode, "/controller/set_mode"), "mode"),
-               "/controller/select": (node.create_client(SelectController, "/controller/select"), "controller")}
+               "/controller/select": (node.create_client(SelectController, "/controller/select"), "controller"),
+               "/sim/stop": (node.create_client(Trigger, "/sim/stop"), None),
+               "/sim/reset": (node.create_client(Trigger, "/sim/reset"), None)}
     answers = []
     deadline = time.monotonic() + 120
     try:
@@ -36,7 +39,8 @@ def main() -> int:
                 rclpy.spin_once(node, timeout_sec=0.01)
             client, field = clients[service]
             req = client.srv_type.Request()
-            setattr(req, field, value)
+            if field is not None:
+                setattr(req, field, value)
             fut = client.call_async(req)
             rclpy.spin_until_future_complete(node, fut, timeout_sec=10.0)
             res = fut.result()

@@ -181,3 +181,61 @@ def test_analysis_report_has_the_fault_timeline(killed_run, tmp_path):
     assert all(2.5 <= e["t"] < 3.0 and e["ef_extremum_window"] is not None for e in events)
     md = (out / "comparison.md").read_text()
     assert "Fault timeline" in md and "actuator_lost" in md and victim in md
+
+
+def _operated_run(tmp_path, calls, **kw):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from sync_controller.runner import free_domain_id, loopback_env
+
+    domain = free_domain_id()
+    answers = tmp_path / "operator.json"
+    op = subprocess.Popen([sys.executable, str(Path(__file__).parent / "operator.py"), str(answers), *calls],
+                          env=loopback_env(domain))
+    try:
+        bag = tmp_path / "bag"
+        res = run_scenario(RunConfig(duration=5.0, record=bag, out_dir=tmp_path, quiet=True, domain_id=domain,
+                                     pacing="realtime", **kw))
+        op.wait(timeout=30)
+    finally:
+        if op.poll() is None:
+            op.kill()
+    return res, bag, json.loads(answers.read_text())
+
+
+def test_controller_switch_through_the_service_is_bumpless(tmp_path):
+    """PID -> integrated fuzzy at about 1.5 s: the distributed run equals the monolithic run switched at the
+    same sample, and the force fighting then falls to the integrated controller's level."""
+    from sync_controller.monolithic import System, simulate
+
+    res, bag, calls = _operated_run(tmp_path, ["1.5:/controller/select:integrated_fuzzy",
+                                               "2.0:/controller/select:nonsense"], scenario="step")
+    assert res.ok, res.message
+    assert [c["success"] for c in calls] == [True, False]
+    assert "expected one of pid, integrated_fuzzy" in calls[1]["message"]
+    names = [(stamp(m), m.controller) for m in read(bag, "/controller/state")]
+    t_sw = next(t for t, c in names if c == "integrated_fuzzy")
+    assert 1.5 <= t_sw < 1.7
+    tr = load_trace(bag)
+    same = simulate(System.from_file(None, "step"), "pid", duration=5.0, events=[(t_sw, "controller",
+                                                                                   "integrated_fuzzy")])
+    assert np.max(np.abs(tr["surface_position"] - same["surface_position"])) < 1e-6
+    ef = tr["ha_force"] - tr["eha_force"]
+    i = int(round(t_sw * 1000))
+    # no jump at the switch: the first commands continue the PID's
+    du = np.abs(np.diff(tr["eha_voltage"][:-1]))
+    assert du[i - 1] <= 5 * np.max(du[i - 50:i - 1]) + 1e-3
+    assert np.max(np.abs(ef[i:i + 100])) < 2 * np.max(np.abs(ef[i - 100:i])) + 500.0
+    assert np.max(np.abs(ef[t_sw + 1.0 <= tr["t"]])) < 500.0
+
+
+def test_stop_and_reset_services(tmp_path):
+    res, bag, calls = _operated_run(tmp_path, ["1.0:/sim/stop:", "1.0:/sim/stop:"], scenario="step")
+    assert res.ok, res.message
+    assert calls[0]["success"] and "stopped by request" in calls[0]["message"]
+    assert not calls[1]["success"] and calls[1]["message"] == "not running"
+    tr = load_trace(bag)
+    assert 1.0 <= tr["t"][-1] < 1.3   # the run ended where it was stopped

@@ -144,3 +144,37 @@ def test_misbehaving_fcc_is_rejected_and_nothing_is_lost(tmp_path):
     assert topics["/fcc/demand"]["count"] > 10000   # the flood is in the bag too
     for name in ("/ha/state", "/eha/state", "/surface/state", "/actuators/command", "/controller/state"):
         assert topics[name]["count"] == 5501 and topics[name]["missing"] == 0, (name, topics[name])
+
+
+def test_sensor_path_faults():
+    from sync_controller.faults import InputFault, Sample, Watchdog
+
+    def fault(kind, **kw):
+        v = {"fault.input.topic": "/eha/state", "fault.input.kind": kind, "fault.input.start": 0.01}
+        v.update({f"fault.input.{k}": x for k, x in kw.items()})
+        return InputFault(v)
+
+    samples = [Sample(t=k * 1e-3, position=k * 1e-4, velocity=0.1) for k in range(40)]
+    delay = fault("delay", delay=0.005)
+    got = [delay.apply("eha", s) for s in samples]
+    assert got[5].position == samples[5].position          # before the start: untouched
+    assert got[30].position == samples[25].position and got[30].t == samples[30].t
+    assert delay.apply("ha", samples[30]) is samples[30]   # other topics untouched
+    freeze = fault("freeze")
+    got = [freeze.apply("eha", s) for s in samples]
+    assert {g.position for g in got[10:]} == {samples[10].position}
+    bias = fault("bias", bias=0.002)
+    assert bias.apply("eha", samples[20]).position == pytest.approx(samples[20].position + 0.002)
+    noise = fault("noise", noise=1e-3, seed=3)
+    err = np.array([noise.apply("eha", s).position - s.position for s in samples[10:]] * 1)
+    assert 0.3e-3 < np.std(err) < 2e-3
+    again = fault("noise", noise=1e-3, seed=3)
+    assert [again.apply("eha", s).position for s in samples[10:]] == [s.position + e for s, e in
+                                                                       zip(samples[10:], err)]
+    drop = fault("drop", probability=0.5, seed=1)
+    lost = sum(drop.apply("eha", s) is None for s in samples[10:] * 20)
+    assert 250 < lost < 350
+    w = Watchdog({"watchdog.periods": 5})
+    assert not any(w.update("ha", False) for _ in range(5))
+    assert w.update("ha", False)
+    assert not w.update("ha", True)
