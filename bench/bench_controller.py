@@ -48,7 +48,7 @@ def main() -> int:
     print(f"{'controller':55s} {'median':>8s} {'p99':>8s} {'median / PID':>13s}")
     for label, med, p99 in rows:
         print(f"{label:55s} {med:8.1f} {p99:8.1f} {med / rows[0][1]:13.1f}")
-    print(f"budget at 1 kHz: 1000 us per step; the exchange itself takes about 700-1000 us (bench_rtf)")
+    print("budget at 1 kHz: 1000 us per step; the exchange itself takes about 700-1000 us (bench_rtf)")
     return 0
 
 

@@ -14,7 +14,7 @@ from actuation_core.params import ParameterError, default_params_file, load_sect
 from eha_plant.model import EHAParams, eha_model
 from ha_plant.model import HAParams, ha_model
 from surface_plant.loads import LoadProfile
-from surface_plant.model import SurfaceParams, surface_model
+from surface_plant.model import surface_model
 from sync_controller.monolithic import System, simulate
 
 

@@ -38,7 +38,6 @@ wait until its publishers see the recorder, e.g. ``Publisher.get_subscription_co
 from __future__ import annotations
 
 import json
-import os
 import signal
 import sys
 import time

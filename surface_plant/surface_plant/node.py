@@ -17,8 +17,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from actuation_core.coupling import InterfaceMap, SurfaceCoupling
-from actuation_core.lti import discretize
-from actuation_core.params import Spec, non_negative, positive
+from actuation_core.params import Spec, positive
 from actuation_core.topics import LOCKSTEP_EDGES
 from actuation_core.ros import declare_and_validate, float_array, from_stamp, qos, run, to_stamp
 from surface_plant.loads import LOAD_SPECS, LoadProfile

@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any, Mapping, Protocol
 
-from actuation_core.params import Spec, non_negative, positive, validate
+from actuation_core.params import non_negative, positive, validate
 
 __all__ = ["Measurement", "Command", "Controller", "PID", "PIDBaseline", "Limits", "PID_SPECS", "LIMIT_SPECS"]
 

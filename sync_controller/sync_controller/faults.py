@@ -22,7 +22,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from actuation_core.params import Spec, non_negative, positive, validate
+from actuation_core.params import Spec, non_negative, validate
 
 __all__ = ["INPUT_FAULT_SPECS", "WATCHDOG_SPECS", "Sample", "InputFault", "Watchdog"]
 

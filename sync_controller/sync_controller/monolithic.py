@@ -30,11 +30,11 @@ from actuation_core.lti import discretize
 from actuation_core.params import ParameterError, default_params_file, load_section, subtree, validate
 from eha_plant.model import EHAParams, eha_model
 from ha_plant.model import HAParams, ha_model
-from surface_plant.loads import LOAD_SPECS, LoadProfile
+from surface_plant.loads import LoadProfile
 from surface_plant.model import SurfaceParams, surface_model
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
 from sync_controller.controllers import controller_specs
-from sync_controller.demand import DEMAND_SPECS, DemandProfile
+from sync_controller.demand import DemandProfile
 from sync_controller.scenarios import scenario_overrides
 from sync_controller.supervisor import Supervisor
 
