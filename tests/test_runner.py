@@ -91,3 +91,41 @@ def test_start_timeout_names_who_is_missing(tmp_path):
     assert "eha_plant (publisher of /eha/interface_map)" in res.message
     assert "ha_plant (publisher of /ha/interface_map)" not in res.message
     assert all(code is not None for code in res.exit_codes.values())
+
+
+def test_master_services_answer_success_or_a_reason(tmp_path):
+    """surface_plant alone: /sim/start names who is missing, /sim/stop says it is not running, /sim/reset works."""
+    import rclpy
+    from interfaces.srv import Start
+    from std_srvs.srv import Trigger
+
+    from sync_controller.runner import free_domain_id
+
+    domain = free_domain_id()
+    exe = resolve_executable("surface_plant", "surface_plant")
+    proc = subprocess.Popen([str(exe), "--ros-args", "--params-file", str(default_params_file())],
+                            env=loopback_env(domain), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain, args=[])
+    try:
+        node = rclpy.create_node("service_probe", context=ctx)
+        answers = {}
+        for name, typ, req in (("/sim/start", Start, Start.Request(duration=1.0)),
+                               ("/sim/stop", Trigger, Trigger.Request()), ("/sim/reset", Trigger, Trigger.Request())):
+            client = node.create_client(typ, name)
+            assert client.wait_for_service(timeout_sec=30.0), name
+            fut = client.call_async(req)
+            ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+            ex.add_node(node)
+            ex.spin_until_future_complete(fut, timeout_sec=10.0)
+            ex.remove_node(node)
+            answers[name] = fut.result()
+        assert not answers["/sim/start"].success
+        assert "waiting for: " in answers["/sim/start"].message and "ha_plant" in answers["/sim/start"].message
+        assert not answers["/sim/stop"].success and answers["/sim/stop"].message == "not running"
+        assert answers["/sim/reset"].success and "waiting for /sim/start" in answers["/sim/reset"].message
+    finally:
+        rclpy.try_shutdown(context=ctx)
+        proc.send_signal(2)
+        proc.wait(timeout=15)
+    assert proc.returncode == 0
