@@ -40,7 +40,8 @@ SIM_SPECS = (
     positive("sim.stall_timeout", "s", "wall-clock time without progress after which the run is declared failed",
              default=10.0),
     positive("sim.peer_timeout", "s", "wall-clock time an actuator's force map may be late before the surface "
-             "takes the actuator over with its damping model (lost node)", default=0.5),
+             "takes the actuator over with its damping model (lost node); long enough that a loaded machine's "
+             "scheduling pause is never taken for a lost node", default=1.5),
 )
 
 
