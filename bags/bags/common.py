@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import signal
 import struct
 import sys
 from typing import Any, Callable, NoReturn
@@ -167,3 +168,18 @@ def check_env(prog: str) -> None:
     if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").upper() not in ("LOCALHOST", "OFF"):
         print(f"{prog}: warning: ROS_AUTOMATIC_DISCOVERY_RANGE is not LOCALHOST; "
               "DDS discovery may leave this machine", file=sys.stderr)
+
+
+def stop_flag() -> list[bool]:
+    """Install SIGINT/SIGTERM handlers that only set a flag; returns it (``[False]`` until a signal).
+
+    The commands check the flag between two messages, so a signal never interrupts a write or a send.
+    """
+    stop = [False]
+
+    def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
+        stop[0] = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    return stop

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from .bagio import bag_paths, iter_raw, open_reader
-from .common import BagError, check_env, cli, fail, import_msg_type, qos_from_dict, table_qos
+from .common import BagError, check_env, cli, fail, import_msg_type, qos_from_dict, stop_flag, table_qos
 
 PROG = "play"
 SPIN_S = 0.0003  # busy-wait at most this long before a message is due
@@ -146,13 +146,7 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
 
     check_env(PROG)
     rclpy.init(args=None, signal_handler_options=SignalHandlerOptions.NO)
-    stop = [False]
-
-    def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
-        stop[0] = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = stop_flag()
     if a.priority:
         _raise_priority()
     gc.collect()

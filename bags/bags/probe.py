@@ -11,12 +11,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import time
 from typing import Any
 
-from .common import cli, fail, import_msg_type, peek_seq, peek_stamp_ns, table_qos
+from .common import cli, fail, import_msg_type, peek_seq, peek_stamp_ns, stop_flag, table_qos
 
 
 def _run(argv: list[str] | None = None) -> int:
@@ -44,13 +43,7 @@ def _run(argv: list[str] | None = None) -> int:
 
         _raise_priority()
     rclpy.init(args=None, signal_handler_options=SignalHandlerOptions.NO)
-    stop = [False]
-
-    def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
-        stop[0] = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = stop_flag()
     rows: list[list[Any]] = []
     try:
         node = rclpy.create_node("bag_probe")

@@ -48,7 +48,7 @@ from typing import Any
 import yaml
 
 from .bagio import COMPRESSIONS, BagWriter
-from .common import BagError, check_env, fail, import_msg_type, peek_seq, peek_stamp_ns, qos_to_dict, table_qos
+from .common import BagError, check_env, fail, import_msg_type, peek_seq, peek_stamp_ns, qos_to_dict, stop_flag, table_qos
 from .msgdefs import DefinitionNotFound, full_definition, type_hash
 
 PROG = "recorder"
@@ -327,13 +327,7 @@ def run(argv: list[str] | None = None) -> int:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     writer: BagWriter | None = None
     rec: Recorder | None = None
-    stop = [False]
-
-    def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
-        stop[0] = True
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = stop_flag()
     try:
         node = rclpy.create_node("recorder")
         output = str(_param(node, "output", "") or "")
