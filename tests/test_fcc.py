@@ -78,7 +78,8 @@ def test_scripted_run_with_the_fcc_emulator(tmp_path):
                             "-p", f"summary:={summary}"], env=loopback_env(domain), stdout=log,
                            stderr=subprocess.STDOUT)
     try:
-        res = run_scenario(RunConfig(scenario="step", duration=5.5, pacing="realtime", domain_id=domain,
+        # 7 s for the 5 s profile: it starts once the controller has taken the first demand
+        res = run_scenario(RunConfig(scenario="step", duration=7.0, pacing="realtime", domain_id=domain,
                                      out_dir=tmp_path, quiet=True,
                                      extra={"sync_controller": {"demand.source": "topic"}}))
         assert res.ok, res.message
@@ -91,6 +92,7 @@ def test_scripted_run_with_the_fcc_emulator(tmp_path):
     s = json.loads(summary.read_text())
     # what the FCC received: every surface sample of the profile, its demands accepted, bounded behaviour
     assert s["samples"] >= 5000
+    assert 0.0 <= s["profile_start_s"] < 2.0
     assert s["demands_sent"] >= 500
     assert s["demands_rejected"] == 0
     # PID baseline on a 20 mm step: initial force fighting about 2/3 of the 30 mm step's 8.3 kN

@@ -8,9 +8,17 @@ profile prints a summary (and writes it as JSON with ``-p summary:=FILE``).
 
     fcc_emulator --ros-args -p use_sim_time:=true -p profile:=my_profile.yaml
 
+Before the profile starts, the emulator holds the profile's first value
+and waits until ``/controller/status`` reports that the controller accepts
+its demands (``FCC_OK``): demands sent before DDS discovery has matched
+the controller's subscription are lost, and a profile started then would
+run ahead of what the controller sees.
+
 Parameters: ``profile`` (YAML file, default the package's example),
 ``summary`` (JSON output file, optional), ``start_delay`` (s of simulated
-time after the first /clock before the profile starts, default 0).
+time after the start condition before the profile starts, default 0),
+``wait_for_controller`` (bool, default true: start once the controller
+reports FCC_OK; false: start at the first surface sample).
 """
 from __future__ import annotations
 
@@ -46,6 +54,7 @@ class FCCEmulator(Node):
         path = self.declare_parameter("profile", str(default_profile())).value
         self.summary_path = self.declare_parameter("summary", "").value
         self.start_delay = float(self.declare_parameter("start_delay", 0.0).value)
+        self.wait_for_controller = bool(self.declare_parameter("wait_for_controller", True).value)
         try:
             self.profile = load_profile(path)
         except ProfileError as exc:
@@ -61,20 +70,34 @@ class FCCEmulator(Node):
         self.create_subscription(ControllerStatus, "/controller/status", self._on_status, qos("/controller/status"))
         self.t0: float | None = None      # simulated time the profile starts
         self.next_k = 0                   # index of the next demand
+        self._next_hold = -math.inf       # next hold demand before the start [s]
         self.seq = 0
         self.stats = {"samples": 0, "ef_max": 0.0, "ef_sq": 0.0, "err_max": 0.0, "err_sq": 0.0}
         self.status = None
+        self.controller_ok = not self.wait_for_controller
+        self._FCC_OK, self._FCC_INTERNAL = ControllerStatus.FCC_OK, ControllerStatus.FCC_INTERNAL
+        self._warned_internal = False
         self.last_print = time.monotonic()
         self.get_logger().info(f"profile {path}: {len(self.profile.segments)} segments, "
                                f"{self.profile.duration:g} s at {self.profile.rate:g} Hz")
 
     def _on_status(self, msg) -> None:
         self.status = msg
+        if msg.fcc == self._FCC_OK and not self.controller_ok:
+            self.controller_ok = True
+            self.get_logger().info("controller accepts the demands (FCC_OK): profile starts")
+        elif msg.fcc == self._FCC_INTERNAL and not self._warned_internal:
+            self._warned_internal = True
+            self.get_logger().warn("controller ignores /fcc/demand (demand.source = internal); "
+                                   "start it with -p demand.source:=topic")
 
     def _on_surface(self, msg) -> None:
         """Demands are sent against simulated time, read from the surface state stream."""
         t = from_stamp(msg.header.stamp) * 1e-9
         if self.t0 is None:
+            if not self.controller_ok:
+                self._hold(t)
+                return
             self.t0 = t + self.start_delay
         tau = t - self.t0
         # publish every demand instant up to now (none are skipped if the sim runs faster than wall time)
@@ -105,11 +128,23 @@ class FCCEmulator(Node):
         if tau > self.profile.duration:
             self._finish()
 
+    def _hold(self, t: float) -> None:
+        """Before the start: the profile's first value at the profile rate, until the controller takes it."""
+        if t + 1e-9 < self._next_hold:
+            return
+        self._next_hold = t + 1.0 / self.profile.rate
+        d = self._Demand()
+        d.header.stamp = to_stamp(round(t * 1e9))
+        d.seq = self.seq
+        d.position = float(self.profile(0.0))
+        self.pub.publish(d)
+        self.seq += 1
+
     def summary(self) -> dict:
         s = self.stats
         n = max(1, s["samples"])
         st = self.status
-        return {"samples": s["samples"], "demands_sent": self.seq,
+        return {"samples": s["samples"], "demands_sent": self.seq, "profile_start_s": self.t0,
                 "force_fighting_max_N": s["ef_max"], "force_fighting_rms_N": math.sqrt(s["ef_sq"] / n),
                 "tracking_error_max_m": s["err_max"], "tracking_error_rms_m": math.sqrt(s["err_sq"] / n),
                 "demands_accepted": int(st.demands_accepted) if st else None,
