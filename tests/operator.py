@@ -34,6 +34,10 @@ def main() -> int:
     answers = []
     deadline = time.monotonic() + 120
     try:
+        # a request sent before discovery has matched the server is lost: wait for every server first
+        for service in {c[1] for c in calls}:
+            if not clients[service][0].wait_for_service(timeout_sec=60.0):
+                raise SystemExit(f"operator: service {service} did not appear within 60 s")
         for when, service, value in sorted(calls, key=lambda c: float(c[0])):
             while now["t"] < float(when) and time.monotonic() < deadline:
                 rclpy.spin_once(node, timeout_sec=0.01)
