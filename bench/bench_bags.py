@@ -150,9 +150,36 @@ def analyze_throughput(bag: Path, repeats: int = 3) -> dict:
         series_metrics(s)
         return s["messages"], time.perf_counter() - t0
 
+    files = sorted(bag.glob("*.mcap"))
+
+    def scan_ours():
+        from bags.bagio import scan_mcap_raw
+
+        t0 = time.perf_counter()
+        n = sum(1 for f in files for _ in scan_mcap_raw(f, NEEDED))
+        return n, time.perf_counter() - t0
+
+    def scan_mcap_library():
+        # the mcap library's record stream (chunks decompressed, CRCs checked), same topics
+        from mcap.records import Channel, Message
+        from mcap.stream_reader import StreamReader
+
+        t0 = time.perf_counter()
+        n = 0
+        wanted = set(NEEDED)
+        for f in files:
+            topic_of = {}
+            with open(f, "rb") as fh:
+                for rec in StreamReader(fh, validate_crcs=True).records:
+                    if isinstance(rec, Message):
+                        n += topic_of.get(rec.channel_id) in wanted
+                    elif isinstance(rec, Channel):
+                        topic_of[rec.id] = rec.topic
+        return n, time.perf_counter() - t0
+
     res = {}
     for name, fn in (("plain_all", lambda: plain(None)), ("plain_needed", lambda: plain(NEEDED)),
-                     ("analyze", ours)):
+                     ("analyze", ours), ("scan_ours", scan_ours), ("scan_mcap", scan_mcap_library)):
         best = min((fn() for _ in range(repeats)), key=lambda x: x[1])
         res[name] = {"messages": best[0], "seconds": best[1], "msg_s": best[0] / best[1]}
     with AnyReader([bag]) as r:
@@ -198,6 +225,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  ratio analyze / plain loop, same 4 topics: {an['msg_s'] / pn['msg_s']:.2f}")
             print(f"  ratio time(plain loop, whole bag) / time(analyze): {pa['seconds'] / an['seconds']:.2f} "
                   f"(analyze skips the other topics)")
+            so, sm = r["scan_ours"], r["scan_mcap"]
+            print(f"  raw scan of the 4 topics, bags.bagio.scan_mcap_raw: {so['msg_s']:10,.0f} msg/s; "
+                  f"mcap.StreamReader: {sm['msg_s']:10,.0f} msg/s; ratio {so['msg_s'] / sm['msg_s']:.2f}")
     return 0
 
 

@@ -541,6 +541,34 @@ def test_recover_truncated_bag_keeps_complete_chunks(bad_inputs, tmp_path):
     assert seqs["/surface/state"] == list(range(len(seqs["/surface/state"]))) and len(seqs["/surface/state"]) > 100
 
 
+def test_recover_stops_at_a_damaged_chunk_and_keeps_the_ones_before(bad_inputs, tmp_path):
+    """A flipped byte inside a chunk (lz4: its decompression or its CRC fails): the chunks before it are
+    kept, nothing after it."""
+    from mcap.reader import make_reader
+
+    from bags.recover import recover, scan
+
+    good = bad_inputs / "good" / "good_0.mcap"
+    with open(good, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 3
+    victim = chunks[len(chunks) // 2]
+    data = bytearray(good.read_bytes())
+    data[victim.chunk_start_offset + victim.chunk_length - 10] ^= 0xFF  # inside the chunk's records
+    (tmp_path / "in").mkdir()
+    damaged = tmp_path / "in" / "damaged_0.mcap"
+    damaged.write_bytes(bytes(data))
+    sc, msgs = scan(damaged)
+    assert not sc.complete and sc.chunks == chunks.index(victim)
+    assert sc.stopped_at == victim.chunk_start_offset
+    assert f"damaged record at byte {victim.chunk_start_offset}" in sc.problem, sc.problem
+    rep = recover(tmp_path / "in", tmp_path / "out", quiet=True)
+    assert rep["messages"] == len(msgs) > 0
+    assert rep["files"][0]["lost_bytes"] == len(data) - victim.chunk_start_offset
+    seqs = read_seqs(tmp_path / "out")
+    assert seqs["/surface/state"] == list(range(len(seqs["/surface/state"])))
+
+
 def test_recorder_refuses_existing_output_and_bad_parameters(tmp_path):
     (tmp_path / "exists").mkdir()
     for params, words in ((["output:=" + str(tmp_path / "exists")], ["already exists", str(tmp_path / "exists")]),

@@ -260,6 +260,10 @@ def iter_raw(reader: Any, topics: Sequence[str] | None = None) -> Iterator[tuple
 # ---------------------------------------------------------------------------------------------
 # Fast raw scan of MCAP files (file order), for bulk readers that do not need log-time order
 # ---------------------------------------------------------------------------------------------
+# Why not the mcap library here: its record stream (mcap.stream_reader.StreamReader, which
+# builds a Python object per record) scanned the analyze topics of a demo bag at 51k msg/s,
+# this loop at 500k msg/s (bench/bench_bags.py prints the ratio). The writer side, the
+# recovery and every other reader use the mcap library and rosbags.
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 

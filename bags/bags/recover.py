@@ -19,10 +19,9 @@ from __future__ import annotations
 import argparse
 import struct
 import sys
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import yaml
 
@@ -30,11 +29,6 @@ from .bagio import BagWriter
 from .common import BagError, cli, fail, peek_seq
 
 PROG = "recover"
-MAGIC = b"\x89MCAP0\r\n"
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_DATA_END = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x0F
-_Q = struct.Struct("<Q")
-_I = struct.Struct("<I")
-_H = struct.Struct("<H")
 
 
 @dataclass
@@ -52,136 +46,71 @@ class Scan:
     problem: str = ""
 
 
-def _str(buf: memoryview, off: int) -> tuple[str, int]:
-    (n,) = _I.unpack_from(buf, off)
-    return bytes(buf[off + 4:off + 4 + n]).decode("utf-8"), off + 4 + n
-
-
-def _map(buf: memoryview, off: int) -> tuple[dict[str, str], int]:
-    (n,) = _I.unpack_from(buf, off)
-    end = off + 4 + n
-    off += 4
-    out: dict[str, str] = {}
-    while off < end:
-        k, off = _str(buf, off)
-        v, off = _str(buf, off)
-        out[k] = v
-    return out, end
-
-
-def _decompress(data: bytes, compression: str, size: int) -> bytes:
-    if compression == "":
-        return data
-    if compression == "zstd":
-        import zstandard
-
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-    if compression == "lz4":
-        import lz4.frame
-
-        return lz4.frame.decompress(data)
-    raise ValueError(f"unsupported chunk compression {compression!r}")
-
-
-def _records(buf: memoryview) -> Iterator[tuple[int, memoryview]]:
-    """(opcode, body) of the records packed in ``buf`` (inside a chunk)."""
-    off, end = 0, len(buf)
-    while off + 9 <= end:
-        op = buf[off]
-        (n,) = _Q.unpack_from(buf, off + 1)
-        if off + 9 + n > end:
-            raise ValueError("record runs past the end of its chunk")
-        yield op, buf[off + 9:off + 9 + n]
-        off += 9 + n
-    if off != end:
-        raise ValueError("trailing bytes in chunk")
-
-
 def scan(path: Path) -> tuple[Scan, list[tuple[int, int, int, int, bytes]]]:
-    """Read ``path``; returns the scan and the messages (channel, sequence, log, publish, data)."""
+    """Read ``path``; returns the scan and the messages (channel, sequence, log, publish, data).
+
+    The records come from the mcap library's stream reader; a chunk counts only when it is
+    complete, its CRC checks out and all of its records parse.
+    """
+    import io
+
+    from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
     sc = Scan(path)
     msgs: list[tuple[int, int, int, int, bytes]] = []
-    with open(path, "rb") as f:
-        data = f.read()
+    data = path.read_bytes()
     sc.size = len(data)
-    mv = memoryview(data)
-    if len(data) < 8 or data[:8] != MAGIC:
+    if data[:8] != b"\x89MCAP0\r\n":
         fail(f"{str(path)!r} is not an MCAP file (no MCAP magic at the start)")
-    off = 8
+    stream = io.BytesIO(data)
+    records = StreamReader(stream, emit_chunks=True, validate_crcs=True,
+                           record_size_limit=len(data)).records
+    ok = 8  # end of the last record taken
 
-    def take_record(op: int, body: memoryview, pending_s: dict, pending_c: dict, out: list) -> None:
-        if op == OP_SCHEMA:
-            (sid,) = _H.unpack_from(body, 0)
-            name, o = _str(body, 2)
-            enc, o = _str(body, o)
-            (n,) = _I.unpack_from(body, o)
-            pending_s[sid] = (name, enc, bytes(body[o + 4:o + 4 + n]))
-        elif op == OP_CHANNEL:
-            (cid, sid) = struct.unpack_from("<HH", body, 0)
-            topic, o = _str(body, 4)
-            enc, o = _str(body, o)
-            meta, o = _map(body, o)
-            pending_c[cid] = (topic, sid, enc, meta)
-        elif op == OP_MESSAGE:
-            cid, seq, log, pub = struct.unpack_from("<HIQQ", body, 0)
-            out.append((cid, seq, log, pub, bytes(body[22:])))
+    def take(items: list, schemas: dict, channels: dict, out: list) -> None:
+        for r in items:
+            if isinstance(r, Schema):
+                schemas[r.id] = (r.name, r.encoding, bytes(r.data))
+            elif isinstance(r, Channel):
+                channels[r.id] = (r.topic, r.schema_id, r.message_encoding, dict(r.metadata))
+            elif isinstance(r, Message):
+                out.append((r.channel_id, r.sequence, r.log_time, r.publish_time, bytes(r.data)))
 
     while True:
-        if off == len(data):
-            sc.problem = "file ends without a footer (recording was not finished)"
-            break
-        if off + 9 > len(data):
-            sc.problem = f"truncated record header at byte {off}"
-            break
-        op = data[off]
-        (n,) = _Q.unpack_from(data, off + 1)
-        if off + 9 + n > len(data):
-            sc.problem = f"truncated record (opcode 0x{op:02x}, {n} bytes) at byte {off} of {len(data)}"
-            break
-        body = mv[off + 9:off + 9 + n]
         try:
-            if op == OP_HEADER:
-                sc.profile, _ = _str(body, 0)
-            elif op == OP_CHUNK:
-                start, end_t, usize, crc = struct.unpack_from("<QQQI", body, 0)
-                comp, o = _str(body, 28)
-                (clen,) = _Q.unpack_from(body, o)
-                if o + 8 + clen > len(body):
-                    raise ValueError("chunk data runs past its record")
-                raw = _decompress(bytes(body[o + 8:o + 8 + clen]), comp, usize)
-                if len(raw) != usize:
-                    raise ValueError(f"chunk size {len(raw)} != {usize}")
-                if crc and zlib.crc32(raw) != crc:
-                    raise ValueError("chunk CRC mismatch")
+            rec = next(records)
+            if isinstance(rec, Chunk):
                 s_new: dict = {}
                 c_new: dict = {}
                 m_new: list = []
-                for rop, rbody in _records(memoryview(raw)):
-                    take_record(rop, rbody, s_new, c_new, m_new)
+                take(breakup_chunk(rec, validate_crc=True), s_new, c_new, m_new)
                 # only a chunk that parsed completely counts
                 sc.schemas.update(s_new)
                 sc.channels.update(c_new)
                 msgs.extend(m_new)
                 sc.chunks += 1
-            elif op in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE):
-                s_new, c_new, m_new = {}, {}, []
-                take_record(op, body, s_new, c_new, m_new)
-                sc.schemas.update(s_new)
-                sc.channels.update(c_new)
-                msgs.extend(m_new)
-            elif op == OP_DATA_END:
-                sc.complete = True
-                off += 9 + n
-                break
-            elif op == OP_FOOTER:
-                off += 9 + n
-                break
-            # message indexes, attachments, metadata...: not needed, skipped
-        except (ValueError, struct.error, UnicodeDecodeError, Exception) as exc:  # damaged record
-            sc.problem = f"damaged record (opcode 0x{op:02x}) at byte {off}: {exc}"
+            elif isinstance(rec, Header):
+                sc.profile = rec.profile
+            else:
+                take([rec], sc.schemas, sc.channels, msgs)
+        except StopIteration:
             break
-        off += 9 + n
-    sc.stopped_at = off
+        except Exception as exc:  # noqa: BLE001 - the mcap reader raises several kinds on damage
+            if ok == len(data):
+                sc.problem = "file ends without a footer (recording was not finished)"
+            else:
+                what = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+                sc.problem = f"truncated or damaged record at byte {ok} of {len(data)}: {what}"
+            break
+        ok = stream.tell()
+        if isinstance(rec, DataEnd):
+            sc.complete = True
+            break
+        if isinstance(rec, Footer):
+            break
+        # message indexes, attachments, metadata...: not needed, skipped
+    sc.stopped_at = ok
     return sc, msgs
 
 
