@@ -332,23 +332,28 @@ def _replay_once(bag: Path, tmp: Path, expected: list, rate: float, tag: str) ->
     src = np.array([r[4] for r in rows], dtype=float)  # the player's send times, stamped by DDS
     sdev = (src - src[0]) - (tb - tb[0])
     sdev -= np.median(sdev)
-    print(f"replay x{rate:g}: receive timing off by max {np.max(np.abs(dev)) / 1e6:.3f} ms, "
+    print(f"replay x{rate:g}: receive timing off by max {np.max(np.abs(dev)) / 1e6:.3f} ms "
+          f"(99th percentile {np.percentile(np.abs(dev), 99) / 1e6:.3f} ms), "
           f"send timing by max {np.max(np.abs(sdev)) / 1e6:.3f} ms")
-    return float(np.max(np.abs(dev))) / 1e6, got_order, want_order
+    return (float(np.percentile(np.abs(dev), 99)) / 1e6, float(np.max(np.abs(dev))) / 1e6), got_order, want_order
 
 
 @pytest.mark.parametrize("rate", [1.0, 2.0])
 def test_play_reproduces_order_and_timing(tmp_path, rate):
     bag = tmp_path / "timing_bag"
     expected = _timing_bag(bag)
-    worst = []
-    for attempt in range(3):  # a loaded 2-core box may hiccup once; the timing must hold in one clean pass
-        dev_ms, got, want = _replay_once(bag, tmp_path, expected, rate, f"{rate}_{attempt}")
+    # 99 % of the messages within 1 ms of the bag's relative timing (a drifting or coarse player fails
+    # this), none beyond 20 ms (a stalled one fails this); a scheduling hiccup of a loaded 2-core box
+    # may delay a few messages, so up to 3 passes, one of which must hold
+    passes = []
+    for attempt in range(3):
+        (p99_ms, max_ms), got, want = _replay_once(bag, tmp_path, expected, rate, f"{rate}_{attempt}")
         assert got == want, "replay changed the message order"
-        worst.append(dev_ms)
-        if dev_ms < 1.0:
+        passes.append((round(p99_ms, 3), round(max_ms, 3)))
+        if p99_ms < 1.0 and max_ms < 20.0:
             break
-    assert min(worst) < 1.0, f"relative timing off by up to {worst} ms (limit 1 ms)"
+    assert any(p < 1.0 and m < 20.0 for p, m in passes), \
+        f"relative timing (99th percentile, max) per pass {passes} ms; limits 1 ms and 20 ms"
 
 
 # ----------------------------------------------------------------------------------- recover

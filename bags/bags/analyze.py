@@ -23,13 +23,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from operator import attrgetter
-
 import numpy as np
 
-from .bagio import bag_paths, fast_scan_supported, iter_raw, open_reader, scan_mcap_raw
-from .columns import Columns
+from .bagio import bag_paths, iter_raw, open_reader
 from .common import BagError, cli, fail
+from .traces import read_columns
 
 PROG = "analyze"
 NEEDED = ("/surface/state", "/ha/state", "/eha/state", "/controller/state")
@@ -40,97 +38,37 @@ _EXPECTED_TYPES = {
     "/eha/state": ("position", "load_pressure", "force"),
     "/controller/state": ("demand", "reference_position"),
 }
-PROGRESS_MIN = 200_000  # messages: show a progress bar by default from this size on
 
 
 def load_series(path: str | os.PathLike[str], *, progress: bool | None = None, fast: bool = True) -> dict[str, Any]:
     """Arrays of the four needed topics of a bag, times from header.stamp [s].
 
-    ``fast=False`` deserialises every message (the reference the fast path is tested against).
+    Read with :func:`bags.traces.read_columns`; ``fast=False`` deserialises every message.
 
     Returns ``{"surface": {"t": ..., "position": ..., ...}, "ha": {...}, "eha": {...},
     "controller": {..., "name": str}, "path": str, "messages": int}``.
     """
-    bag, meta = bag_paths(path)
-    reader = open_reader(bag, checked=True)
-    try:
-        conns = {c.topic: c for c in reader.connections}
-        missing = [t for t in NEEDED if t not in conns]
-        if missing:
-            fail(f"bag {str(path)!r} lacks {', '.join(missing)} (analyze needs {', '.join(NEEDED)}; "
-                 f"it has {', '.join(sorted(conns)) or 'no topics'})")
-        for topic, fields in _EXPECTED_TYPES.items():
-            c = conns[topic]
-            fd = reader.typestore.fielddefs.get(c.msgtype)
-            have = {f[0] for f in fd[1]} if fd else set()
-            lack = [f for f in fields + ("header",) if f not in have]
-            if lack:
-                fail(f"bag {str(path)!r}: topic {topic} has type {c.msgtype} without field(s) "
-                     f"{', '.join(lack)}")
-        empty = [t for t in NEEDED if conns[t].msgcount == 0]
-        if empty:
-            fail(f"bag {str(path)!r}: no messages on {', '.join(empty)}")
-        total = sum(conns[t].msgcount for t in NEEDED)
-        fields = _EXPECTED_TYPES
-        # fast path: fields read straight from the CDR bytes, vectorised (see bags.columns), for every
-        # topic whose embedded layout allows it; otherwise deserialise and take the fields with one
-        # C-level attrgetter per message
-        wanted = {t: ["header.stamp.sec", "header.stamp.nanosec", *f] for t, f in fields.items()}
-        colls = {t: Columns(reader.typestore, conns[t].msgtype, wanted[t]) for t in NEEDED} if fast else {}
-        getters = {t: attrgetter(*wanted[t]) for t in NEEDED}
-        rows: dict[str, list[tuple]] = {t: [] for t in NEEDED}
-        adders = {t: (colls[t].add if t in colls and colls[t].eligible else None) for t in NEEDED}
-        first_ctrl: list[bytes] = []
-        show = (total >= PROGRESS_MIN) if progress is None else progress
-        bar = None
-        if show:
-            from tqdm import tqdm
+    cols = read_columns(path, _EXPECTED_TYPES, f"analyze needs {', '.join(NEEDED)}", progress=progress, fast=fast)
+    empty = [t for t in NEEDED if cols[t]["t_ns"].size == 0]
+    if empty:
+        fail(f"bag {str(path)!r}: no messages on {', '.join(empty)}")
+    out: dict[str, Any] = {"path": str(path), "messages": sum(cols[t]["t_ns"].size for t in NEEDED)}
+    for topic, key in zip(NEEDED, ("surface", "ha", "eha", "controller")):
+        c = cols[topic]
+        out[key] = {"t": c["t_ns"] * 1e-9, **{f: c[f] for f in _EXPECTED_TYPES[topic]}}
+    out["controller"]["name"] = _controller_name(path)
+    return out
 
-            bar = tqdm(total=total, unit="msg", unit_scale=True, file=sys.stderr, desc=Path(path).name,
-                       mininterval=0.5, leave=False)
-        deser = reader.deserialize
-        n = 0
-        types = {t: conns[t].msgtype for t in NEEDED}
-        if fast and fast_scan_supported(meta):
-            # the arrays are sorted by stamp below: file order is enough, so skip the log-time merge
-            source = ((t, raw) for f in meta["relative_file_paths"] for t, raw in scan_mcap_raw(bag / f, NEEDED))
-        else:
-            source = ((conn.topic, raw) for conn, _, raw in iter_raw(reader, NEEDED))
-        for topic, raw in source:
-            add = adders[topic]
-            if add is not None:
-                add(raw)
-            else:
-                rows[topic].append(getters[topic](deser(raw, types[topic])))
-            if not first_ctrl and topic == "/controller/state":
-                first_ctrl.append(raw)
-            n += 1
-            if bar is not None and n % 2000 == 0:
-                bar.update(2000)
-        if bar is not None:
-            bar.update(n % 2000)
-            bar.close()
-        names = [str(getattr(deser(first_ctrl[0], conns["/controller/state"].msgtype), "controller", "") or "")] \
-            if first_ctrl else []
+
+def _controller_name(path: str | os.PathLike[str]) -> str:
+    """The ``controller`` field of the first /controller/state message."""
+    reader = open_reader(path)
+    try:
+        for conn, _, raw in iter_raw(reader, ["/controller/state"]):
+            return str(getattr(reader.deserialize(raw, conn.msgtype), "controller", "") or "")
     finally:
         reader.close()
-    cols: dict[str, dict[str, np.ndarray]] = {}
-    for topic, f in fields.items():
-        if adders[topic] is not None:
-            arrs = colls[topic].arrays()
-            a = np.column_stack([arrs[k] for k in wanted[topic]]) if n else np.zeros((0, 2 + len(f)))
-        else:
-            a = np.array(rows[topic], dtype=float).reshape(-1, 2 + len(f))
-        d = {"t": a[:, 0] + a[:, 1] * 1e-9}
-        d.update({k: a[:, 2 + i] for i, k in enumerate(f)})
-        cols[topic] = d
-    out: dict[str, Any] = {"path": str(path), "messages": n}
-    for topic, key in zip(NEEDED, ("surface", "ha", "eha", "controller")):
-        arrs = cols[topic]
-        order = np.argsort(arrs["t"], kind="stable")
-        out[key] = {k: v[order] for k, v in arrs.items()}
-    out["controller"]["name"] = names[0] if names else ""
-    return out
+    return ""
 
 
 FAULTS = "/faults"

@@ -432,12 +432,13 @@ def main(argv: list[str] | None = None) -> int:
 
         extra.setdefault(node_name, {})[param] = yaml.safe_load(value)
     if a.inputs_from is not None:
-        from bags.traces import TraceError, recorded_inputs  # noqa: PLC0415
+        from bags.common import BagError  # noqa: PLC0415
+        from bags.traces import recorded_inputs  # noqa: PLC0415
 
         try:
             for node_name, vals in recorded_inputs(a.inputs_from).items():
                 extra.setdefault(node_name, {}).update(vals)
-        except (TraceError, OSError, ValueError) as exc:
+        except (BagError, OSError, ValueError) as exc:
             print(f"run: --inputs-from {a.inputs_from}: {exc}", file=sys.stderr)
             return 2
     kills = []
