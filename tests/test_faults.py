@@ -105,9 +105,13 @@ def test_ten_percent_drop_on_an_actuator_state_degrades_within_bounds(tmp_path, 
 
 
 def test_plant_faults_are_injected_and_recorded(tmp_path):
-    bag = _run(tmp_path, "plant", scenario="step",
-               extra={"ha_plant": {"fault.kind": "valve_jam", "fault.time": 2.0},
-                      "eha_plant": {"fault.kind": "torque_loss", "fault.time": 3.0, "fault.factor": 0.5}})
+    """Valve jam at 2 s, EHA torque loss to half at 3 s: both in the bag, and the distributed run equals
+    the monolithic reference given the same parameters (the same coupling code: to rounding)."""
+    from sync_controller.monolithic import System, simulate
+
+    faults = {"ha_plant": {"fault.kind": "valve_jam", "fault.time": 2.0},
+              "eha_plant": {"fault.kind": "torque_loss", "fault.time": 3.0, "fault.factor": 0.5}}
+    bag = _run(tmp_path, "plant", scenario="step", extra=faults)
     events = {(e.source, e.kind): stamp(e) for e in read(bag, "/faults")}
     assert events[("ha_plant", "valve_jam")] == pytest.approx(2.0)
     assert events[("eha_plant", "torque_loss")] == pytest.approx(3.0)
@@ -117,6 +121,12 @@ def test_plant_faults_are_injected_and_recorded(tmp_path):
     applied = {round(stamp(m), 3): m.command for m in ha if stamp(m) > 2.01}
     assert len(set(applied.values())) == 1
     assert np.all(np.isfinite(tr["surface_position"]))
+    system = System.from_file(None, "step", overrides=faults)
+    same = simulate(system, "pid", duration=5.0, coupling="interface")
+    assert np.max(np.abs(tr["surface_position"] - same["surface_position"])) < 1e-9
+    assert np.max(np.abs(tr["ha_force"] - tr["eha_force"] - same["force_fighting"])) < 1e-3
+    exact = simulate(system, "pid", duration=5.0)
+    assert np.max(np.abs(tr["surface_position"] - exact["surface_position"])) < 1e-6
 
 
 def test_commanded_mode_changes_are_bumpless(tmp_path):

@@ -149,6 +149,10 @@ def test_actuator_map_is_what_advance_does(system):
     s = SurfaceCoupling(surface_model(system.surface), 1e-3, 10)
     sol = s.solve(np.zeros(2), imap, imap, u, u, 0.0)
     assert sol.ha_forces == pytest.approx(imap.forces(sol.positions, u), rel=1e-12)
+    # a jammed valve: the held map gives the held command's forces whatever command is sent
+    held = imap.with_command_held(u)
+    for sent in (0.0, -120.0, 300.0):
+        np.testing.assert_allclose(held.forces(xd[1:], sent), imap.forces(xd[1:], u), rtol=1e-12)
 
 
 @pytest.mark.parametrize("t, square, sine", [
@@ -187,3 +191,29 @@ def test_yaml_reads_ros_style_floats(tmp_path):
     f.write_text("/**:\n  ros__parameters:\n    a: 1e8\n    b: 2.5e-3\nnode:\n  ros__parameters:\n    a: 3\n")
     assert load_section(f, "node") == {"a": 3, "b": 2.5e-3}
     assert load_section(f, "other") == {"a": 1e8, "b": 2.5e-3}
+
+
+@pytest.mark.parametrize("node, kind, factor", [("ha_plant", "valve_jam", 0.0), ("ha_plant", "supply_loss", 0.0),
+                                                ("ha_plant", "supply_loss", 0.5), ("eha_plant", "torque_loss", 0.0)])
+def test_plant_faults_in_the_monolithic_reference(node, kind, factor):
+    """A plant fault at 2 s (sine load, PID): nothing changes before it; after it the faulty actuator fights
+    the healthy one (measured |e_f| 14-43 kN against 4.5 kN); the interface coupling stays within its
+    bounds of the exact run (measured 6.8e-8 m, 0.8 N)."""
+    clean = simulate(System.from_file(None, "sine"), "pid", duration=4.0)
+    s = System.from_file(None, "sine", overrides={node: {"fault.kind": kind, "fault.time": 2.0, "fault.factor": factor}})
+    exact, interface = simulate(s, "pid", duration=4.0), simulate(s, "pid", duration=4.0, coupling="interface")
+    t = clean["t"]
+    before, after = t < 2.0 - 1e-9, t > 2.1
+    for key in ("surface_position", "ha_force", "eha_force", "ha_current", "eha_voltage"):
+        np.testing.assert_array_equal(exact[key][before], clean[key][before], err_msg=key)
+    assert np.max(np.abs(exact["surface_position"][after] - clean["surface_position"][after])) > 1e-3
+    assert np.max(np.abs(exact["force_fighting"][after])) > 3 * np.max(np.abs(clean["force_fighting"][after]))
+    assert np.max(np.abs(exact["surface_position"] - interface["surface_position"])) < 1e-6
+    assert np.max(np.abs(exact["force_fighting"] - interface["force_fighting"])) < 2.0
+
+
+def test_plant_fault_parameters_are_checked():
+    with pytest.raises(ParameterError, match="fault.kind"):
+        System.from_file(None, "sine", overrides={"eha_plant": {"fault.kind": "valve_jam"}})
+    with pytest.raises(ParameterError, match="fault.factor"):
+        System.from_file(None, "sine", overrides={"ha_plant": {"fault.kind": "supply_loss", "fault.factor": 1.5}})

@@ -13,8 +13,8 @@ Per exchange step ``[t_k, t_k + h]``:
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Callable
+from dataclasses import dataclass, field
+from typing import Callable, Mapping
 
 import numpy as np
 from rclpy.node import Node
@@ -23,6 +23,7 @@ from actuation_core.coupling import ActuatorCoupling
 from actuation_core.cylinder import MODES
 from actuation_core.lti import LinearModel
 from actuation_core.params import Spec
+from actuation_core.plant_fault import VALVE_JAM, PlantFault, fault_specs
 from actuation_core.ros import declare_and_validate, float_array, from_stamp, qos, to_stamp
 
 __all__ = ["ActuatorSpec", "ActuatorNode"]
@@ -34,22 +35,11 @@ class ActuatorSpec:
 
     name: str                                  # "ha" or "eha"
     specs: tuple[Spec, ...]                    # physical parameters
-    build: Callable[[dict], tuple[Callable[[str, bool], LinearModel], Callable[[np.ndarray, float], dict]]]
-    # build(values) -> (model(mode, faulty), extra(x, u)); extra gives the additional ActuatorState fields
+    build: Callable[[dict], tuple[Callable[[str, PlantFault | None], LinearModel],
+                                  Callable[[np.ndarray, float], dict]]]
+    # build(values) -> (model(mode, fault or None), extra(x, u)); extra gives the additional ActuatorState fields
     command_field: str                         # field of ActuatorCommand: "ha_current" / "eha_voltage"
-    faults: tuple[str, ...] = ()               # plant faults this actuator can be given (fault.kind)
-    fault_help: str = ""
-
-
-def fault_specs(spec: ActuatorSpec) -> tuple[Spec, ...]:
-    """Plant-fault parameters of an actuator node (``fault.kind``, ``fault.time``, ``fault.factor``)."""
-    return (
-        Spec("fault.kind", "-", f"plant fault to inject: {spec.fault_help}", kind=str,
-             choices=("none",) + spec.faults, default="none"),
-        Spec("fault.time", "s", "simulated time the fault starts", low=0.0, default=1.0),
-        Spec("fault.factor", "-", "fraction of the faulty quantity that remains (0: total loss)", low=0.0, high=1.0,
-             default=0.0),
-    )
+    faults: Mapping[str, str] = field(default_factory=dict)  # plant faults (fault.kind) -> what each does
 
 
 class ActuatorNode(Node):
@@ -63,10 +53,10 @@ class ActuatorNode(Node):
         self._State, self._Map, self._Fault = ActuatorState, InterfaceMap, FaultEvent
         self.spec = spec
         values = declare_and_validate(self, spec.specs, prefix=f"{spec.name}.")
-        values.update(declare_and_validate(self, fault_specs(spec)))
+        values.update(declare_and_validate(self, fault_specs(spec.faults)))
         self._make_model, self._extra = spec.build(values)
-        self.models = {mode: self._make_model(mode, False) for mode in MODES}
-        self._fault_kind, self._fault_ns = values["fault.kind"], round(values["fault.time"] * 1e9)
+        self.models = {mode: self._make_model(mode, None) for mode in MODES}
+        self._fault = PlantFault(values["fault.kind"], values["fault.time"], values["fault.factor"])
         self._fault_on = False
         self._jammed: float | None = None
         self.mode = "active"             # mode of the current step
@@ -107,7 +97,7 @@ class ActuatorNode(Node):
             self.mode = self._next_mode = "active"
             self._commands.clear()
             if self._fault_on:
-                self.models = {mode: self._make_model(mode, False) for mode in MODES}
+                self.models = {mode: self._make_model(mode, None) for mode in MODES}
                 self._couplings.clear()
             self._fault_on, self._jammed = False, None
             self._seq_state = self._seq_map = 0
@@ -155,7 +145,7 @@ class ActuatorNode(Node):
         self._seq_state += 1
         if next_nodes == 0:  # the run is over
             return
-        if self._fault_kind != "none" and not self._fault_on and self._t_ns >= self._fault_ns:
+        if not self._fault_on and self._fault.due(self._t_ns):
             self._inject_fault()
         if self._next_mode != self.mode:
             self.get_logger().info(f"{self.spec.name}: {self.mode} -> {self._next_mode} mode at "
@@ -167,6 +157,8 @@ class ActuatorNode(Node):
             c = self._couplings[key] = ActuatorCoupling(self.models[self.mode], next_step, int(next_nodes))
         self._coupling = c
         imap = c.interface_map(self._x, self._xd)
+        if self._jammed is not None:  # the surface solves with the command sent: fold the held one in
+            imap = imap.with_command_held(self._jammed)
         m = self._Map()
         m.header.stamp = stamp
         m.header.frame_id = self.spec.name
@@ -187,14 +179,14 @@ class ActuatorNode(Node):
     def _inject_fault(self) -> None:
         """The plant fault starts with the step beginning now."""
         self._fault_on = True
-        kind = self._fault_kind
-        if kind == "valve_jam":
+        kind = self._fault.kind
+        if kind == VALVE_JAM:
             self._jammed = self._u
             detail = f"servo-valve spool stuck at the opening of {self._u * 1e3:.3f} mA"
         else:
-            self.models = {mode: self._make_model(mode, True) for mode in MODES}
+            self.models = {mode: self._make_model(mode, self._fault) for mode in MODES}
             self._couplings.clear()
-            detail = self.spec.fault_help
+            detail = f"{self.spec.faults[kind]} (fault.factor = {self._fault.factor:g})"
         t = self._t_ns * 1e-9
         self.get_logger().warn(f"fault injected at t = {t:.3f} s: {kind}: {detail}")
         ev = self._Fault()

@@ -45,6 +45,11 @@ class InterfaceMap:
     def forces(self, xd_nodes: np.ndarray, u: float) -> np.ndarray:
         return self.offset + self.surface_gain @ xd_nodes + self.command_gain * u
 
+    def with_command_held(self, u: float) -> "InterfaceMap":
+        """The map of an actuator that applies ``u`` whatever it is sent (a jammed servo valve)."""
+        return InterfaceMap(self.force_start, self.offset + self.command_gain * u, self.surface_gain,
+                            np.zeros_like(self.command_gain))
+
 
 def _affine_propagation(model: LinearModel, dt: float, nodes: int, fixed_inputs: tuple[int, ...]):
     """Propagate a model over ``nodes`` sub-steps as affine maps of its inputs.

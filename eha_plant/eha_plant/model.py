@@ -15,7 +15,7 @@ current as a state. States ``(x, v, P, w[, i])``; inputs
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Mapping
 
 import numpy as np
@@ -24,7 +24,7 @@ from actuation_core.cylinder import CYLINDER_SPECS, OUTPUTS, Cylinder, cylinder_
 from actuation_core.lti import LinearModel
 from actuation_core.params import Spec, non_negative, positive, validate
 
-__all__ = ["SPECS", "EHAParams", "eha_model"]
+__all__ = ["SPECS", "FAULTS", "EHAParams", "eha_model", "with_fault"]
 
 SPECS: tuple[Spec, ...] = (
     positive("motor.inductance", "H", "armature inductance L_e"),
@@ -37,6 +37,12 @@ SPECS: tuple[Spec, ...] = (
          kind=bool, default=False),
     positive("pump.displacement", "m^3/rev", "pump displacement per revolution V"),
 ) + CYLINDER_SPECS
+
+
+#: plant faults of the EHA (``fault.kind`` of eha_plant) and what each does
+FAULTS: dict[str, str] = {
+    "torque_loss": "motor torque loss: the torque constant K_m falls to fault.factor of its value",
+}
 
 
 @dataclass(frozen=True)
@@ -113,3 +119,10 @@ def motor_current(p: EHAParams, x: np.ndarray, voltage: float) -> float:
     if p.model_inductance:
         return float(x[4])
     return (voltage - p.K_e * float(x[3])) / p.R_e
+
+
+def with_fault(p: EHAParams, kind: str, factor: float) -> EHAParams:
+    """Parameters of the EHA under plant fault ``kind`` (see :data:`FAULTS`)."""
+    if kind not in ("none", *FAULTS):
+        raise ValueError(f"EHA plant fault {kind!r}: expected one of none, {', '.join(FAULTS)}")
+    return replace(p, K_m=p.K_m * factor) if kind == "torque_loss" else p

@@ -2,23 +2,19 @@
 from __future__ import annotations
 
 import sys
-from dataclasses import replace
 
 from actuation_core.actuator_node import ActuatorNode, ActuatorSpec
 from actuation_core.ros import run
-from eha_plant.model import SPECS, EHAParams, eha_model, motor_current
+from eha_plant.model import FAULTS, SPECS, EHAParams, eha_model, motor_current, with_fault
 
 
 def _build(values):
     p = EHAParams.from_values(values)
-    # motor torque loss: the torque constant falls to fault.factor of its value
-    faulty = replace(p, K_m=p.K_m * values["fault.factor"])
-    return (lambda mode, fault: eha_model(faulty if fault else p, mode)), (
+    return (lambda mode, fault: eha_model(with_fault(p, fault.kind, fault.factor) if fault else p, mode)), (
         lambda x, u: {"motor_speed": float(x[3]), "motor_current": motor_current(p, x, u)})
 
 
-SPEC = ActuatorSpec(name="eha", specs=SPECS, build=_build, command_field="eha_voltage",
-                    faults=("torque_loss",), fault_help="torque_loss (torque constant K_m times fault.factor)")
+SPEC = ActuatorSpec(name="eha", specs=SPECS, build=_build, command_field="eha_voltage", faults=FAULTS)
 
 
 def main(args=None) -> None:

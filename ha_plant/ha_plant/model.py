@@ -13,7 +13,7 @@ inputs ``(servo_current, surface_position)``; outputs
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Mapping
 
 import numpy as np
@@ -22,13 +22,20 @@ from actuation_core.cylinder import CYLINDER_SPECS, OUTPUTS, Cylinder, cylinder_
 from actuation_core.lti import LinearModel
 from actuation_core.params import Spec, non_negative, positive, validate
 
-__all__ = ["SPECS", "HAParams", "ha_model"]
+__all__ = ["SPECS", "FAULTS", "HAParams", "ha_model", "with_fault"]
 
 SPECS: tuple[Spec, ...] = (
     positive("servo_valve.opening_gain", "m/A", "spool opening per current K_i"),
     positive("servo_valve.flow_gain", "m^2/s", "flow per spool opening at null pressure drop K_q"),
     non_negative("servo_valve.pressure_gain", "m^3/(s*Pa)", "valve flow/pressure gain K_c"),
 ) + CYLINDER_SPECS
+
+
+#: plant faults of the HA (``fault.kind`` of ha_plant) and what each does
+FAULTS: dict[str, str] = {
+    "valve_jam": "servo-valve spool stuck at its opening: the current has no effect",
+    "supply_loss": "supply pressure loss: the valve's flow gain K_q falls to fault.factor of its value",
+}
 
 
 @dataclass(frozen=True)
@@ -74,3 +81,13 @@ def ha_model(p: HAParams, mode: str = "active") -> LinearModel:
     D[:, 1] = d_xd
     return LinearModel(a, b, C, D, states=("position", "velocity", "load_pressure"),
                        inputs=("servo_current", "surface_position"), outputs=OUTPUTS)
+
+
+def with_fault(p: HAParams, kind: str, factor: float) -> HAParams:
+    """Parameters of the HA under plant fault ``kind`` (see :data:`FAULTS`).
+
+    ``valve_jam`` changes no parameter: the held command is the caller's (``actuation_core.plant_fault``).
+    """
+    if kind not in ("none", *FAULTS):
+        raise ValueError(f"HA plant fault {kind!r}: expected one of none, {', '.join(FAULTS)}")
+    return replace(p, K_q=p.K_q * factor) if kind == "supply_loss" else p

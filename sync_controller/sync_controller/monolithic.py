@@ -9,7 +9,9 @@ the last bit, and its distance to ``exact`` is the coupling error.
 
 Samples follow the distributed run: plant outputs at ``t_k = k h``,
 ``k = 0..N``; the command computed from the samples at ``t_k`` is held over
-``[t_k, t_k+1)``.
+``[t_k, t_k+1)``. Plant faults (``fault.*`` of ``ha_plant`` / ``eha_plant``,
+:mod:`actuation_core.plant_fault`) act as in the nodes: from the first step
+starting at or after ``fault.time``.
 """
 from __future__ import annotations
 
@@ -28,8 +30,13 @@ from actuation_core.coupling import ActuatorCoupling, SurfaceCoupling
 from actuation_core.cylinder import MODES
 from actuation_core.lti import discretize
 from actuation_core.params import ParameterError, default_params_file, load_section, subtree, validate
+from actuation_core.plant_fault import VALVE_JAM, PlantFault
+from eha_plant.model import FAULTS as EHA_FAULTS
 from eha_plant.model import EHAParams, eha_model
+from eha_plant.model import with_fault as eha_with_fault
+from ha_plant.model import FAULTS as HA_FAULTS
 from ha_plant.model import HAParams, ha_model
+from ha_plant.model import with_fault as ha_with_fault
 from surface_plant.loads import LoadProfile
 from surface_plant.model import SurfaceParams, surface_model
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
@@ -67,6 +74,8 @@ class System:
     load: LoadProfile
     demand: DemandProfile
     controller_values: Mapping[str, Any]
+    ha_fault: PlantFault = PlantFault()
+    eha_fault: PlantFault = PlantFault()
 
     @classmethod
     def from_file(cls, params_file: str | Path | None = None, scenario: str = "square",
@@ -84,10 +93,13 @@ class System:
 
         surf = section("surface_plant")
         ctrl = section("sync_controller")
-        return cls(ha=HAParams.from_values(subtree(section("ha_plant"), "ha.")),
-                   eha=EHAParams.from_values(subtree(section("eha_plant"), "eha.")),
+        ha, eha = section("ha_plant"), section("eha_plant")
+        return cls(ha=HAParams.from_values(subtree(ha, "ha.")),
+                   eha=EHAParams.from_values(subtree(eha, "eha.")),
                    surface=SurfaceParams.from_values(surf), load=LoadProfile.from_values(surf),
-                   demand=DemandProfile.from_values(ctrl), controller_values=ctrl)
+                   demand=DemandProfile.from_values(ctrl), controller_values=ctrl,
+                   ha_fault=PlantFault.from_values(ha, HA_FAULTS, "ha_plant"),
+                   eha_fault=PlantFault.from_values(eha, EHA_FAULTS, "eha_plant"))
 
 
 def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt: float = 1e-3,
@@ -98,8 +110,17 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
     ``events`` are operator requests ``(t, "mode" | "controller", value)`` applied before the
     control step at the first sample with ``t_k >= t``, as the node applies service calls.
     """
-    models = {(w, mode): (ha_model(system.ha, mode) if w == "ha" else eha_model(system.eha, mode))
-              for w in ("ha", "eha") for mode in MODES}
+    def actuator_models(faulty: dict[str, bool]) -> dict[tuple[str, str], Any]:
+        ha = ha_with_fault(system.ha, system.ha_fault.kind, system.ha_fault.factor) if faulty["ha"] else system.ha
+        eha = eha_with_fault(system.eha, system.eha_fault.kind, system.eha_fault.factor) if faulty["eha"] \
+            else system.eha
+        return {(w, mode): (ha_model(ha, mode) if w == "ha" else eha_model(eha, mode))
+                for w in ("ha", "eha") for mode in MODES}
+
+    faults = {"ha": system.ha_fault, "eha": system.eha_fault}
+    faulty = {"ha": False, "eha": False}
+    jammed: float | None = None  # HA valve jam: the current applied over the step before the fault
+    models = actuator_models(faulty)
     sm = surface_model(system.surface)
     vals = validate(LIMIT_SPECS + PID_SPECS + controller_specs(), system.controller_values, "sync_controller")
     vals.update({k: v for k, v in system.controller_values.items() if k not in vals})
@@ -114,10 +135,11 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
         cache: dict[tuple[str, str], tuple] = {}
 
         def plant(mh: str, me: str):
-            if (mh, me) not in cache:
+            key = (mh, me, faulty["ha"], faulty["eha"])
+            if key not in cache:
                 full = assemble(models["ha", mh], models["eha", me], sm)
-                cache[mh, me] = (full, discretize(full, dt))
-            return cache[mh, me]
+                cache[key] = (full, discretize(full, dt))
+            return cache[key]
 
         x = np.zeros(nh + ne + sm.A.shape[0])
     elif coupling == "interface":
@@ -159,8 +181,21 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
         out["reference_position"][k] = d.command.reference_position
         if k == n_steps:
             break
-        uh, ue = d.command.ha_current, d.command.eha_voltage
-        out["ha_current"][k], out["eha_voltage"][k] = uh, ue
+        for w, fault in faults.items():  # as the nodes: the fault starts with the step beginning now
+            if not faulty[w] and fault.due(round(t * 1e9)):
+                faulty[w] = True
+                if fault.kind == VALVE_JAM:
+                    jammed = uh
+                else:
+                    models = actuator_models(faulty)
+                    if coupling == "exact":
+                        full, step_map = plant(mode_h, mode_e)
+                    else:
+                        couplings = {key: ActuatorCoupling(m, dt, nodes) for key, m in models.items()}
+                        ch, ce = couplings["ha", mode_h], couplings["eha", mode_e]
+        out["ha_current"][k], out["eha_voltage"][k] = d.command.ha_current, d.command.eha_voltage
+        uh = d.command.ha_current if jammed is None else jammed
+        ue = d.command.eha_voltage
         load = system.load.step_value(t, dt)
         if coupling == "exact":
             w = np.array([uh, ue, load])
