@@ -68,6 +68,16 @@ def test_profile_file_errors_name_the_segment(tmp_path):
 
 
 # -- processes ----------------------------------------------------------------------------------
+@pytest.mark.parametrize("param, words", [("start_delay:=-1.0", ["start_delay", ">= 0 s"]),
+                                         ("profile:=/no/such/profile.yaml", ["profile", "/no/such/profile.yaml"])])
+def test_fcc_emulator_refuses_bad_parameters(param, words):
+    exe = resolve_executable("sync_controller", "fcc_emulator")
+    res = subprocess.run([str(exe), "--ros-args", "-p", param], env=loopback_env(free_domain_id()),
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode != 0
+    assert all(w in res.stderr + res.stdout for w in words), res.stderr + res.stdout
+
+
 def test_scripted_run_with_the_fcc_emulator(tmp_path):
     """Nodes + FCC emulator as separate processes; closed-loop checked from the emulator's view."""
     domain = free_domain_id()

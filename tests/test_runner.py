@@ -7,7 +7,8 @@ import pytest
 import yaml
 
 from actuation_core.params import default_params_file
-from sync_controller.runner import RunConfig, RunError, loopback_env, resolve_executable, run_scenario
+from sync_controller.runner import (RunConfig, RunError, free_domain_id, loopback_env, resolve_executable,
+                                    run_scenario)
 
 
 def bad_params(tmp_path, path: list[str], value):
@@ -129,3 +130,47 @@ def test_master_services_answer_success_or_a_reason(tmp_path):
         proc.send_signal(2)
         proc.wait(timeout=15)
     assert proc.returncode == 0
+
+
+HUNG_NODE = '''
+import sys, time
+from rclpy.node import Node
+from actuation_core.ros import run
+
+class Hung(Node):
+    def __init__(self):
+        super().__init__("hung")
+        self.create_timer(0.1, self.tick)
+
+    def tick(self):
+        print("hung: stuck in a callback", flush=True)
+        while True:  # a callback that never returns, whatever signal comes
+            try:
+                time.sleep(10)
+            except KeyboardInterrupt:
+                pass
+
+sys.exit(run(Hung))
+'''
+
+
+def test_a_node_stuck_after_a_signal_leaves_with_its_stacks(tmp_path):
+    """The exit watchdog of actuation_core.ros.run: SIGINT to a node whose callback never returns; the process
+    leaves within EXIT_GRACE (4.5 s, under the runner's 5 s before SIGTERM) and prints where it hung."""
+    import signal
+    import sys
+
+    script = tmp_path / "hung.py"
+    script.write_text(HUNG_NODE)
+    p = subprocess.Popen([sys.executable, str(script)], env=loopback_env(free_domain_id()), stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True)
+    try:
+        assert "stuck in a callback" in p.stdout.readline()
+        p.send_signal(signal.SIGINT)
+        out, _ = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0
+    assert "still running 4.5 s after the shutdown began" in out, out
+    assert "in tick" in out  # the stack names the stuck callback

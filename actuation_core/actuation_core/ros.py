@@ -11,6 +11,7 @@ import math
 import os
 import sys
 import threading
+import time
 from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
@@ -105,6 +106,7 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     rclpy.init(args=args if args is not None else sys.argv)
     node = None
     code = 0
+    _exit_watchdog(lambda: node)
     try:
         node = make_node()
         executor = _executor()
@@ -136,11 +138,33 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
 SHUTDOWN_GRACE = 3.0
 
 
-def _hard_exit(code: int) -> None:
-    print(f"[WARN] clean-up took more than {SHUTDOWN_GRACE:g} s; stacks of all threads:", file=sys.stderr, flush=True)
+#: seconds a process may take to leave once its context is shut down (SIGINT/SIGTERM) or its node is done;
+#: less than the runner's SIGINT grace (5 s), so a hang is reported with stacks instead of ending in SIGKILL
+EXIT_GRACE = 4.5
+
+
+def _hard_exit(code: int, why: str = f"clean-up took more than {SHUTDOWN_GRACE:g} s") -> None:
+    print(f"[WARN] {why}; stacks of all threads:", file=sys.stderr, flush=True)
     faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
     sys.stderr.flush()
     os._exit(code)
+
+
+def _exit_watchdog(node: Callable[[], Node | None]) -> None:
+    """A daemon thread that ends the process if it has not left ``EXIT_GRACE`` s after the shutdown began.
+
+    The spin loop itself may never return after a signal (seen once: ``surface_plant`` ignored SIGINT
+    and SIGTERM after a run and was SIGKILLed); the clean-up guard in :func:`run` starts only after it.
+    """
+    def watch() -> None:
+        while rclpy.ok() and not getattr(node(), "done", False):
+            time.sleep(0.1)
+        time.sleep(EXIT_GRACE)
+        n = node()
+        _hard_exit(getattr(n, "exit_code", 0) or 0,
+                   f"still running {EXIT_GRACE:g} s after the shutdown began (spin loop or clean-up hangs)")
+
+    threading.Thread(target=watch, name="exit-watchdog", daemon=True).start()
 
 
 def _executor():

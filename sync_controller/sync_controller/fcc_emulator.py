@@ -55,11 +55,14 @@ class FCCEmulator(Node):
         self.summary_path = self.declare_parameter("summary", "").value
         self.start_delay = float(self.declare_parameter("start_delay", 0.0).value)
         self.wait_for_controller = bool(self.declare_parameter("wait_for_controller", True).value)
+        from actuation_core.params import ParameterError  # noqa: PLC0415
+
+        if not (math.isfinite(self.start_delay) and self.start_delay >= 0.0):
+            raise ParameterError(f"fcc_emulator: parameter 'start_delay' = {self.start_delay!r}: expected a finite "
+                                 f"value >= 0 s")
         try:
             self.profile = load_profile(path)
         except ProfileError as exc:
-            from actuation_core.params import ParameterError  # noqa: PLC0415
-
             raise ParameterError(f"fcc_emulator: parameter 'profile': {exc}") from None
         self.done = False
         self.exit_code = 0

@@ -196,29 +196,29 @@ class ControllerNode(Node):
 
     # -- services ---------------------------------------------------------------------------------
     def _on_select(self, request, response):
-        try:
-            response.message = self.sup.select(request.controller)
-            response.success = True
-        except ValueError as exc:
-            response.success, response.message = False, str(exc)
-        self.get_logger().info(f"select controller: {response.message}")
-        self._publish_status()
-        return response
+        return self._answer("select controller", response, lambda: self.sup.select(request.controller))
 
     def _on_set_mode(self, request, response):
+        return self._answer("set mode", response, lambda: self._set_mode(request.mode))
+
+    def _set_mode(self, mode: str) -> str:
+        needs = {"active_active": {"ha", "eha"}, "ha_active": {"ha"}, "eha_active": {"eha"}}.get(mode, set())
+        if needs & self.lost:
+            raise ValueError(f"mode {mode!r} needs {', '.join(sorted(needs & self.lost))}_plant, which is lost")
+        before = self.sup.mode
+        message = self.sup.set_mode(mode, self.t_now)
+        if self.sup.mode != before:
+            self._fault("mode_change", "sync_controller", f"{before} -> {self.sup.mode} by the operator")
+        return message
+
+    def _answer(self, what: str, response, act):
+        """Answer a service: success and ``act()``'s message, or the reason it refused (ValueError)."""
         try:
-            needs = {"active_active": {"ha", "eha"}, "ha_active": {"ha"}, "eha_active": {"eha"}}.get(request.mode, set())
-            if needs & self.lost:
-                raise ValueError(f"mode {request.mode!r} needs {', '.join(sorted(needs & self.lost))}_plant, "
-                                 f"which is lost")
-            before = self.sup.mode
-            response.message = self.sup.set_mode(request.mode, self.t_now)
-            if self.sup.mode != before:
-                self._fault("mode_change", "sync_controller", f"{before} -> {self.sup.mode} by the operator")
+            response.message = act()
             response.success = True
         except ValueError as exc:
             response.success, response.message = False, str(exc)
-        self.get_logger().info(f"set mode: {response.message}")
+        self.get_logger().info(f"{what}: {response.message}")
         self._publish_status()
         return response
 
