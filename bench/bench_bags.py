@@ -11,6 +11,8 @@
 2. Analyze: ``bags.analyze.load_series`` + metrics on the largest lossless bag, side by side with a
    plain rosbags read loop (AnyReader.messages + deserialize) over the same bag, all topics and the
    four topics analyze reads. Prints messages per second and ratios.
+3. Replay timing: ``bags.replay_timing`` (play to a probe process) at rate 1 and 2, a few passes each:
+   the distribution of the receive-time deviations from the bag's timing, and the player's pace.
 
 Not a test: numbers depend on the machine and its load. Every process gets
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and its own ROS_DOMAIN_ID.
@@ -33,9 +35,9 @@ PY = sys.executable
 
 
 def _env(domain: int) -> dict[str, str]:
-    env = dict(os.environ)
-    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
-    return env
+    from actuation_core.ros import loopback_env
+
+    return loopback_env(domain)
 
 
 def _burn(duty: float, stop_at: float) -> None:  # pragma: no cover - background load
@@ -187,6 +189,24 @@ def analyze_throughput(bag: Path, repeats: int = 3) -> dict:
     return res
 
 
+def replay_timing(tmp: Path, passes: int) -> None:
+    from bags.replay_timing import measure, timing_bag
+
+    bag = tmp / "timing_bag"
+    expected = timing_bag(bag)
+    print(f"bench_bags: replay timing, {len(expected)} messages 0.6-6 ms apart, play -> probe process, "
+          f"{passes} passes per rate", flush=True)
+    for rate in (1.0, 2.0):
+        rows = [measure(bag, expected, rate, tmp, 180 + i, tag=f"_{rate}_{i}") for i in range(passes)]
+        for r in rows:
+            print("  " + r.line())
+        med = {k: sorted(getattr(r, k) for r in rows)[len(rows) // 2] for k in ("median_ms", "p90_ms", "p99_ms",
+                                                                             "max_ms", "send_max_ms")}
+        print(f"  rate {rate:g}, median over passes: deviation median {med['median_ms']:.3f} ms, 90th "
+              f"{med['p90_ms']:.3f} ms, 99th {med['p99_ms']:.3f} ms, max {med['max_ms']:.3f} ms; send max "
+              f"{med['send_max_ms']:.3f} ms; all in order: {all(r.in_order for r in rows)}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=4.0, help="seconds of publishing per rate (default 4)")
@@ -195,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--load", type=int, default=4, help="background busy processes in the loaded ramp (default 4)")
     ap.add_argument("--duty", type=float, default=0.4, help="fraction of time each background process spins")
     ap.add_argument("--no-idle", action="store_true", help="skip the ramp without background load")
+    ap.add_argument("--replay-passes", type=int, default=5, help="replays per rate for the timing (default 5; 0: skip)")
     a = ap.parse_args(argv)
     rates = [float(x) for x in a.rates.split(",") if x.strip()]
     out = {}
@@ -228,6 +249,8 @@ def main(argv: list[str] | None = None) -> int:
             so, sm = r["scan_ours"], r["scan_mcap"]
             print(f"  raw scan of the 4 topics, bags.bagio.scan_mcap_raw: {so['msg_s']:10,.0f} msg/s; "
                   f"mcap.StreamReader: {sm['msg_s']:10,.0f} msg/s; ratio {so['msg_s'] / sm['msg_s']:.2f}")
+        if a.replay_passes > 0:
+            replay_timing(tmp, a.replay_passes)
     return 0
 
 

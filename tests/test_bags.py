@@ -39,11 +39,9 @@ def new_domain() -> int:
 
 
 def ros_env(domain: int) -> dict[str, str]:
-    env = dict(os.environ)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(domain)
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
+    from actuation_core.ros import loopback_env
+
+    return loopback_env(domain)
 
 
 def start(args: list[str], domain: int, log: Path) -> subprocess.Popen:
@@ -266,100 +264,26 @@ def test_recorder_zstd_and_receive_time_base(tmp_path):
 
 
 # ------------------------------------------------------------------------------------ replay
-def _timing_bag(path: Path, n: int = 400) -> list[tuple[str, int, int]]:
-    """A bag with three topics at irregular, strictly increasing sim times; returns (topic, seq, t_ns)."""
-    from rclpy.serialization import serialize_message
-
-    from bags.bagio import BagWriter
-    from bags.common import qos_to_dict, table_qos
-    from bags.msgdefs import full_definition, type_hash
-    from actuation_core.topics import by_name
-    from interfaces.msg import ActuatorState, SurfaceState
-    from rosgraph_msgs.msg import Clock
-
-    rng = np.random.default_rng(7)
-    w = BagWriter(path)
-    chans = {}
-    for name in ("/clock", "/surface/state", "/ha/state"):
-        t = by_name(name)
-        chans[name] = w.add_topic(name, t.type, definition=full_definition(t.type), type_hash=type_hash(t.type),
-                                  qos=[qos_to_dict(table_qos(t))])
-    order = []
-    t_ns = 0
-    seq = {"/surface/state": 0, "/ha/state": 0}
-    for i in range(n):
-        t_ns += int(rng.uniform(0.6e6, 6e6))  # 0.6 .. 6 ms apart
-        name = ("/clock", "/surface/state", "/ha/state")[i % 3]
-        sec, nsec = divmod(t_ns, 10**9)
-        if name == "/clock":
-            m = Clock()
-            m.clock.sec, m.clock.nanosec = sec, nsec
-            s = -1
-        else:
-            m = SurfaceState() if name == "/surface/state" else ActuatorState()
-            m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
-            m.seq = s = seq[name]
-            seq[name] += 1
-        w.write(chans[name], t_ns, serialize_message(m), time.time_ns(), max(s, 0))
-        order.append((name, s, t_ns))
-    w.close()
-    return order
-
-
-def _replay_once(bag: Path, tmp: Path, expected: list, rate: float, tag: str) -> tuple[float, list, list]:
-    dom = new_domain()
-    out = tmp / f"probe_{tag}.json"
-    probe = start([PY, "-m", "bags.probe", "--topics", "/clock,/surface/state,/ha/state", "--count",
-                   str(len(expected)), "--timeout", "60", "--out", str(out), "--priority"], dom,
-                  tmp / f"probe_{tag}.log")
-    try:
-        wait_line(probe, tmp / f"probe_{tag}.log", "probe: ready")
-        res = subprocess.run([PY, "-m", "bags.play", str(bag), "--rate", str(rate), "--wait-subscribers", "1",
-                              "--delay", "0.5"], env=ros_env(dom), capture_output=True, text=True, timeout=120)
-        assert res.returncode == 0, res.stderr
-        probe.wait(60)
-    finally:
-        stop(probe)
-    rows = json.loads(out.read_text())["messages"]
-    assert len(rows) == len(expected), f"got {len(rows)} of {len(expected)} messages"
-    rows.sort(key=lambda r: r[3])  # by DDS receive time
-    got_order = [(r[0], -1 if r[2] is None else r[2]) for r in rows]
-    want_order = [(name, s) for name, s, _ in expected]
-    rx = np.array([r[3] for r in rows], dtype=float)
-    tb = np.array([t for _, _, t in expected], dtype=float) / rate
-    dev = (rx - rx[0]) - (tb - tb[0])
-    dev -= np.median(dev)
-    src = np.array([r[4] for r in rows], dtype=float)  # the player's send times, stamped by DDS
-    sdev = (src - src[0]) - (tb - tb[0])
-    sdev -= np.median(sdev)
-    a = np.abs(dev) / 1e6
-    from scipy.stats import theilslopes
-
-    # receive time per bag time (1: the bag's pace); Theil-Sen, so that a stalled few do not tilt it
-    slope = float(theilslopes(rx - rx[0], tb - tb[0])[0])
-    print(f"replay x{rate:g}: receive timing off by median {np.median(a):.3f} ms, 90th percentile "
-          f"{np.percentile(a, 90):.3f} ms, 99th {np.percentile(a, 99):.3f} ms, max {a.max():.3f} ms; "
-          f"pace {slope:.5f}; send timing off by max {np.max(np.abs(sdev)) / 1e6:.3f} ms")
-    return (float(np.median(a)), slope), got_order, want_order
-
-
 @pytest.mark.parametrize("rate", [1.0, 2.0])
 def test_play_reproduces_order_and_timing(tmp_path, rate):
     """Order exactly; timing: the bag's pace (at ``rate``) within 0.5 %, and half of the messages within
     1 ms of their place. A player that ignores the rate, runs as fast as it can or drifts fails this.
 
-    The tail of the timing is the machine's, so it is printed, not asserted: on an idle machine every
-    message came within 0.6-2.4 ms; on a fresh 2-core CI VM the 90th percentile was 3.5-5 ms and the
-    player's own sends (DDS source stamps) were up to 16 ms late although it runs SCHED_FIFO.
+    The tail of the timing is the machine's, so it is printed here and measured by bench/bench_bags.py:
+    on an idle machine every message came within 0.6-2.4 ms; on a fresh 2-core CI VM the 90th percentile
+    was 3.5-5 ms and the player's own sends were up to 16 ms late although it runs SCHED_FIFO.
     """
+    from bags.replay_timing import measure, timing_bag
+
     bag = tmp_path / "timing_bag"
-    expected = _timing_bag(bag)
+    expected = timing_bag(bag)
     passes = []
     for attempt in range(3):  # a loaded machine may stall one pass
-        (median_ms, pace), got, want = _replay_once(bag, tmp_path, expected, rate, f"{rate}_{attempt}")
-        assert got == want, "replay changed the message order"
-        passes.append((round(median_ms, 3), round(pace, 5)))
-        if median_ms < 1.0 and abs(pace - 1.0) < 0.005:
+        r = measure(bag, expected, rate, tmp_path, new_domain(), tag=f"_{rate}_{attempt}")
+        print(r.line())
+        assert r.in_order, "replay changed the message order"
+        passes.append((round(r.median_ms, 3), round(r.pace, 5)))
+        if r.median_ms < 1.0 and abs(r.pace - 1.0) < 0.005:
             break
     assert any(m < 1.0 and abs(p - 1.0) < 0.005 for m, p in passes), \
         f"replay timing per pass (median deviation [ms], pace) {passes}; limits 1 ms and 1 +- 0.005"

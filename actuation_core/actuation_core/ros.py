@@ -12,6 +12,7 @@ import os
 import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
@@ -23,7 +24,7 @@ from rclpy.parameter import Parameter
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
-from actuation_core.params import ParameterError, Spec, validate
+from actuation_core.params import ParameterError, Spec, default_params_file, validate
 from actuation_core.topics import Topic, by_name
 
 __all__ = ["qos", "declare_and_validate", "float_array", "to_stamp", "from_stamp", "run", "ParameterError"]
@@ -95,6 +96,22 @@ def to_stamp(t_ns: int):
 def from_stamp(stamp) -> int:
     """Nanoseconds of a ``builtin_interfaces/Time``."""
     return stamp.sec * NS_PER_S + stamp.nanosec
+
+
+def fastdds_profile() -> Path:
+    """The Fast DDS profile of a run: UDPv4 on 127.0.0.1 only, no shared memory (see the file's comment)."""
+    return default_params_file().parent / "fastdds_loopback.xml"
+
+
+def loopback_env(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """Environment for a DDS process of this run: own domain, discovery and traffic on loopback only."""
+    env = dict(os.environ if base is None else base)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(fastdds_profile()))
+    env.pop("ROS_STATIC_PEERS", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
 
 
 def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from actuation_core.params import default_params_file
+from actuation_core.ros import loopback_env
 from actuation_core.topics import RECORDED
 from sync_controller.scenarios import SCENARIOS, scenario_overrides
 
@@ -57,22 +58,6 @@ def resolve_executable(package: str, executable: str) -> Path:
     if not (exe.is_file() and os.access(exe, os.X_OK)):
         raise RunError(f"no executable '{executable}' in package '{package}' (looked for {exe})")
     return exe
-
-
-def fastdds_profile() -> Path:
-    """The Fast DDS profile of a run: UDPv4 on 127.0.0.1 only, no shared memory (see the file's comment)."""
-    return default_params_file().parent / "fastdds_loopback.xml"
-
-
-def loopback_env(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
-    """Environment for a DDS process of this run: own domain, discovery and traffic on loopback only."""
-    env = dict(os.environ if base is None else base)
-    env["ROS_DOMAIN_ID"] = str(domain_id)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(fastdds_profile()))
-    env.pop("ROS_STATIC_PEERS", None)
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
 
 
 def free_domain_id() -> int:
