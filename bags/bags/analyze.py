@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .bagio import bag_paths, iter_raw, open_reader
+from .bagio import bag_paths, open_reader
 from .common import BagError, cli, fail
 from .traces import read_columns
 
@@ -48,7 +48,8 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None, f
     Returns ``{"surface": {"t": ..., "position": ..., ...}, "ha": {...}, "eha": {...},
     "controller": {..., "name": str}, "path": str, "messages": int}``.
     """
-    cols = read_columns(path, _EXPECTED_TYPES, f"analyze needs {', '.join(NEEDED)}", progress=progress, fast=fast)
+    cols = read_columns(path, _EXPECTED_TYPES, f"analyze needs {', '.join(NEEDED)}", progress=progress, fast=fast,
+                        first=["/controller/state"])
     empty = [t for t in NEEDED if cols[t]["t_ns"].size == 0]
     if empty:
         fail(f"bag {str(path)!r}: no messages on {', '.join(empty)}")
@@ -56,19 +57,8 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None, f
     for topic, key in zip(NEEDED, ("surface", "ha", "eha", "controller")):
         c = cols[topic]
         out[key] = {"t": c["t_ns"] * 1e-9, **{f: c[f] for f in _EXPECTED_TYPES[topic]}}
-    out["controller"]["name"] = _controller_name(path)
+    out["controller"]["name"] = str(getattr(cols["/controller/state"]["first"], "controller", "") or "")
     return out
-
-
-def _controller_name(path: str | os.PathLike[str]) -> str:
-    """The ``controller`` field of the first /controller/state message."""
-    reader = open_reader(path)
-    try:
-        for conn, _, raw in iter_raw(reader, ["/controller/state"]):
-            return str(getattr(reader.deserialize(raw, conn.msgtype), "controller", "") or "")
-    finally:
-        reader.close()
-    return ""
 
 
 FAULTS = "/faults"

@@ -21,7 +21,7 @@ import os
 import sys
 from operator import attrgetter
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -50,7 +50,8 @@ TRACE_TOPICS: dict[str, list[tuple[str, str]]] = {
 
 
 def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str]], purpose: str, *,
-                 progress: bool | None = None, fast: bool = True) -> dict[str, dict[str, np.ndarray]]:
+                 progress: bool | None = None, fast: bool = True,
+                 first: Sequence[str] = ()) -> dict[str, dict[str, Any]]:
     """Header stamps and scalar fields of every message on the topics of ``fields``.
 
     Parameters
@@ -66,6 +67,9 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
         Progress bar on stderr; None: only for bags of ``PROGRESS_MIN`` messages or more.
     fast : bool
         False deserialises every message (the reference the fast path is tested against).
+    first : sequence of str
+        Topics of ``fields`` whose first message (in file order) is also returned, deserialised,
+        under the key ``"first"`` (None when the topic has no message).
 
     Returns
     -------
@@ -114,6 +118,7 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
         else:
             source = ((conn.topic, raw) for conn, _, raw in iter_raw(reader, topics))
         deser = reader.deserialize
+        firsts: dict[str, Any] = {t: None for t in first}
         n = 0
         for topic, raw in source:
             add = adders[topic]
@@ -121,15 +126,18 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
                 add(raw)
             else:
                 rows[topic].append(getters[topic](deser(raw, types[topic])))
+            if topic in firsts and firsts[topic] is None:
+                firsts[topic] = raw
             n += 1
             if bar is not None and n % 2000 == 0:
                 bar.update(2000)
         if bar is not None:
             bar.update(n % 2000)
             bar.close()
+        firsts = {t: (None if raw is None else deser(raw, types[t])) for t, raw in firsts.items()}
     finally:
         reader.close()
-    out: dict[str, dict[str, np.ndarray]] = {}
+    out: dict[str, dict[str, Any]] = {}
     for topic in topics:
         if adders[topic] is not None:
             arrs = cols[topic].arrays()
@@ -140,6 +148,8 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
         order = np.argsort(t_ns, kind="stable")
         d = {"t_ns": t_ns[order]}
         d.update({f: a[order, 2 + i] for i, f in enumerate(fields[topic])})
+        if topic in firsts:
+            d["first"] = firsts[topic]
         out[topic] = d
     return out
 
