@@ -641,6 +641,9 @@ def generate() -> str:
         "4. Watch `/controller/status` "
         f"([{code('interfaces/msg/ControllerStatus')}](#{anchor(code('interfaces/msg/ControllerStatus'))})): "
         "the FCC state, the demand in use, accepted/rejected counts and the last rejection reason.",
+        "5. Start a scripted profile only once the status reports `FCC_OK`: demands sent before DDS discovery "
+        "has matched the controller's subscription are lost (measured: up to 0.95 s of simulated time). "
+        "Until then, send the profile's first value (the example `fcc_emulator` does this).",
         "",
         f"The controller samples the latest accepted demand once per control period. Validation "
         f"(`sync_controller.demand.FCCDemand`):",
