@@ -67,11 +67,9 @@ def record_once(tmp: Path, steps_per_s: float, seconds: float, domain: int, extr
                                 "-p", "summary:=false", *[x for p in extra for x in ("-p", p)]],
                                env=_env(domain), stdout=f, stderr=subprocess.STDOUT)
     try:
-        end = time.monotonic() + 30
-        while "recorder: ready" not in log.read_text():
-            if rec.poll() is not None or time.monotonic() > end:
-                raise SystemExit(f"bench: recorder did not start:\n{log.read_text()}")
-            time.sleep(0.05)
+        from bags.readiness import wait_line
+
+        wait_line(rec, log, "recorder: ready")
         cpu0 = _cpu_seconds(rec.pid)
         t0 = time.monotonic()
         steps = int(steps_per_s * seconds)

@@ -21,7 +21,9 @@ import numpy as np
 import pytest
 import yaml
 
+from actuation_core.ros import loopback_env as ros_env
 from actuation_core.topics import RECORDED as TOPICS  # what the recorder records by default
+from bags.readiness import wait_line
 
 PY = sys.executable
 SEQUENCED = [t.name for t in TOPICS if t.sequenced]
@@ -38,28 +40,11 @@ def new_domain() -> int:
             return d
 
 
-def ros_env(domain: int) -> dict[str, str]:
-    from actuation_core.ros import loopback_env
-
-    return loopback_env(domain)
-
-
 def start(args: list[str], domain: int, log: Path) -> subprocess.Popen:
     f = open(log, "w")  # noqa: SIM115 - closed with the process
     p = subprocess.Popen(args, env=ros_env(domain), stdout=f, stderr=subprocess.STDOUT)
     p._log = f  # type: ignore[attr-defined]
     return p
-
-
-def wait_line(p: subprocess.Popen, log: Path, text: str, timeout: float = 30.0) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if text in log.read_text():
-            return
-        if p.poll() is not None:
-            raise AssertionError(f"process exited ({p.returncode}) before '{text}':\n{log.read_text()}")
-        time.sleep(0.05)
-    raise AssertionError(f"no '{text}' after {timeout} s:\n{log.read_text()}")
 
 
 def stop(p: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 60.0) -> int:

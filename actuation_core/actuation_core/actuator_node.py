@@ -24,7 +24,7 @@ from actuation_core.cylinder import MODES
 from actuation_core.lti import LinearModel
 from actuation_core.params import Spec
 from actuation_core.plant_fault import VALVE_JAM, PlantFault, fault_specs
-from actuation_core.ros import declare_and_validate, float_array, from_stamp, qos, to_stamp
+from actuation_core.ros import declare_and_validate, fault_event, float_array, from_stamp, qos, to_stamp
 
 __all__ = ["ActuatorSpec", "ActuatorNode"]
 
@@ -189,10 +189,7 @@ class ActuatorNode(Node):
             detail = f"{self.spec.faults[kind]} (fault.factor = {self._fault.factor:g})"
         t = self._t_ns * 1e-9
         self.get_logger().warn(f"fault injected at t = {t:.3f} s: {kind}: {detail}")
-        ev = self._Fault()
-        ev.header.stamp = to_stamp(self._t_ns)
-        ev.source, ev.kind, ev.target, ev.detail = self.get_name(), kind, self.get_name(), detail
-        self._pub_fault.publish(ev)
+        self._pub_fault.publish(fault_event(self._Fault, self._t_ns, self.get_name(), kind, self.get_name(), detail))
 
     def _fail(self, why: str) -> None:
         self.get_logger().fatal(why)

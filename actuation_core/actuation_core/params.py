@@ -25,7 +25,8 @@ from typing import Any, Iterable, Mapping
 
 import yaml
 
-__all__ = ["Spec", "ParameterError", "validate", "load_section", "flatten", "subtree", "default_params_file"]
+__all__ = ["Spec", "ParameterError", "validate", "load_section", "flatten", "subtree", "default_params_file",
+           "yaml_value"]
 
 
 class ParameterError(ValueError):
@@ -163,6 +164,11 @@ _Loader.add_implicit_resolver(
                   |[-+]?\.(?:inf|Inf|INF)
                   |\.(?:nan|NaN|NAN))$""", re.X),
     list("-+0123456789."))
+
+
+def yaml_value(text: str) -> Any:
+    """One value written as in a parameter file (``1e8`` a float, as in ROS 2, not a string)."""
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 - safe loader subclass
 
 
 def load_section(path: str | Path, node: str) -> dict[str, Any]:

@@ -27,7 +27,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProf
 from actuation_core.params import ParameterError, Spec, default_params_file, validate
 from actuation_core.topics import Topic, by_name
 
-__all__ = ["qos", "declare_and_validate", "float_array", "to_stamp", "from_stamp", "run", "ParameterError"]
+__all__ = ["qos", "declare_and_validate", "float_array", "to_stamp", "from_stamp", "fault_event", "loopback_env",
+           "run", "ParameterError"]
 
 NS_PER_S = 1_000_000_000
 
@@ -98,6 +99,14 @@ def from_stamp(stamp) -> int:
     return stamp.sec * NS_PER_S + stamp.nanosec
 
 
+def fault_event(msg_type: Any, t_ns: int, source: str, kind: str, target: str, detail: str) -> Any:
+    """An ``interfaces/msg/FaultEvent`` (``msg_type``) stamped ``t_ns`` of simulated time."""
+    ev = msg_type()
+    ev.header.stamp = to_stamp(t_ns)
+    ev.source, ev.kind, ev.target, ev.detail = source, kind, target, detail
+    return ev
+
+
 def fastdds_profile() -> Path:
     """The Fast DDS profile of a run: UDPv4 on 127.0.0.1 only, no shared memory (see the file's comment)."""
     return default_params_file().parent / "fastdds_loopback.xml"
@@ -119,69 +128,59 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
 
     Exit codes: 0 clean stop (SIGINT/SIGTERM or the node finished), 2 bad
     parameter (the message names it and its accepted range), 1 any other error.
+    A process still running ``EXIT_GRACE`` s after its shutdown began (a signal, the
+    node done) prints the stacks of all threads and leaves with that code.
     """
     rclpy.init(args=args if args is not None else sys.argv)
-    node = None
-    code = 0
-    _exit_watchdog(lambda: node)
+    proc = _Exit()
+    threading.Thread(target=proc.watch, name="exit-watchdog", daemon=True).start()
     try:
-        node = make_node()
+        proc.node = make_node()
         executor = _executor()
-        executor.add_node(node)
-        while rclpy.ok() and not getattr(node, "done", False):
+        executor.add_node(proc.node)
+        while rclpy.ok() and not getattr(proc.node, "done", False):
             executor.spin_once(timeout_sec=0.5)
-        code = getattr(node, "exit_code", 0)
+        proc.code = getattr(proc.node, "exit_code", 0)
     except ParameterError as exc:
         print(f"[FATAL] {exc}", file=sys.stderr, flush=True)
-        code = 2
+        proc.code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
-        code = getattr(node, "exit_code", 0)
+        proc.code = getattr(proc.node, "exit_code", 0)
     finally:
-        # clean-up must not hang a run: if it takes longer than this, say where it hangs and leave
-        guard = threading.Timer(SHUTDOWN_GRACE, _hard_exit, args=(code,))
-        guard.daemon = True
-        guard.start()
-        if node is not None:
-            close = getattr(node, "close", None)
+        if proc.node is not None:
+            close = getattr(proc.node, "close", None)
             if close is not None:
                 close()
-            node.destroy_node()
+            proc.node.destroy_node()
         rclpy.try_shutdown()
-        guard.cancel()
-    return code
+    return proc.code
 
 
-#: seconds the clean-up after spinning may take before the process leaves anyway
-SHUTDOWN_GRACE = 3.0
-
-
-#: seconds a process may take to leave once its context is shut down (SIGINT/SIGTERM) or its node is done;
+#: seconds a process may take to leave once its shutdown began (SIGINT/SIGTERM, or its node is done);
 #: less than the runner's SIGINT grace (5 s), so a hang is reported with stacks instead of ending in SIGKILL
 EXIT_GRACE = 4.5
 
 
-def _hard_exit(code: int, why: str = f"clean-up took more than {SHUTDOWN_GRACE:g} s") -> None:
-    print(f"[WARN] {why}; stacks of all threads:", file=sys.stderr, flush=True)
-    faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
-    sys.stderr.flush()
-    os._exit(code)
-
-
-def _exit_watchdog(node: Callable[[], Node | None]) -> None:
-    """A daemon thread that ends the process if it has not left ``EXIT_GRACE`` s after the shutdown began.
+class _Exit:
+    """The process's node and exit code, watched by a daemon thread (:meth:`watch`).
 
     The spin loop itself may never return after a signal (seen once: ``surface_plant`` ignored SIGINT
-    and SIGTERM after a run and was SIGKILLed); the clean-up guard in :func:`run` starts only after it.
+    and SIGTERM after a run and was SIGKILLed), and clean-up may hang: either way the process leaves.
     """
-    def watch() -> None:
-        while rclpy.ok() and not getattr(node(), "done", False):
+
+    def __init__(self) -> None:
+        self.node: Node | None = None
+        self.code = 0
+
+    def watch(self) -> None:
+        while rclpy.ok() and not getattr(self.node, "done", False):
             time.sleep(0.1)
         time.sleep(EXIT_GRACE)
-        n = node()
-        _hard_exit(getattr(n, "exit_code", 0) or 0,
-                   f"still running {EXIT_GRACE:g} s after the shutdown began (spin loop or clean-up hangs)")
-
-    threading.Thread(target=watch, name="exit-watchdog", daemon=True).start()
+        print(f"[WARN] still running {EXIT_GRACE:g} s after the shutdown began (spin loop or clean-up hangs); "
+              f"stacks of all threads:", file=sys.stderr, flush=True)
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+        sys.stderr.flush()
+        os._exit(self.code or getattr(self.node, "exit_code", 0) or 0)
 
 
 def _executor():

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .bagio import bag_paths, open_reader
+from .bagio import bag_paths
 from .common import BagError, cli, fail
 from .traces import read_columns
 
@@ -38,18 +38,23 @@ _EXPECTED_TYPES = {
     "/eha/state": ("position", "load_pressure", "force"),
     "/controller/state": ("demand", "reference_position"),
 }
+FAULTS = "/faults"
+#: half-width of the window around a fault event in which the force fighting is reported [s]
+FAULT_WINDOW = 0.1
 
 
 def load_series(path: str | os.PathLike[str], *, progress: bool | None = None, fast: bool = True) -> dict[str, Any]:
-    """Arrays of the four needed topics of a bag, times from header.stamp [s].
+    """Arrays of the four needed topics of a bag, times from header.stamp [s], and its fault events.
 
-    Read with :func:`bags.traces.read_columns`; ``fast=False`` deserialises every message.
+    Read in one pass with :func:`bags.traces.read_columns`; ``fast=False`` deserialises every message.
 
     Returns ``{"surface": {"t": ..., "position": ..., ...}, "ha": {...}, "eha": {...},
-    "controller": {..., "name": str}, "path": str, "messages": int}``.
+    "controller": {..., "name": str}, "faults": [event, ...], "path": str, "messages": int}``; the
+    events of ``/faults`` (injected faults, lost nodes, mode changes) are in time order, [] without
+    the topic.
     """
     cols = read_columns(path, _EXPECTED_TYPES, f"analyze needs {', '.join(NEEDED)}", progress=progress, fast=fast,
-                        first=["/controller/state"])
+                        first=["/controller/state"], decode=[FAULTS])
     empty = [t for t in NEEDED if cols[t]["t_ns"].size == 0]
     if empty:
         fail(f"bag {str(path)!r}: no messages on {', '.join(empty)}")
@@ -58,30 +63,11 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None, f
         c = cols[topic]
         out[key] = {"t": c["t_ns"] * 1e-9, **{f: c[f] for f in _EXPECTED_TYPES[topic]}}
     out["controller"]["name"] = str(getattr(cols["/controller/state"]["first"], "controller", "") or "")
+    faults = cols.get(FAULTS, {"t_ns": [], "messages": []})
+    out["faults"] = [{"t": int(t) * 1e-9, "source": m.source, "kind": m.kind, "target": m.target, "detail": m.detail}
+                     for t, m in zip(faults["t_ns"], faults["messages"])
+                     if all(hasattr(m, f) for f in ("source", "kind", "target", "detail"))]
     return out
-
-
-FAULTS = "/faults"
-#: half-width of the window around a fault event in which the force fighting is reported [s]
-FAULT_WINDOW = 0.1
-
-
-def load_faults(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
-    """The events of ``/faults`` (injected faults, lost nodes, mode changes), in time order; [] without the topic."""
-    bag, _ = bag_paths(path)
-    reader = open_reader(bag, checked=True)
-    try:
-        conns = [c for c in reader.connections if c.topic == FAULTS and c.msgtype.endswith("/FaultEvent")]
-        events = []
-        if not conns:  # rosbags reads every topic when given no connection
-            return events
-        for conn, _, raw in reader.messages(connections=conns):
-            m = reader.deserialize(raw, conn.msgtype)
-            events.append({"t": m.header.stamp.sec + m.header.stamp.nanosec * 1e-9, "source": m.source,
-                           "kind": m.kind, "target": m.target, "detail": m.detail})
-    finally:
-        reader.close()
-    return sorted(events, key=lambda e: e["t"])
 
 
 def fault_timeline(s: dict[str, Any], events: list[dict[str, Any]], window: float = FAULT_WINDOW) -> list[dict]:
@@ -294,7 +280,7 @@ def _run(argv: list[str] | None = None) -> int:
         fail(f"output directory {str(out_dir)!r} is one of the input bags")
     series = [load_series(d, progress=args.progress) for d in dirs]
     metrics = [series_metrics(s, load_threshold=args.load_threshold, band=args.band) for s in series]
-    timelines = [fault_timeline(s, load_faults(d)) for s, d in zip(series, dirs)]
+    timelines = [fault_timeline(s, s["faults"]) for s in series]
     labels = _labels(series)
     reds = {lab: reductions(metrics[0], m) for lab, m in zip(labels, metrics)}
     try:
@@ -328,4 +314,4 @@ def main(argv: list[str] | None = None) -> int:
 if __name__ == "__main__":
     sys.exit(main())
 
-__all__ = ["load_series", "load_faults", "fault_timeline", "series_metrics", "analyze_bag", "main", "BagError"]
+__all__ = ["load_series", "fault_timeline", "series_metrics", "analyze_bag", "main", "BagError"]

@@ -13,9 +13,11 @@ start of /ha/state).
 from __future__ import annotations
 
 import json
+import time
+from pathlib import Path
 from typing import Any, Iterable
 
-__all__ = ["RecorderWatcher", "STATUS_TOPIC"]
+__all__ = ["RecorderWatcher", "STATUS_TOPIC", "wait_line"]
 
 STATUS_TOPIC = "/recorder/status"
 
@@ -52,3 +54,17 @@ class RecorderWatcher:
         if lacking:
             return False, "recorder not yet matched with the publishers of " + ", ".join(lacking)
         return True, ""
+
+
+def wait_line(proc: Any, log: Path, text: str, timeout: float = 30.0) -> None:
+    """Wait until ``text`` (e.g. ``recorder: ready``) appears in the log file of process ``proc``.
+
+    Raises RuntimeError with the log when the process exits first or ``timeout`` seconds pass.
+    """
+    end = time.monotonic() + timeout
+    while text not in log.read_text():
+        if proc.poll() is not None:
+            raise RuntimeError(f"process exited ({proc.returncode}) before '{text}':\n{log.read_text()}")
+        if time.monotonic() > end:
+            raise RuntimeError(f"no '{text}' after {timeout:g} s:\n{log.read_text()}")
+        time.sleep(0.05)

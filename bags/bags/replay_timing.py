@@ -21,6 +21,8 @@ import numpy as np
 
 from actuation_core.ros import loopback_env
 
+from .readiness import wait_line
+
 __all__ = ["TOPICS", "ReplayTiming", "timing_bag", "measure"]
 
 TOPICS = ("/clock", "/surface/state", "/ha/state")
@@ -105,11 +107,7 @@ def measure(bag: Path, expected: list[tuple[str, int, int]], rate: float, workdi
                                   "--timeout", "60", "--out", str(out), "--priority"], env=env, stdout=log,
                                  stderr=subprocess.STDOUT)
         try:
-            end = time.monotonic() + 30
-            while "probe: ready" not in log_path.read_text():
-                if probe.poll() is not None or time.monotonic() > end:
-                    raise RuntimeError(f"probe did not get ready:\n{log_path.read_text()}")
-                time.sleep(0.05)
+            wait_line(probe, log_path, "probe: ready")
             res = subprocess.run([py, "-m", "bags.play", str(bag), "--rate", str(rate), "--wait-subscribers", "1",
                                   "--delay", "0.5"], env=env, capture_output=True, text=True, timeout=120)
             if res.returncode != 0:

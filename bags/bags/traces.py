@@ -51,7 +51,7 @@ TRACE_TOPICS: dict[str, list[tuple[str, str]]] = {
 
 def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str]], purpose: str, *,
                  progress: bool | None = None, fast: bool = True,
-                 first: Sequence[str] = ()) -> dict[str, dict[str, Any]]:
+                 first: Sequence[str] = (), decode: Sequence[str] = ()) -> dict[str, dict[str, Any]]:
     """Header stamps and scalar fields of every message on the topics of ``fields``.
 
     Parameters
@@ -70,6 +70,9 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
     first : sequence of str
         Topics of ``fields`` whose first message (in file order) is also returned, deserialised,
         under the key ``"first"`` (None when the topic has no message).
+    decode : sequence of str
+        Further topics (e.g. events) whose every message is returned deserialised, in stamp
+        order, as ``{"t_ns": ..., "messages": [...]}``; a topic the bag lacks gives no entry.
 
     Returns
     -------
@@ -105,7 +108,10 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
         getters = {t: attrgetter(*wanted[t]) for t in topics}
         types = {t: conns[t].msgtype for t in topics}
         rows: dict[str, list[tuple]] = {t: [] for t in topics}
-        total = sum(conns[t].msgcount for t in topics)
+        decoded: dict[str, list[Any]] = {t: [] for t in decode if t in conns and t not in fields}
+        types.update({t: conns[t].msgtype for t in decoded})
+        scanned = topics + list(decoded)
+        total = sum(conns[t].msgcount for t in scanned)
         bar = None
         if (total >= PROGRESS_MIN) if progress is None else progress:
             from tqdm import tqdm  # noqa: PLC0415
@@ -114,13 +120,19 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
                        mininterval=0.5, leave=False)
         if fast and fast_scan_supported(meta):
             # sorted by stamp below: file order is enough, so skip the log-time merge
-            source = ((t, raw) for f in meta["relative_file_paths"] for t, raw in scan_mcap_raw(bag / f, topics))
+            source = ((t, raw) for f in meta["relative_file_paths"] for t, raw in scan_mcap_raw(bag / f, scanned))
         else:
-            source = ((conn.topic, raw) for conn, _, raw in iter_raw(reader, topics))
+            source = ((conn.topic, raw) for conn, _, raw in iter_raw(reader, scanned))
         deser = reader.deserialize
         firsts: dict[str, Any] = {t: None for t in first}
         n = 0
         for topic, raw in source:
+            n += 1
+            if bar is not None and n % 2000 == 0:
+                bar.update(2000)
+            if topic in decoded:
+                decoded[topic].append(deser(raw, types[topic]))
+                continue
             add = adders[topic]
             if add is not None:
                 add(raw)
@@ -128,9 +140,6 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
                 rows[topic].append(getters[topic](deser(raw, types[topic])))
             if topic in firsts and firsts[topic] is None:
                 firsts[topic] = raw
-            n += 1
-            if bar is not None and n % 2000 == 0:
-                bar.update(2000)
         if bar is not None:
             bar.update(n % 2000)
             bar.close()
@@ -151,6 +160,11 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
         if topic in firsts:
             d["first"] = firsts[topic]
         out[topic] = d
+    for topic, msgs in decoded.items():
+        stamps = np.array([m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in msgs],
+                          dtype=np.int64)
+        order = np.argsort(stamps, kind="stable")
+        out[topic] = {"t_ns": stamps[order], "messages": [msgs[i] for i in order]}
     return out
 
 

@@ -19,7 +19,7 @@ from rclpy.node import Node
 from actuation_core.coupling import InterfaceMap, SurfaceCoupling
 from actuation_core.params import Spec, positive
 from actuation_core.topics import LOCKSTEP_EDGES
-from actuation_core.ros import declare_and_validate, float_array, from_stamp, qos, run, to_stamp
+from actuation_core.ros import declare_and_validate, fault_event, float_array, from_stamp, qos, run, to_stamp
 from surface_plant.loads import LOAD_SPECS, LoadProfile
 from eha_plant.model import SPECS as EHA_SPECS, EHAParams, eha_model
 from ha_plant.model import SPECS as HA_SPECS, HAParams, ha_model
@@ -218,9 +218,8 @@ class SurfaceNode(Node):
         msgs = {w: self.maps[w].pop(t_ns) for w in ("ha", "eha") if w not in self.substitutes}
         mh, me = (self.substitutes[w].interface_map(xd0) if w in self.substitutes else self._as_map(w, msgs[w])
                   for w in ("ha", "eha"))
-        if self.substitutes:
-            uh = 0.0 if "ha" in self.substitutes else uh
-            ue = 0.0 if "eha" in self.substitutes else ue
+        uh = 0.0 if "ha" in self.substitutes else uh  # a stand-in is passive: no command
+        ue = 0.0 if "eha" in self.substitutes else ue
         load = self.load.step_value(t_ns * 1e-9, self.h)
         sol = self.coupling.solve(self.xs, mh, me, uh, ue, load)
         self.xs = sol.state
@@ -311,7 +310,8 @@ class SurfaceNode(Node):
                    f"continues it with its damping model and publishes its state with mode FAILED")
             self.get_logger().error(why)
             self.message = why
-            self._fault("actuator_lost", f"{w}_plant", why)
+            self.pub_fault.publish(fault_event(self._msgs["fault"], self.k * self.h_ns, "surface_plant",
+                                               "actuator_lost", f"{w}_plant", why))
             self.pub_standin[w] = self.create_publisher(self._msgs["astate"], f"/{w}/state", qos(f"/{w}/state"))
             self._publish_standin_state(w)
         self._publish_status()
@@ -335,11 +335,6 @@ class SurfaceNode(Node):
         else:
             self.force_e = st.force
 
-    def _fault(self, kind: str, target: str, detail: str) -> None:
-        ev = self._msgs["fault"]()
-        ev.header.stamp = to_stamp(self.k * self.h_ns)
-        ev.source, ev.kind, ev.target, ev.detail = "surface_plant", kind, target, detail
-        self.pub_fault.publish(ev)
 
     # -- status -----------------------------------------------------------------------------------
     def _rtf(self) -> float:

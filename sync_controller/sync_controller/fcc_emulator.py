@@ -106,12 +106,7 @@ class FCCEmulator(Node):
         # publish every demand instant up to now (none are skipped if the sim runs faster than wall time)
         while self.next_k / self.profile.rate <= tau and self.next_k / self.profile.rate <= self.profile.duration:
             td = self.next_k / self.profile.rate
-            d = self._Demand()
-            d.header.stamp = to_stamp(round((self.t0 + td) * 1e9))
-            d.seq = self.seq
-            d.position = float(self.profile(td))
-            self.pub.publish(d)
-            self.seq += 1
+            self._send(self.t0 + td, self.profile(td))
             self.next_k += 1
         if tau >= 0:
             demand = self.profile(max(0.0, tau - 1.0 / self.profile.rate))
@@ -136,10 +131,14 @@ class FCCEmulator(Node):
         if t + 1e-9 < self._next_hold:
             return
         self._next_hold = t + 1.0 / self.profile.rate
+        self._send(t, self.profile(0.0))
+
+    def _send(self, t: float, position: float) -> None:
+        """Publish one demand stamped ``t`` [s of simulated time]."""
         d = self._Demand()
         d.header.stamp = to_stamp(round(t * 1e9))
         d.seq = self.seq
-        d.position = float(self.profile(0.0))
+        d.position = float(position)
         self.pub.publish(d)
         self.seq += 1
 

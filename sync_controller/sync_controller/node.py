@@ -23,7 +23,7 @@ from rclpy.node import Node
 
 from actuation_core.params import Spec, positive
 from actuation_core.topics import by_name
-from actuation_core.ros import declare_and_validate, from_stamp, qos, run, to_stamp
+from actuation_core.ros import declare_and_validate, fault_event, from_stamp, qos, run, to_stamp
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
 from eha_plant.model import SPECS as EHA_SPECS, EHAParams
 from ha_plant.model import SPECS as HA_SPECS, HAParams
@@ -142,10 +142,8 @@ class ControllerNode(Node):
         self._publish_status()
 
     def _fault(self, kind: str, target: str, detail: str, t: float | None = None) -> None:
-        ev = self._Fault()
-        ev.header.stamp = to_stamp(round((self.t_now if t is None else t) * 1e9))
-        ev.source, ev.kind, ev.target, ev.detail = "sync_controller", kind, target, detail
-        self.pub_fault.publish(ev)
+        t_ns = round((self.t_now if t is None else t) * 1e9)
+        self.pub_fault.publish(fault_event(self._Fault, t_ns, "sync_controller", kind, target, detail))
 
     def _on_demand(self, msg) -> None:
         fcc = self.sup.fcc

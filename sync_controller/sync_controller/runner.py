@@ -22,9 +22,9 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
-from actuation_core.params import default_params_file
+from actuation_core.params import default_params_file, yaml_value
 from actuation_core.ros import loopback_env
 from actuation_core.topics import RECORDED
 from sync_controller.scenarios import SCENARIOS, scenario_overrides
@@ -413,9 +413,7 @@ def main(argv: list[str] | None = None) -> int:
         if not (eq and dot and param and node_name in {n for n, _ in PLANT_NODES} | {"recorder"}):
             ap.error(f"--set {item!r}: expected NODE.PARAM=VALUE with NODE one of "
                      f"{', '.join(n for n, _ in PLANT_NODES)}")
-        import yaml  # noqa: PLC0415
-
-        extra.setdefault(node_name, {})[param] = yaml.safe_load(value)
+        extra.setdefault(node_name, {})[param] = yaml_value(value)
     if a.inputs_from is not None:
         from bags.common import BagError  # noqa: PLC0415
         from bags.traces import recorded_inputs  # noqa: PLC0415
