@@ -50,12 +50,12 @@ WATCHDOG_SPECS = (
 
 @dataclass(frozen=True)
 class Sample:
-    """What the controller uses of one state message."""
+    """What the controller uses of one state message (the fields have the message's names)."""
 
     t: float
     position: float
     velocity: float
-    pressure: float = 0.0
+    load_pressure: float = 0.0
     force: float = 0.0
     failed: bool = False
 

@@ -221,34 +221,46 @@ class ControllerNode(Node):
         return response
 
     # -- the control step -------------------------------------------------------------------------
-    def _inputs(self, t: float, s: dict) -> dict[str, Sample]:
-        """The samples the control law sees: after the injected sensor-path fault, with the watchdog."""
-        raw = {"ha": Sample(t, s["ha"].position, s["ha"].velocity, s["ha"].load_pressure, s["ha"].force,
-                            s["ha"].mode == self._AState.MODE_FAILED),
-               "eha": Sample(t, s["eha"].position, s["eha"].velocity, s["eha"].load_pressure, s["eha"].force,
-                             s["eha"].mode == self._AState.MODE_FAILED),
-               "surface": Sample(t, s["surface"].position, s["surface"].velocity)}
+    def _inputs(self, t: float, s: dict) -> dict:
+        """The samples the control law sees: after the injected sensor-path fault, with the watchdog.
+
+        Without a sensor-path fault these are the messages themselves (no copy on the control step).
+        """
+        failed = self._AState.MODE_FAILED
         f = self.input_fault
-        if f.active and f.acting(t) and not f.announced:
+        if not f.active:
+            for key in ("ha", "eha"):
+                self._watch(key, s[key].mode != failed, t)
+            return s
+        raw = {"ha": Sample(t, s["ha"].position, s["ha"].velocity, s["ha"].load_pressure, s["ha"].force,
+                            s["ha"].mode == failed),
+               "eha": Sample(t, s["eha"].position, s["eha"].velocity, s["eha"].load_pressure, s["eha"].force,
+                             s["eha"].mode == failed),
+               "surface": Sample(t, s["surface"].position, s["surface"].velocity)}
+        if f.acting(t) and not f.announced:
             f.announced = True
             self._fault(f"sensor_{f.kind}", f.topic, f.describe(), t)
         for key, sample in raw.items():
-            got = f.apply(key, sample) if f.active else sample
-            fresh = got is not None and not sample.failed
+            got = f.apply(key, sample)
             if got is not None or key not in self.used:
                 self.used[key] = got if got is not None else sample
-            if key != "surface" and self.watchdog.update(key, fresh) and key not in self.lost:
-                self._actuator_lost(key, t, f"{key}_plant: no fresh sample for {self.watchdog.limit} control "
-                                            f"periods at t = {t:.3f} s (watchdog.periods)")
+            if key != "surface":
+                self._watch(key, got is not None and not sample.failed, t)
         return self.used
+
+    def _watch(self, key: str, fresh: bool, t: float) -> None:
+        """One control period of the staleness watchdog for actuator ``key``."""
+        if self.watchdog.update(key, fresh) and key not in self.lost:
+            self._actuator_lost(key, t, f"{key}_plant: no fresh sample for {self.watchdog.limit} control "
+                                        f"periods at t = {t:.3f} s (watchdog.periods)")
 
     def _control(self, t_ns: int, s: dict) -> None:
         t = self.t_now = t_ns * 1e-9
         u = self._inputs(t, s)
         ha, eha, sf = u["ha"], u["eha"], u["surface"]
         m = Measurement(t=t, demand=0.0, ha_position=ha.position, ha_velocity=ha.velocity,
-                        ha_pressure=ha.pressure, ha_force=ha.force, eha_position=eha.position,
-                        eha_velocity=eha.velocity, eha_pressure=eha.pressure, eha_force=eha.force,
+                        ha_pressure=ha.load_pressure, ha_force=ha.force, eha_position=eha.position,
+                        eha_velocity=eha.velocity, eha_pressure=eha.load_pressure, eha_force=eha.force,
                         surface_position=sf.position, surface_velocity=sf.velocity)
         d = self.sup.step(m)
         c = d.command
