@@ -9,6 +9,7 @@ import array
 import faulthandler
 import math
 import os
+import signal
 import sys
 import threading
 import time
@@ -126,20 +127,29 @@ def loopback_env(domain_id: int, base: Mapping[str, str] | None = None) -> dict[
 def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     """Spin the node built by ``make_node`` until shutdown; return the process exit code.
 
-    Exit codes: 0 clean stop (SIGINT/SIGTERM or the node finished), 2 bad
+    Exit codes: 0 clean stop (SIGINT/SIGTERM/SIGHUP or the node finished), 2 bad
     parameter (the message names it and its accepted range), 1 any other error.
+
+    A signal only sets a flag: the spin loop leaves at the next turn (within
+    ``SPIN_PERIOD``), then the node is closed and destroyed while its context is
+    still valid. rclpy's own handlers would shut the context down under a running
+    callback, which then fails ("context is invalid") and ends the process with 1.
     A process still running ``EXIT_GRACE`` s after its shutdown began (a signal, the
     node done) prints the stacks of all threads and leaves with that code.
     """
-    rclpy.init(args=args if args is not None else sys.argv)
+    from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
+
+    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     proc = _Exit()
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, proc.on_signal)
     threading.Thread(target=proc.watch, name="exit-watchdog", daemon=True).start()
     try:
         proc.node = make_node()
         executor = _executor()
         executor.add_node(proc.node)
-        while rclpy.ok() and not getattr(proc.node, "done", False):
-            executor.spin_once(timeout_sec=0.5)
+        while proc.running():
+            executor.spin_once(timeout_sec=SPIN_PERIOD)
         proc.code = getattr(proc.node, "exit_code", 0)
     except ParameterError as exc:
         print(f"[FATAL] {exc}", file=sys.stderr, flush=True)
@@ -147,6 +157,7 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         proc.code = getattr(proc.node, "exit_code", 0)
     finally:
+        proc.stopping.set()
         if proc.node is not None:
             close = getattr(proc.node, "close", None)
             if close is not None:
@@ -156,24 +167,34 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     return proc.code
 
 
+#: longest time the spin loop blocks before it looks at the stop flag [s]
+SPIN_PERIOD = 0.1
+
 #: seconds a process may take to leave once its shutdown began (SIGINT/SIGTERM, or its node is done);
 #: less than the runner's SIGINT grace (5 s), so a hang is reported with stacks instead of ending in SIGKILL
 EXIT_GRACE = 4.5
 
 
 class _Exit:
-    """The process's node and exit code, watched by a daemon thread (:meth:`watch`).
+    """The process's node, exit code and stop flag, watched by a daemon thread (:meth:`watch`).
 
-    The spin loop itself may never return after a signal (seen once: ``surface_plant`` ignored SIGINT
-    and SIGTERM after a run and was SIGKILLed), and clean-up may hang: either way the process leaves.
+    The spin loop itself may never return after a signal (a callback that hangs), and clean-up may
+    hang: either way the process leaves.
     """
 
     def __init__(self) -> None:
         self.node: Node | None = None
         self.code = 0
+        self.stopping = threading.Event()
+
+    def on_signal(self, signum: int, frame: Any) -> None:  # noqa: ARG002
+        self.stopping.set()
+
+    def running(self) -> bool:
+        return not self.stopping.is_set() and rclpy.ok() and not getattr(self.node, "done", False)
 
     def watch(self) -> None:
-        while rclpy.ok() and not getattr(self.node, "done", False):
+        while self.running():
             time.sleep(0.1)
         time.sleep(EXIT_GRACE)
         print(f"[WARN] still running {EXIT_GRACE:g} s after the shutdown began (spin loop or clean-up hangs); "
