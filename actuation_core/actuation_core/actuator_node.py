@@ -189,7 +189,8 @@ class ActuatorNode(Node):
             detail = f"{self.spec.faults[kind]} (fault.factor = {self._fault.factor:g})"
         t = self._t_ns * 1e-9
         self.get_logger().warn(f"fault injected at t = {t:.3f} s: {kind}: {detail}")
-        self._pub_fault.publish(fault_event(self._Fault, self._t_ns, self.get_name(), kind, self.get_name(), detail))
+        self._pub_fault.publish(fault_event(self._Fault, self._t_ns, self.get_name(), kind, self.get_name(), detail,
+                                            severity=self._Fault.SEVERITY_DEGRADED))
 
     def _fail(self, why: str) -> None:
         self.get_logger().fatal(why)

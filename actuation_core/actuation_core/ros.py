@@ -100,11 +100,17 @@ def from_stamp(stamp) -> int:
     return stamp.sec * NS_PER_S + stamp.nanosec
 
 
-def fault_event(msg_type: Any, t_ns: int, source: str, kind: str, target: str, detail: str) -> Any:
-    """An ``interfaces/msg/FaultEvent`` (``msg_type``) stamped ``t_ns`` of simulated time."""
+def fault_event(msg_type: Any, t_ns: int, source: str, kind: str, target: str, detail: str, *,
+                severity: int) -> Any:
+    """An ``interfaces/msg/FaultEvent`` (``msg_type``) stamped ``t_ns`` of simulated time.
+
+    ``severity`` is one of ``msg_type.SEVERITY_INFO``, ``SEVERITY_DEGRADED``, ``SEVERITY_INVALID``: what the
+    event does to the run's verdict.
+    """
     ev = msg_type()
     ev.header.stamp = to_stamp(t_ns)
     ev.source, ev.kind, ev.target, ev.detail = source, kind, target, detail
+    ev.severity = severity
     return ev
 
 

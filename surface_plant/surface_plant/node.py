@@ -311,7 +311,8 @@ class SurfaceNode(Node):
             self.get_logger().error(why)
             self.message = why
             self.pub_fault.publish(fault_event(self._msgs["fault"], self.k * self.h_ns, "surface_plant",
-                                               "actuator_lost", f"{w}_plant", why))
+                                               "actuator_lost", f"{w}_plant", why,
+                                               severity=self._msgs["fault"].SEVERITY_DEGRADED))
             self.pub_standin[w] = self.create_publisher(self._msgs["astate"], f"/{w}/state", qos(f"/{w}/state"))
             self._publish_standin_state(w)
         self._publish_status()

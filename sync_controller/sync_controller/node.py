@@ -138,12 +138,14 @@ class ControllerNode(Node):
             return
         self.get_logger().error(why + f": switching to {other}_active")
         self.sup.set_mode(f"{other}_active", t, why)
-        self._fault("mode_change", f"{key}_plant", f"active_active -> {other}_active: {why}", t)
+        self._fault("mode_change", f"{key}_plant", f"active_active -> {other}_active: {why}", t,
+                    severity=self._Fault.SEVERITY_DEGRADED)
         self._publish_status()
 
-    def _fault(self, kind: str, target: str, detail: str, t: float | None = None) -> None:
+    def _fault(self, kind: str, target: str, detail: str, t: float | None = None, *, severity: int) -> None:
         t_ns = round((self.t_now if t is None else t) * 1e9)
-        self.pub_fault.publish(fault_event(self._Fault, t_ns, "sync_controller", kind, target, detail))
+        self.pub_fault.publish(fault_event(self._Fault, t_ns, "sync_controller", kind, target, detail,
+                                           severity=severity))
 
     def _on_demand(self, msg) -> None:
         fcc = self.sup.fcc
@@ -206,7 +208,8 @@ class ControllerNode(Node):
         before = self.sup.mode
         message = self.sup.set_mode(mode, self.t_now)
         if self.sup.mode != before:
-            self._fault("mode_change", "sync_controller", f"{before} -> {self.sup.mode} by the operator")
+            self._fault("mode_change", "sync_controller", f"{before} -> {self.sup.mode} by the operator",
+                        severity=self._Fault.SEVERITY_INFO)
         return message
 
     def _answer(self, what: str, response, act):
@@ -239,7 +242,7 @@ class ControllerNode(Node):
                "surface": Sample(t, s["surface"].position, s["surface"].velocity)}
         if f.acting(t) and not f.announced:
             f.announced = True
-            self._fault(f"sensor_{f.kind}", f.topic, f.describe(), t)
+            self._fault(f"sensor_{f.kind}", f.topic, f.describe(), t, severity=self._Fault.SEVERITY_DEGRADED)
         for key, sample in raw.items():
             got = f.apply(key, sample)
             if got is not None or key not in self.used:
