@@ -12,6 +12,10 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>interfaces</exec_depend>
   <exec_depend>actuation_core</exec_depend>
+  <exec_depend>ha_plant</exec_depend>
+  <exec_depend>eha_plant</exec_depend>
+  <exec_depend>surface_plant</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>

@@ -29,6 +29,7 @@ setup(
             'play = bags.play:main',
             'analyze = bags.analyze:main',
             'recover = bags.recover:main',
+            'identify = bags.identify:main',
         ],
     },
 )

@@ -25,8 +25,8 @@ from typing import Any, Iterable, Mapping
 
 import yaml
 
-__all__ = ["Spec", "ParameterError", "validate", "load_section", "flatten", "subtree", "default_params_file",
-           "yaml_value"]
+__all__ = ["Spec", "ParameterError", "validate", "load_section", "read_parameter_file", "flatten", "subtree",
+           "default_params_file", "yaml_value"]
 
 
 class ParameterError(ValueError):
@@ -171,12 +171,8 @@ def yaml_value(text: str) -> Any:
     return yaml.load(text, Loader=_Loader)  # noqa: S506 - safe loader subclass
 
 
-def load_section(path: str | Path, node: str) -> dict[str, Any]:
-    """Read the ``ros__parameters`` of ``node`` from a ROS 2 parameter file.
-
-    Entries under ``/**`` apply to every node and are overridden by the
-    node's own section.
-    """
+def read_parameter_file(path: str | Path) -> dict[str, Any]:
+    """The whole ROS 2 parameter file ``path``: node name -> ``{"ros__parameters": {...}}``, nested as written."""
     path = Path(path)
     try:
         doc = yaml.load(path.read_text(), Loader=_Loader)  # noqa: S506 - safe loader subclass
@@ -184,6 +180,17 @@ def load_section(path: str | Path, node: str) -> dict[str, Any]:
         raise ParameterError(f"parameter file {path}: cannot be read: {exc}") from None
     if not isinstance(doc, Mapping):
         raise ParameterError(f"parameter file {path}: expected a mapping of node names, got {type(doc).__name__}")
+    return dict(doc)
+
+
+def load_section(path: str | Path, node: str) -> dict[str, Any]:
+    """Read the ``ros__parameters`` of ``node`` from a ROS 2 parameter file.
+
+    Entries under ``/**`` apply to every node and are overridden by the
+    node's own section.
+    """
+    path = Path(path)
+    doc = read_parameter_file(path)
     values: dict[str, Any] = {}
     for key in ("/**", node, "/" + node):
         section = doc.get(key)

@@ -31,18 +31,11 @@ from pathlib import Path
 from rclpy.node import Node
 
 from actuation_core.ros import from_stamp, qos, run, to_stamp
-from sync_controller.fcc_profile import ProfileError, load_profile
+from sync_controller.fcc_profile import ProfileError, config_file, load_profile
 
 
 def default_profile() -> Path:
-    here = Path(__file__).resolve().parent
-    for candidate in (here.parent / "config" / "fcc_profile.yaml",
-                      here.parents[3] / "share" / "sync_controller" / "config" / "fcc_profile.yaml"):
-        if candidate.is_file():
-            return candidate
-    from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415
-
-    return Path(get_package_share_directory("sync_controller")) / "config" / "fcc_profile.yaml"
+    return config_file("fcc_profile.yaml")
 
 
 class FCCEmulator(Node):

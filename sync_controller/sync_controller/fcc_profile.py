@@ -21,7 +21,7 @@ from typing import Any
 
 import yaml
 
-__all__ = ["Segment", "Profile", "ProfileError", "load_profile"]
+__all__ = ["Segment", "Profile", "ProfileError", "load_profile", "config_file"]
 
 KINDS = ("hold", "step", "ramp", "sine_sweep")
 
@@ -48,6 +48,16 @@ class Profile:
     @property
     def duration(self) -> float:
         return sum(s.duration for s in self.segments)
+
+    def table(self) -> tuple[list[float], list[float]]:
+        """The profile sampled at its rate as a piecewise-constant table (times, values), changes only."""
+        times, values = [], []
+        for k in range(int(math.floor(self.duration * self.rate + 1e-9)) + 1):
+            v = self(k / self.rate)
+            if not values or v != values[-1]:
+                times.append(k / self.rate)
+                values.append(v)
+        return times, values
 
     def __call__(self, t: float) -> float:
         """Demanded position [m] at ``t`` seconds from the profile's start."""
@@ -78,6 +88,17 @@ def _num(seg: dict, key: str, where: str, default: float | None = None, positive
     if positive and v <= 0:
         raise ProfileError(f"{where}: '{key}' = {v!r} must be > 0")
     return float(v)
+
+
+def config_file(name: str) -> Path:
+    """``sync_controller/config/<name>``, in the source tree or the installed share folder."""
+    here = Path(__file__).resolve().parent
+    for candidate in (here.parent / "config" / name, here.parents[3] / "share" / "sync_controller" / "config" / name):
+        if candidate.is_file():
+            return candidate
+    from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415
+
+    return Path(get_package_share_directory("sync_controller")) / "config" / name
 
 
 def load_profile(path: str | Path) -> Profile:

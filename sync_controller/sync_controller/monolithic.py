@@ -48,8 +48,8 @@ from sync_controller.supervisor import Supervisor
 __all__ = ["System", "Trace", "simulate", "main"]
 
 TRACE_FIELDS = ("t", "demand", "reference_position", "ha_position", "ha_velocity", "ha_pressure", "ha_force",
-                "eha_position", "eha_velocity", "eha_pressure", "eha_force", "surface_position", "surface_velocity",
-                "load", "ha_current", "eha_voltage")
+                "eha_position", "eha_velocity", "eha_pressure", "eha_force", "eha_motor_speed", "surface_position",
+                "surface_velocity", "load", "ha_current", "eha_voltage")
 
 
 @dataclass
@@ -173,7 +173,7 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
                         surface_position=xd, surface_velocity=vd)
         for key, value in (("t", t), ("ha_position", sh[0]), ("ha_velocity", sh[1]),
                            ("ha_pressure", sh[2]), ("ha_force", fh), ("eha_position", se[0]),
-                           ("eha_velocity", se[1]), ("eha_pressure", se[2]), ("eha_force", fe),
+                           ("eha_velocity", se[1]), ("eha_pressure", se[2]), ("eha_force", fe), ("eha_motor_speed", se[3]),
                            ("surface_position", xd), ("surface_velocity", vd), ("load", load)):
             out[key][k] = value
         d = sup.step(m)  # the node also answers the last samples; the command is not applied
