@@ -8,9 +8,12 @@ part's model never biases another's:
   load pressure and force.
 * EHA: the applied motor voltage and the surface motion; compared with the rod position,
   velocity, load pressure, force, motor speed and armature current.
-* surface: both actuator forces (cubic Hermite, their derivative ``K (v - v_d)`` from the
-  recorded velocities) and the air load (held over each step); compared with its position and
-  velocity.
+* surface: inside the coupled model of the three parts (:func:`actuation_core.assembly.assemble`)
+  with the actuators at their identified (or given) parameters, driven by both applied commands
+  and the air load, all held over each step, so nothing is interpolated; compared with the surface
+  position and velocity. The actuators' forces are not interpolated between samples because they
+  carry the rods' 260 Hz modes, of which a cubic between 1 kHz samples misses a few per cent: on
+  the surface mass that alone was a bias of 1.7e-4, larger than its interval.
 
 Two stages (:func:`identify`):
 
@@ -42,9 +45,11 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
+from scipy.linalg import matrix_balance
 from scipy.optimize import least_squares
 from scipy.signal import lfilter
 
+from actuation_core.assembly import assemble
 from actuation_core.lti import LinearModel, discretize_poly, hermite_coefficients
 from eha_plant.model import EHAParams, eha_model
 from ha_plant.model import HAParams, ha_model
@@ -222,7 +227,8 @@ GROUPS: dict[str, Group] = {
         _eha_q, _eha_v,
         held={"cylinder.volume": "only E/V enters the equations",
               "damping_mode.coefficient": "passive mode is not fitted",
-              "motor.model_inductance": "a model choice, taken from the prior"},
+              "motor.model_inductance": "a model choice, taken from the prior",
+              "motor.inductance": "not in the model unless motor.model_inductance is true (then it is fitted)"},
         channels=tuple((f"eha_{k}", r) for k, r in _CYL_CHANNELS) + (("eha_motor_speed", "motor_speed"),
                                                                       ("eha_motor_current", "motor_current")),
         derived={"Re/Km": ("R_e/K_m", "A*ohm/(N*m)", {"Re": 1.0, "Km": -1.0})}),
@@ -241,8 +247,9 @@ NEEDS = {
            "surface_velocity"),
     "eha": ("eha_position", "eha_velocity", "eha_pressure", "eha_force", "eha_motor_speed", "eha_motor_current",
             "eha_voltage", "eha_active", "surface_position", "surface_velocity"),
-    "surface": ("surface_position", "surface_velocity", "ha_force", "eha_force", "ha_position", "eha_position",
-                "ha_velocity", "eha_velocity", "load"),
+    "surface": ("ha_position", "ha_velocity", "ha_pressure", "ha_force", "ha_current", "ha_active", "eha_position",
+                "eha_velocity", "eha_pressure", "eha_force", "eha_motor_speed", "eha_motor_current", "eha_voltage",
+                "eha_active", "surface_position", "surface_velocity", "load"),
 }
 
 
@@ -251,8 +258,9 @@ def windows(rec: Record, group: str, min_samples: int = 200) -> list[tuple[int, 
     """Index ranges ``[a, b]`` (inclusive) of ``rec`` usable for ``group``.
 
     A step ``k -> k + 1`` is usable when every needed signal is finite at both samples, the
-    actuator is active over it (HA, EHA; the surface is fitted in any mode), it lies before the
-    record's end for the group and has the record's step length. Windows shorter than
+    actuator is active over it (both of them for the surface, fitted in the coupled model), it lies
+    before the record's end for the group (for the surface: of either actuator) and has the
+    record's step length. Windows shorter than
     ``min_samples`` are dropped.
     """
     t = rec.t
@@ -266,13 +274,15 @@ def windows(rec: Record, group: str, min_samples: int = 200) -> list[tuple[int, 
             ok &= fin[:-1]          # acts over the step starting at t_k
         else:
             ok &= fin[:-1] & fin[1:]
-    if group in ("ha", "eha"):
-        ok &= rec[f"{group}_active"][:-1] > 0.5
+    parts = ("ha", "eha") if group == "surface" else (group,)
+    for w in parts:
+        ok &= rec[f"{w}_active"][:-1] > 0.5
     dt = np.diff(t)
     h = float(np.median(dt))
     ok &= np.abs(dt - h) < 1e-9
-    if group in rec.end:
-        ok &= t[:-1] < rec.end[group][0] - 1e-12
+    for w in parts:
+        if w in rec.end:
+            ok &= t[:-1] < rec.end[w][0] - 1e-12
     out = []
     k = 0
     n = ok.size
@@ -304,8 +314,11 @@ class _Sim:
     state_keys: tuple[str, ...]
 
 
-def _build(group: str, values: Mapping[str, Any]) -> _Sim:
-    """Model of ``group`` from validated ROS values (without prefix) and its output rows for the channels."""
+def _build(group: str, values: Mapping[str, Any], context: Mapping[str, Mapping[str, Any]] | None = None) -> _Sim:
+    """Model of ``group`` from ROS values (without prefix) and its output rows for the channels.
+
+    The surface's model is the coupled plant, the actuators from ``context["ha"]``, ``context["eha"]``.
+    """
     if group == "ha":
         m = ha_model(HAParams.from_values(values, owner="identify (ha)"))
         return _Sim(m, m.C[[1, 2, 3, 0]], m.D[[1, 2, 3, 0]], ("ha_position", "ha_velocity", "ha_pressure"))
@@ -324,24 +337,16 @@ def _build(group: str, values: Mapping[str, Any]) -> _Sim:
             D[5, 0] = 1.0 / p.R_e
         keys = ("eha_position", "eha_velocity", "eha_pressure", "eha_motor_speed")
         return _Sim(m, C, D, keys + (("eha_motor_current",) if p.model_inductance else ()))
-    m = surface_model(SurfaceParams.from_values(values, owner="identify (surface)"))
-    return _Sim(m, m.C[:2], m.D[:2], ("surface_position", "surface_velocity"))
-
-
-def _stiffness(records: Sequence[Record], which: str) -> float:
-    """K from the recorded force and relative rod position, F = K (x - x_d) (least squares)."""
-    dx = np.concatenate([rec[f"{which}_position"] - rec["surface_position"] for rec in records])
-    f = np.concatenate([rec[f"{which}_force"] for rec in records])
-    ok = np.isfinite(dx) & np.isfinite(f)
-    den = float(np.dot(dx[ok], dx[ok]))
-    return float(np.dot(dx[ok], f[ok]) / den) if den > 0 else 0.0   # no relative motion: no force to interpolate
+    ha, eha = _build("ha", context["ha"]), _build("eha", context["eha"])
+    m = assemble(ha.model, eha.model, surface_model(SurfaceParams.from_values(values, owner="identify (surface)")))
+    return _Sim(m, m.C[2:4], m.D[2:4], ha.state_keys + eha.state_keys + ("surface_position", "surface_velocity"))
 
 
 @dataclass
 class _Window:
     """The recorded inputs of one window, as polynomial coefficients per step, and its outputs."""
 
-    coeffs: tuple[np.ndarray, ...]      # c_0..c_3, each (steps, inputs)
+    coeffs: tuple[np.ndarray, ...]      # c_0.. (up to c_3), each (steps, inputs); missing ones are zero
     w_samples: np.ndarray               # inputs at the samples (for the feed-through), (samples, inputs)
     xs: np.ndarray                      # recorded states, (samples, states): x0 of any stretch
     y: np.ndarray                       # recorded outputs, (samples, channels)
@@ -353,7 +358,7 @@ class _Window:
 
 
 
-def _window_data(rec: Record, group: str, a: int, b: int, sim: _Sim, stiffness: Mapping[str, float]) -> _Window:
+def _window_data(rec: Record, group: str, a: int, b: int, sim: _Sim) -> _Window:
     s = slice(a, b + 1)
     h = _step(rec)
     xd, vd = rec["surface_position"][s], rec["surface_velocity"][s]
@@ -365,58 +370,60 @@ def _window_data(rec: Record, group: str, a: int, b: int, sim: _Sim, stiffness: 
         # the feed-through at a sample uses the command of the step that ended there (as the nodes report)
         u_at = np.concatenate([[rec["ha_current" if group == "ha" else "eha_voltage"][max(a - 1, 0)]], u])
         w_samples = np.column_stack([u_at, xd])
-    else:
-        cols = []
-        for which in ("ha", "eha"):
-            f = rec[f"{which}_force"][s]
-            df = stiffness[which] * (rec[f"{which}_velocity"][s] - vd)
-            cols.append(hermite_coefficients(f[:-1], df[:-1], f[1:], df[1:], h))
-        load = rec["load"][a:b]
-        z = np.zeros_like(load)
-        coeffs = tuple(np.column_stack([cols[0][j], cols[1][j], load if j == 0 else z]) for j in range(4))
-        w_samples = np.column_stack([rec["ha_force"][s], rec["eha_force"][s],
-                                     np.concatenate([rec["load"][a:b], rec["load"][b - 1:b]])])
+    else:  # the coupled plant: both commands and the load, all held over the step
+        u = np.column_stack([rec["ha_current"][a:b], rec["eha_voltage"][a:b], rec["load"][a:b]])
+        coeffs = (u,)
+        w_samples = np.zeros((b - a + 1, 3))     # no feed-through into the surface's position and velocity
     xs = np.column_stack([rec[k][s] for k in sim.state_keys])
     y = np.column_stack([rec[k][s] for k, _ in GROUPS[group].channels])
     return _Window(coeffs, w_samples, xs, y, rec.t[s])
 
 
-def _respond(sim: _Sim, win: _Window, h: float) -> np.ndarray:
-    """Outputs of ``sim`` over ``win``: exact response to the polynomial inputs, from the recorded initial state."""
-    step = discretize_poly(sim.model, h, order=3)
-    drive = sum(c @ g.T for c, g in zip(win.coeffs, step.G))       # (steps, states)
-    x = propagate(step.Phi, drive, win.x0)
-    return x @ sim.C.T + win.w_samples @ sim.D.T
+def _respond(sim: _Sim, wins: Sequence[_Window], h: float) -> list[np.ndarray]:
+    """Outputs of ``sim`` over each window: exact response to the polynomial inputs, from the recorded initial state."""
+    step = discretize_poly(sim.model, h, order=max(len(w.coeffs) for w in wins) - 1)
+    prop = Propagator(step.Phi)
+    out = []
+    for w in wins:
+        drive = sum(c @ g.T for c, g in zip(w.coeffs, step.G))       # (steps, states)
+        out.append(prop(drive, w.x0) @ sim.C.T + w.w_samples @ sim.D.T)
+    return out
 
 
-def propagate(phi: np.ndarray, drive: np.ndarray, x0: np.ndarray) -> np.ndarray:
-    """States ``x_0..x_n`` of ``x_{k+1} = phi x_k + drive_k``.
+class Propagator:
+    """States ``x_0..x_n`` of ``x_{k+1} = phi x_k + drive_k``, for many drives.
 
-    Along the eigenvectors of ``phi`` (states scaled to unit magnitude first) each mode is a
-    first-order recursion run by ``scipy.signal.lfilter``; a plain loop when ``phi`` is not safely
-    diagonalisable.
+    Along the eigenvectors of ``phi`` (states scaled to comparable magnitude first) each mode is
+    a first-order recursion run by ``scipy.signal.lfilter``; a plain loop when ``phi`` is not
+    safely diagonalisable.
     """
-    n = drive.shape[0]
-    scale = np.maximum(np.max(np.abs(drive), axis=0, initial=0.0), np.abs(x0))
-    scale = np.where(scale > 0, scale, 1.0)
-    ps = phi * scale[None, :] / scale[:, None]
-    lam, vec = np.linalg.eig(ps)
-    if np.linalg.cond(vec) < 1e6:
-        vinv = np.linalg.inv(vec)
-        z0 = vinv @ (x0 / scale)
-        dz = (drive / scale) @ vinv.T
-        z = np.empty((n + 1, lam.size), dtype=complex)
-        z[0] = z0
-        for i, li in enumerate(lam):
-            z[1:, i] = lfilter([1.0], [1.0, -li], dz[:, i], zi=[li * z0[i]])[0]
-        return (z @ vec.T).real * scale
-    x = np.empty((n + 1, phi.shape[0]))
-    x[0] = xk = x0
-    phi_t = phi.T
-    for k in range(n):
-        xk = xk @ phi_t + drive[k]
-        x[k + 1] = xk
-    return x
+
+    def __init__(self, phi: np.ndarray):
+        self.phi = phi
+        # balanced first (states of very different units): ps = D^-1 phi D
+        ps, (self.scale, _) = matrix_balance(phi, permute=False, separate=True)
+        self.lam, self.vec = np.linalg.eig(ps)
+        self.modal = bool(np.linalg.cond(self.vec) < 1e6)
+        if self.modal:
+            self.vinv = np.linalg.inv(self.vec)
+
+    def __call__(self, drive: np.ndarray, x0: np.ndarray) -> np.ndarray:
+        n = drive.shape[0]
+        if self.modal:
+            z0 = self.vinv @ (x0 / self.scale)
+            dz = (drive / self.scale) @ self.vinv.T
+            z = np.empty((n + 1, self.lam.size), dtype=complex)
+            z[0] = z0
+            for i, li in enumerate(self.lam):
+                z[1:, i] = lfilter([1.0], [1.0, -li], dz[:, i], zi=[li * z0[i]])[0]
+            return (z @ self.vec.T).real * self.scale
+        x = np.empty((n + 1, self.phi.shape[0]))
+        x[0] = xk = x0
+        phi_t = self.phi.T
+        for k in range(n):
+            xk = xk @ phi_t + drive[k]
+            x[k + 1] = xk
+        return x
 
 
 # -------------------------------------------------------------------------------- equation error
@@ -629,7 +636,8 @@ def _inverse(jac: np.ndarray) -> np.ndarray:
 
 
 def identify(records: Sequence[Record], group: str, prior: Mapping[str, Any], *, tolerance: float = 0.02,
-             max_passes: int = 4, keep_response: bool = False) -> GroupResult:
+             max_passes: int = 4, keep_response: bool = False,
+             actuators: Mapping[str, Mapping[str, Any]] | None = None) -> GroupResult:
     """Fit the quantities of ``group`` to ``records``, starting from the ROS values ``prior``.
 
     Parameters
@@ -644,6 +652,9 @@ def identify(records: Sequence[Record], group: str, prior: Mapping[str, Any], *,
         values held, and the fallback of every quantity not identified.
     tolerance : float
         Largest relative half-width of a 95 % interval for a quantity to count as identified.
+    actuators : mapping, optional
+        For the surface: ROS values (without prefix) of the HA and the EHA (``{"ha": ..., "eha": ...}``)
+        of the coupled model it is fitted in, best their identified values.
 
     Raises
     ------
@@ -651,7 +662,9 @@ def identify(records: Sequence[Record], group: str, prior: Mapping[str, Any], *,
         When no record has a usable window for the group.
     """
     g = GROUPS[group]
-    sim0 = _build(group, prior)
+    if group == "surface" and not (actuators and "ha" in actuators and "eha" in actuators):
+        raise ValueError("the surface is fitted in the coupled model: give the actuators' values (actuators=)")
+    sim0 = _build(group, prior, actuators)
     qprior = g.to_quantities(prior)
     keys = [k for k in (q.key for q in g.quantities) if k in qprior]
     meta = {q.key: q for q in g.quantities}
@@ -666,8 +679,7 @@ def identify(records: Sequence[Record], group: str, prior: Mapping[str, Any], *,
                                   f"in active mode)")
     h = _step(wins[0][0])
     horizon = max(10, int(round(HORIZON / h)))
-    stiffness = {w: _stiffness(records, w) for w in ("ha", "eha")} if group == "surface" else {}
-    data = [_window_data(rec, group, a0, min(a0 + horizon, b), sim0, stiffness)
+    data = [_window_data(rec, group, a0, min(a0 + horizon, b), sim0)
             for rec, a, b in wins for a0 in range(a, b, horizon) if min(a0 + horizon, b) - a0 >= 10]
     res_floor = np.array([RESOLUTION[kind] for _, kind in g.channels])
     n_samples = sum(w.y.shape[0] - 1 for w in data)     # compared from each window's second sample on
@@ -680,8 +692,8 @@ def identify(records: Sequence[Record], group: str, prior: Mapping[str, Any], *,
 
     def residual(theta: np.ndarray, free: Sequence[str], sigma: np.ndarray) -> np.ndarray:
         q = {k: qprior[k] * math.exp(t) for k, t in zip(free, theta)}
-        sim = _build(group, values_of(q))
-        return np.concatenate([((_respond(sim, w, h)[1:] - w.y[1:]) / sigma).ravel() for w in data])
+        sim = _build(group, values_of(q), actuators)
+        return np.concatenate([((y[1:] - w.y[1:]) / sigma).ravel() for y, w in zip(_respond(sim, data, h), data)])
 
     # stage 1: equation error, used as the start where it is within START_FACTOR of the prior and fits better
     ee = equation_error(wins, group)
@@ -700,8 +712,8 @@ def identify(records: Sequence[Record], group: str, prior: Mapping[str, Any], *,
         """Stage 2 on ``free``; re-weighted once if a channel's residual RMS exceeds its resolution."""
         for _ in range(2):
             x0 = np.clip([math.log(current[k] / qprior[k]) for k in free], -bound * 0.99, bound * 0.99)
-            fit = least_squares(residual, x0, args=(free, sigma), method="trf", bounds=(-bound, bound),
-                                diff_step=1e-7, xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=100 * len(free))
+            fit = least_squares(residual, x0, args=(free, sigma), method="trf", bounds=(-bound, bound), x_scale="jac",
+                                diff_step=1e-7, xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=100 * len(free))
             current.update({k: qprior[k] * math.exp(t) for k, t in zip(free, fit.x)})
             r = (fit.fun * np.tile(sigma, n_samples)).reshape(n_samples, n_ch)
             new_sigma = np.maximum(res_floor, np.sqrt(np.mean(r * r, axis=0)))
@@ -783,10 +795,10 @@ def identify(records: Sequence[Record], group: str, prior: Mapping[str, Any], *,
     final = {k: (current[k] if k in idx else qprior[k]) for k in keys}
     values = values_of(final)
     identified_values = {name for name in values if _maps_identified(group, name, idx)}
-    sim = _build(group, values)
+    sim = _build(group, values, actuators)
     rms = {}
     response = []
-    resid = [(_respond(sim, w, h) - w.y)[1:] for w in data]
+    resid = [(y - w.y)[1:] for y, w in zip(_respond(sim, data, h), data)]
     allres = np.concatenate(resid)
     for i, (key, _) in enumerate(g.channels):
         rms[key] = float(np.sqrt(np.mean(allres[:, i] ** 2)))

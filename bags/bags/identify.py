@@ -110,7 +110,9 @@ def priors(base: Path, group: str) -> dict[str, Any]:
 # --------------------------------------------------------------------------------- the YAML file
 def _float(v: float) -> str:
     """A float as rcl's parser and PyYAML both read it as a float (a dot in the mantissa)."""
-    text = repr(float(v))
+    text = f"{float(v):.7g}"
+    if "e" not in text and "." not in text and "inf" not in text and "nan" not in text:
+        text += ".0"
     if "e" in text and "." not in text.split("e")[0]:
         text = text.replace("e", ".0e", 1)
     return text
@@ -147,16 +149,18 @@ def _emit(tree: Mapping[str, Any], comments: Mapping[str, str], indent: int, pre
     return lines
 
 
-def _comments(res: GroupResult, prefix: str) -> dict[str, str]:
+def _comments(res: GroupResult, prefix: str, prior: Mapping[str, Any]) -> dict[str, str]:
+    """Per ROS parameter of the written section: identified (and how well), not identified, or held (why)."""
     by_key = {e.key: e for e in res.estimates}
+    held = GROUPS[res.group].held
     out = {}
-    for name in res.values:
+    for name, value in res.values.items():
         src = sources(res.group).get(name)
-        if name in GROUPS[res.group].held:
-            out[prefix + name] = f"base value: {GROUPS[res.group].held[name]}"
-        elif src:
-            ests = [by_key[k] for k in src if k in by_key]
-            if ests and all(e.identified for e in ests):
+        if name in held and (value == prior.get(name) or not src):
+            out[prefix + name] = f"base value: {held[name]}"
+        elif src and all(k in by_key for k in src):
+            ests = [by_key[k] for k in src]
+            if all(e.identified for e in ests):
                 out[prefix + name] = "identified: " + "; ".join(
                     f"{e.symbol} = {e.estimate:.6g} {e.unit} (95 % +-{100 * e.rel_halfwidth:.2g} %)" for e in ests)
             else:
@@ -199,7 +203,7 @@ def write_parameters(path: Path, base: Path, results: Mapping[str, GroupResult],
             if node == "surface_plant" and g != "surface":
                 continue
             flat.update({prefix + k: v for k, v in res.values.items() if k in _spec_names(g)})
-            comments.update(_comments(res, prefix))
+            comments.update(_comments(res, prefix, priors(base, g)))
         if node == "sync_controller":
             for g in ("ha", "eha"):
                 if g not in results:  # the controller needs complete models: the base's
@@ -346,10 +350,13 @@ def _run(argv: list[str] | None = None) -> int:
             prior = priors(base, g)
         except ParameterError as exc:
             fail(str(exc))
-        print(f"{PROG}: {g}: fitting {len(GROUPS[g].quantities)} quantities ...", file=sys.stderr, flush=True)
+        print(f"{PROG}: {g}: fitting ...", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
+        # the surface is fitted in the coupled model: the actuators at their values identified just now, or the base's
+        actuators = {w: (results[w].values if w in results else priors(base, w)) for w in ("ha", "eha")}
         try:
-            results[g] = identify(records, g, prior, tolerance=a.tolerance, keep_response=not a.no_plots)
+            results[g] = identify(records, g, prior, tolerance=a.tolerance, keep_response=not a.no_plots,
+                                  actuators=actuators)
         except (IdentificationError, ParameterError) as exc:
             fail(f"{g}: {exc}")
         wall[g] = time.perf_counter() - t0

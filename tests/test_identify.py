@@ -1,0 +1,197 @@
+"""identify: physical parameters from bags of the distributed system (every node its own process).
+
+The plant of the recorded run is perturbed by known amounts (+-20 %); ``identify`` runs as a user
+runs it (its own process, the documented options) and must give the identifiable quantities
+within 2 % with 95 % intervals that cover the truth, say what it cannot identify in a badly
+excited bag instead of returning numbers, and refuse a bag without a needed topic in one line.
+"""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from actuation_core.params import default_params_file, load_section, subtree
+from actuation_core.ros import loopback_env
+from bags.identification import GROUPS
+
+#: the perturbed plant: ROS parameter of each node -> factor on its Table 5 value
+PERTURBED = {
+    "ha_plant": {"ha.servo_valve.flow_gain": 1.2, "ha.servo_valve.pressure_gain": 0.8, "ha.cylinder.leakage": 1.2,
+                 "ha.cylinder.bulk_modulus": 0.8, "ha.cylinder.viscous_damping": 1.2},
+    "eha_plant": {"eha.cylinder.leakage": 0.8, "eha.cylinder.bulk_modulus": 1.2, "eha.cylinder.viscous_damping": 0.8,
+                  "eha.motor.resistance": 1.2, "eha.motor.torque_constant": 0.8, "eha.motor.back_emf_constant": 1.2,
+                  "eha.motor.inertia": 0.8},
+    "surface_plant": {"surface.mass": 1.2, "surface.damping": 0.8, "surface.aero_stiffness": 1.2},
+}
+#: the issue's targets: quantity keys per part that must come within 2 %
+TARGETS = {"ha": ("Kce", "KqKi", "EV", "B"), "eha": ("Cl", "EV", "B", "Re/Km"), "surface": ("Bd",)}
+
+
+def _true_values() -> dict[str, dict[str, float]]:
+    base = default_params_file()
+    out = {}
+    for node, factors in PERTURBED.items():
+        values = load_section(base, node)
+        values.update({k: values[k] * f for k, f in factors.items()})
+        out[node] = values
+    return out
+
+
+def _truth(group: str) -> dict[str, float]:
+    node = {"ha": "ha_plant", "eha": "eha_plant", "surface": "surface_plant"}[group]
+    values = _true_values()[node]
+    q = GROUPS[group].to_quantities(subtree(values, GROUPS[group].prefix) if group != "surface" else values)
+    for key, (_, _, powers) in GROUPS[group].derived.items():
+        q[key] = math.prod(q[k] ** p for k, p in powers.items())
+    return q
+
+
+def _identify(*args: str, timeout: float = 900.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "bags.identify", *args], capture_output=True, text=True,
+                          timeout=timeout, env=loopback_env(0))
+
+
+@pytest.fixture(scope="module")
+def perturbed_bag(tmp_path_factory):
+    from sync_controller.runner import RunConfig, run_scenario
+
+    tmp = tmp_path_factory.mktemp("ident")
+    bag = tmp / "perturbed"
+    extra = {node: {k: v for k, v in _true_values()[node].items() if k in PERTURBED[node]} for node in PERTURBED}
+    res = run_scenario(RunConfig(scenario="identification", controller="pid", duration=5.0, record=bag, out_dir=tmp,
+                                 quiet=True, extra=extra))
+    assert res.ok, res.message
+    return bag
+
+
+@pytest.fixture(scope="module")
+def identified(perturbed_bag):
+    out = perturbed_bag.parent / "identified"
+    res = _identify(str(perturbed_bag), "--output-dir", str(out))
+    assert res.returncode == 0, res.stderr[-3000:]
+    return out, json.loads((out / "identification.json").read_text()), res
+
+
+def test_identification_recovers_the_perturbed_plant_within_2_percent(identified):
+    out, doc, res = identified
+    rows = []
+    for group, keys in TARGETS.items():
+        g = doc["groups"][group]
+        truth = _truth(group)
+        assert g["rank"] == g["quantities"], (group, g["rank"])
+        est = {e["key"]: e for e in g["estimates"] + g["derived"]}
+        for key in keys:
+            e = est[key]
+            assert e["identified"], (group, key, e["reason"])
+            err = e["estimate"] / truth[key] - 1.0
+            rows.append((group, e["symbol"], truth[key], e["estimate"], err, e["rel_halfwidth"]))
+            assert abs(err) < 0.02, (group, key, err)
+            assert e["low"] <= truth[key] <= e["high"], (group, key, e["low"], truth[key], e["high"])
+        # every quantity it says it identified is right and its interval covers the truth
+        for e in g["estimates"]:
+            if e["identified"] and e["key"] in truth:
+                assert abs(e["estimate"] / truth[e["key"]] - 1.0) < 0.02, (group, e["key"])
+                assert e["low"] <= truth[e["key"]] <= e["high"], (group, e["key"], e["low"], truth[e["key"]],
+                                                                   e["high"])
+    for r in rows:
+        print("%-8s %-12s truth %-12.6g estimate %-12.6g error %+.2e  95 %% +-%.2e" % r)
+    # the perturbation is far outside the intervals: the prior would not have passed
+    ha = {e["key"]: e for e in doc["groups"]["ha"]["estimates"]}
+    assert not ha["KqKi"]["low"] <= ha["KqKi"]["prior"] <= ha["KqKi"]["high"]
+    md = (out / "identification.md").read_text()
+    assert "| K_q K_i |" in md and "Jacobian rank 7 of 7" in md
+    for png in ("ha.png", "eha.png", "surface.png"):
+        assert (out / png).stat().st_size > 10_000
+
+
+def test_identified_parameter_file_is_what_the_nodes_read(identified):
+    from eha_plant.model import EHAParams
+    from ha_plant.model import HAParams
+
+    out, doc, _ = identified
+    path = out / "identified.yaml"
+    ctrl = load_section(path, "sync_controller")
+    ha, eha = HAParams.from_values(subtree(ctrl, "ha.")), EHAParams.from_values(subtree(ctrl, "eha."))
+    true_ha = _true_values()["ha_plant"]
+    assert ha.K_q * ha.K_i == pytest.approx(true_ha["ha.servo_valve.flow_gain"] * true_ha["ha.servo_valve.opening_gain"],
+                                            rel=0.02)
+    assert ha.K_c + ha.cyl.C_l == pytest.approx(true_ha["ha.servo_valve.pressure_gain"] + true_ha["ha.cylinder.leakage"],
+                                                rel=0.02)
+    assert eha.R_e / eha.K_m == pytest.approx(_truth("eha")["Re/Km"], rel=0.02)
+    # the plants keep the base file's values: only the controller's nominal model changes
+    assert load_section(path, "ha_plant") == load_section(default_params_file(), "ha_plant")
+    text = path.read_text()
+    assert "# identified: K_q K_i" in text and "base value: only E/V enters the equations" in text
+
+
+def test_badly_excited_bag_is_reported_as_not_identifying(tmp_path):
+    """Constant demand, no load: nothing moves, so nothing can be identified; no numbers come out."""
+    from sync_controller.runner import RunConfig, run_scenario
+
+    bag = tmp_path / "constant"
+    res = run_scenario(RunConfig(scenario="step", controller="pid", duration=2.0, record=bag, out_dir=tmp_path,
+                                 quiet=True, extra={"sync_controller": {"demand.profile": "none"}}))
+    assert res.ok, res.message
+    out = tmp_path / "id"
+    r = _identify(str(bag), "--output-dir", str(out), "--groups", "ha", "eha", "--no-plots")
+    assert r.returncode == 1, r.stderr
+    assert "NOT identified" in r.stderr and "K_q K_i" in r.stderr
+    doc = json.loads((out / "identification.json").read_text())
+    for group in ("ha", "eha"):
+        g = doc["groups"][group]
+        assert g["rank"] == 0
+        assert all(not e["identified"] and e["estimate"] is None and e["low"] is None for e in g["estimates"])
+        assert all("not excited" in e["reason"] for e in g["estimates"])
+    text = (out / "identified.yaml").read_text()
+    assert "NOT identified, base value kept" in text
+    ctrl = load_section(out / "identified.yaml", "sync_controller")
+    assert subtree(ctrl, "ha.") == subtree(load_section(default_params_file(), "sync_controller"), "ha.")
+
+
+def test_bag_without_a_needed_topic_gets_one_line(tmp_path):
+    from bags.bagio import BagWriter
+    from bags.msgdefs import full_definition, type_hash
+
+    bag = tmp_path / "partial"
+    w = BagWriter(bag)
+    for topic, typ in (("/surface/state", "interfaces/msg/SurfaceState"), ("/ha/state", "interfaces/msg/ActuatorState")):
+        w.add_topic(topic, typ, definition=full_definition(typ), type_hash=type_hash(typ))
+    w.close()
+    r = _identify(str(bag), "--output-dir", str(tmp_path / "out"), timeout=120)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "lacks" in lines[0] and "/eha/state" in lines[0] and lines[0].startswith("identify: error:")
+    assert not (tmp_path / "out").exists()
+    # the HA alone needs only what the bag has
+    r = _identify(str(bag), "--groups", "ha", "--output-dir", str(tmp_path / "out2"), timeout=120)
+    assert r.returncode == 2 and "too few" in r.stderr
+
+
+def test_hermite_discretisation_is_exact_for_cubic_inputs():
+    """discretize_poly with hermite_coefficients integrates a cubic input exactly (against a fine ODE solve)."""
+    from scipy.integrate import solve_ivp
+
+    from actuation_core.lti import LinearModel, discretize, discretize_poly, hermite_coefficients
+
+    a = np.array([[0.0, 1.0], [-400.0, -3.0]])
+    m = LinearModel(a, np.array([[0.0], [2.0]]), np.eye(2), np.zeros((2, 1)), ("x", "v"), ("u",), ("x", "v"))
+    h = 0.01
+    c = np.array([0.3, -2.0, 40.0, -700.0])           # u(t) = c0 + c1 t + c2 t^2 + c3 t^3
+    u = lambda t: c[0] + c[1] * t + c[2] * t ** 2 + c[3] * t ** 3   # noqa: E731
+    du = lambda t: c[1] + 2 * c[2] * t + 3 * c[3] * t ** 2          # noqa: E731
+    sol = solve_ivp(lambda t, x: a @ x + m.B[:, 0] * u(t), (0, h), [0.01, -0.2], rtol=1e-12, atol=1e-15,
+                    method="DOP853")
+    step = discretize_poly(m, h, 3)
+    coeffs = [np.array([v]) for v in hermite_coefficients(u(0.0), du(0.0), u(h), du(h), h)]
+    x1 = step(np.array([0.01, -0.2]), *coeffs)
+    assert np.allclose(x1, sol.y[:, -1], rtol=1e-9, atol=1e-13)
+    # the first-order hold is the same construction with order 1
+    foh = discretize(m, h)
+    assert np.allclose(foh.G0 + foh.G1, discretize_poly(m, h, 1).G[0])
