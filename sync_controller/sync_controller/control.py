@@ -38,6 +38,10 @@ class Measurement:
     eha_force: float
     surface_position: float
     surface_velocity: float
+    # what the fault monitor also uses (NaN: not measured, the residual that needs it is not evaluated)
+    ha_applied_current: float = math.nan   # the current the HA's valve applied over the step that ended [A]
+    eha_motor_speed: float = math.nan      # [rad/s]
+    eha_motor_current: float = math.nan    # armature current [A]
 
     @property
     def force_fighting(self) -> float:

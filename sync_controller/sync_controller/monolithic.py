@@ -9,7 +9,10 @@ the last bit, and its distance to ``exact`` is the coupling error.
 
 Samples follow the distributed run: plant outputs at ``t_k = k h``,
 ``k = 0..N``; the command computed from the samples at ``t_k`` is held over
-``[t_k, t_k+1)``. Plant faults (``fault.*`` of ``ha_plant`` / ``eha_plant``,
+``[t_k, t_k+1)``. As in the nodes, the controller's nominal models (``ha.*`` / ``eha.*`` of
+the ``sync_controller`` section, :attr:`System.controller_ha` / :attr:`System.controller_eha`)
+are read independently of the plant's true parameters (the ``ha_plant`` / ``eha_plant``
+sections), so a controller/plant mismatch is represented. Plant faults (``fault.*`` of ``ha_plant`` / ``eha_plant``,
 :mod:`actuation_core.plant_fault`) act as in the nodes: from the first step
 starting at or after ``fault.time``.
 """
@@ -21,7 +24,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -32,7 +35,7 @@ from actuation_core.lti import discretize
 from actuation_core.params import ParameterError, default_params_file, load_section, subtree, validate
 from actuation_core.plant_fault import VALVE_JAM, PlantFault
 from eha_plant.model import FAULTS as EHA_FAULTS
-from eha_plant.model import EHAParams, eha_model
+from eha_plant.model import EHAParams, eha_model, motor_current
 from eha_plant.model import with_fault as eha_with_fault
 from ha_plant.model import FAULTS as HA_FAULTS
 from ha_plant.model import HAParams, ha_model
@@ -57,6 +60,8 @@ class Trace:
     """Time series of one run, SI units; plant values at ``t``, commands/load over ``[t, t + h)``."""
 
     data: dict[str, np.ndarray] = field(default_factory=dict)
+    detections: list = field(default_factory=list)   # actuator faults the monitor found (monitor.Detection)
+    modes: list = field(default_factory=list)        # (t, mode) at every change of the operating mode
 
     def __getitem__(self, key: str) -> np.ndarray:
         if key == "force_fighting":
@@ -66,7 +71,11 @@ class Trace:
 
 @dataclass(frozen=True)
 class System:
-    """Validated parameters of one configuration of the whole system."""
+    """Validated parameters of one configuration of the whole system.
+
+    ``ha`` / ``eha`` are the plant's true parameters; ``controller_ha`` / ``controller_eha`` the
+    nominal models of the model-based controllers (None: the plant's own, no mismatch).
+    """
 
     ha: HAParams
     eha: EHAParams
@@ -76,11 +85,22 @@ class System:
     controller_values: Mapping[str, Any]
     ha_fault: PlantFault = PlantFault()
     eha_fault: PlantFault = PlantFault()
+    controller_ha: HAParams | None = None
+    controller_eha: EHAParams | None = None
+
+    def controller_models(self) -> dict[str, Any]:
+        """The nominal models the controller is built with (``ha``, ``eha``)."""
+        return {"ha": self.controller_ha or self.ha, "eha": self.controller_eha or self.eha}
 
     @classmethod
     def from_file(cls, params_file: str | Path | None = None, scenario: str = "square",
                   overrides: Mapping[str, Mapping[str, Any]] | None = None) -> "System":
-        """Read ``params_file`` (default: the project's Table 5 file) and apply ``scenario``."""
+        """Read ``params_file`` (default: the project's Table 5 file) and apply ``scenario``.
+
+        ``overrides`` maps node names to parameter values, as ``run --set NODE.PARAM=VALUE``:
+        ``ha_plant`` / ``eha_plant`` change the plant, ``sync_controller`` the controller (its
+        ``ha.*`` / ``eha.*`` entries are its nominal models).
+        """
         path = Path(params_file) if params_file else default_params_file()
         over = scenario_overrides(scenario)
         for node, vals in (overrides or {}).items():
@@ -99,16 +119,21 @@ class System:
                    surface=SurfaceParams.from_values(surf), load=LoadProfile.from_values(surf),
                    demand=DemandProfile.from_values(ctrl), controller_values=ctrl,
                    ha_fault=PlantFault.from_values(ha, HA_FAULTS, "ha_plant"),
-                   eha_fault=PlantFault.from_values(eha, EHA_FAULTS, "eha_plant"))
+                   eha_fault=PlantFault.from_values(eha, EHA_FAULTS, "eha_plant"),
+                   controller_ha=HAParams.from_values(subtree(ctrl, "ha."), owner="sync_controller (nominal ha.*)"),
+                   controller_eha=EHAParams.from_values(subtree(ctrl, "eha."),
+                                                        owner="sync_controller (nominal eha.*)"))
 
 
 def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt: float = 1e-3,
              coupling: str = "exact", nodes: int = 10,
-             events: Sequence[tuple[float, str, str]] = ()) -> Trace:
+             events: Sequence[tuple[float, str, str]] = (), observe: Callable[[Supervisor], Any] | None = None
+             ) -> Trace:
     """Run ``controller`` on the plant for ``duration`` seconds at control period ``dt``.
 
     ``events`` are operator requests ``(t, "mode" | "controller", value)`` applied before the
     control step at the first sample with ``t_k >= t``, as the node applies service calls.
+    ``observe(supervisor)`` is called once before the run (e.g. to record the fault monitor's residuals).
     """
     def actuator_models(faulty: dict[str, bool]) -> dict[tuple[str, str], Any]:
         ha = ha_with_fault(system.ha, system.ha_fault.kind, system.ha_fault.factor) if faulty["ha"] else system.ha
@@ -125,7 +150,9 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
     vals = validate(LIMIT_SPECS + PID_SPECS + controller_specs(), system.controller_values, "sync_controller")
     vals.update({k: v for k, v in system.controller_values.items() if k not in vals})
     sup = Supervisor(dt, vals, Limits.from_values(vals), controller, system.demand,
-                     extra={"ha": system.ha, "eha": system.eha})
+                     extra=system.controller_models())
+    if observe is not None:
+        observe(sup)
     pending = sorted(events)
     n_steps = max(1, round(duration / dt))
     nh, ne = models["ha", "active"].A.shape[0], models["eha", "active"].A.shape[0]
@@ -149,6 +176,8 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
     else:
         raise ValueError(f"coupling {coupling!r}: expected 'exact' or 'interface'")
     uh = ue = load = 0.0
+    detections: list = []
+    modes: list = []
     for k in range(n_steps + 1):
         t = k * dt
         if coupling == "exact":
@@ -170,13 +199,18 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
                 sup.select(value)
         m = Measurement(t=t, demand=0.0, ha_position=sh[0], ha_velocity=sh[1], ha_pressure=sh[2],
                         ha_force=fh, eha_position=se[0], eha_velocity=se[1], eha_pressure=se[2], eha_force=fe,
-                        surface_position=xd, surface_velocity=vd)
+                        surface_position=xd, surface_velocity=vd, ha_applied_current=uh, eha_motor_speed=se[3],
+                        eha_motor_current=motor_current(system.eha, se, ue))
         for key, value in (("t", t), ("ha_position", sh[0]), ("ha_velocity", sh[1]),
                            ("ha_pressure", sh[2]), ("ha_force", fh), ("eha_position", se[0]),
                            ("eha_velocity", se[1]), ("eha_pressure", se[2]), ("eha_force", fe), ("eha_motor_speed", se[3]),
                            ("surface_position", xd), ("surface_velocity", vd), ("load", load)):
             out[key][k] = value
         d = sup.step(m)  # the node also answers the last samples; the command is not applied
+        if d.detection is not None:
+            detections.append(d.detection)
+        if not modes or modes[-1][1] != sup.mode:
+            modes.append((t, sup.mode))
         out["demand"][k] = d.measurement.demand
         out["reference_position"][k] = d.command.reference_position
         if k == n_steps:
@@ -207,7 +241,7 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
             xe = ce.advance(xe, xs[0], sol.positions, ue)
             xs = sol.state
         mode_h, mode_e = d.ha_mode, d.eha_mode  # a mode asked for in step k acts from step k + 1
-    return Trace(out)
+    return Trace(out, detections, modes)
 
 
 def main(argv: list[str] | None = None) -> int:

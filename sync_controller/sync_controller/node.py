@@ -30,6 +30,7 @@ from ha_plant.model import SPECS as HA_SPECS, HAParams
 from sync_controller.controllers import CONTROLLERS, controller_specs
 from sync_controller.demand import DEMAND_SPECS, FCC_SPECS, DemandProfile, FCCDemand
 from sync_controller.faults import INPUT_FAULT_SPECS, WATCHDOG_SPECS, InputFault, Sample, Watchdog
+from sync_controller.monitor import MONITOR_SPECS
 from sync_controller.supervisor import MODES, Supervisor
 
 NODE_SPECS = (
@@ -52,7 +53,7 @@ class ControllerNode(Node):
         self._Cmd, self._CState, self._Status, self._AState = ActuatorCommand, ControllerState, ControllerStatus, \
             ActuatorState
         v = declare_and_validate(self, NODE_SPECS + DEMAND_SPECS + FCC_SPECS + LIMIT_SPECS + PID_SPECS
-                                 + controller_specs() + WATCHDOG_SPECS + INPUT_FAULT_SPECS)
+                                 + controller_specs() + WATCHDOG_SPECS + INPUT_FAULT_SPECS + MONITOR_SPECS)
         self.input_fault = InputFault(v)
         self.watchdog = Watchdog(v)
         self.used: dict[str, Sample] = {}
@@ -140,6 +141,17 @@ class ControllerNode(Node):
         self.sup.set_mode(f"{other}_active", t, why)
         self._fault("mode_change", f"{key}_plant", f"active_active -> {other}_active: {why}", t,
                     severity=self._Fault.SEVERITY_DEGRADED)
+        self._publish_status()
+
+    def _detected(self, det) -> None:
+        """The monitor found an actuator fault (the Supervisor has switched to A/P if it could): report it."""
+        who = f"{det.actuator}_plant"
+        self.get_logger().error(f"fault detected at t = {det.t:.3f} s: {det.describe()}; mode {self.sup.mode}")
+        self._fault("fault_detected", who, f"{det.describe()} (detected at t = {det.t:.3f} s)", det.t,
+                    severity=self._Fault.SEVERITY_DEGRADED)
+        if self.sup.mode_since == det.t and self.sup.mode_reason.startswith("monitor"):
+            self._fault("mode_change", who, f"active_active -> {self.sup.mode}: {self.sup.mode_reason}", det.t,
+                        severity=self._Fault.SEVERITY_DEGRADED)
         self._publish_status()
 
     def _fault(self, kind: str, target: str, detail: str, t: float | None = None, *, severity: int) -> None:
@@ -264,8 +276,12 @@ class ControllerNode(Node):
         m = Measurement(t=t, demand=0.0, ha_position=ha.position, ha_velocity=ha.velocity,
                         ha_pressure=ha.load_pressure, ha_force=ha.force, eha_position=eha.position,
                         eha_velocity=eha.velocity, eha_pressure=eha.load_pressure, eha_force=eha.force,
-                        surface_position=sf.position, surface_velocity=sf.velocity)
+                        surface_position=sf.position, surface_velocity=sf.velocity,
+                        ha_applied_current=s["ha"].command, eha_motor_speed=s["eha"].motor_speed,
+                        eha_motor_current=s["eha"].motor_current)
         d = self.sup.step(m)
+        if d.detection is not None:
+            self._detected(d.detection)
         c = d.command
         stamp = to_stamp(t_ns)
         cmd = self._Cmd()

@@ -14,6 +14,10 @@ k + 1 (the actuators have already sent their maps for step k; a mode valve
 takes milliseconds to switch anyway). Switching is bumpless: at every change
 of controller or of mode the newly active control law is aligned to the
 commands actually applied, so the first new command continues the last one.
+
+The fault monitor (:mod:`sync_controller.monitor`) runs first in every step; a detected actuator
+fault switches to active/passive with the healthy actuator through :meth:`Supervisor.set_mode`,
+in the same step, and is reported in the :class:`Decision`.
 """
 from __future__ import annotations
 
@@ -23,6 +27,7 @@ from typing import Any, Mapping
 from sync_controller.control import Command, Controller, Limits, Measurement
 from sync_controller.controllers import CONTROLLERS, make_controller
 from sync_controller.demand import DemandProfile, FCCDemand
+from sync_controller.monitor import Detection, Monitor
 
 __all__ = ["MODES", "Supervisor", "Decision"]
 
@@ -37,6 +42,7 @@ class Decision:
     measurement: Measurement   # with the demand in force
     ha_mode: str               # "active" or "damping", for the plant
     eha_mode: str
+    detection: Detection | None = None   # an actuator fault the monitor found in this step
 
 
 class Supervisor:
@@ -64,6 +70,9 @@ class Supervisor:
         self.mode_reason = "start"
         self._realign = False
         self.last: Command | None = None
+        models = self.extra.get("ha"), self.extra.get("eha")
+        self.monitor = Monitor(dt, values, *models) if all(models) else None
+        self._plant_modes = ("active", "active")
 
     def _build(self, name: str) -> Controller:
         if name not in CONTROLLERS:
@@ -97,6 +106,9 @@ class Supervisor:
         self.mode, self.mode_since, self.mode_reason = "active_active", 0.0, "start"
         self._realign = False
         self.last = None
+        self._plant_modes = ("active", "active")
+        if self.monitor is not None:
+            self.monitor.reset()
 
     # -- the control step ---------------------------------------------------------------------
     def demand(self, t: float) -> float:
@@ -105,6 +117,7 @@ class Supervisor:
     def step(self, m: Measurement) -> Decision:
         """Command for the period starting at ``m.t`` (``m.demand`` is ignored: the supervisor sets it)."""
         m = replace(m, demand=self.demand(m.t))
+        detection = self._monitor(m)
         if self._realign and self.last is not None:
             self.controller.align(m, self.last)
             self._realign = False
@@ -117,4 +130,18 @@ class Supervisor:
             c.ha_current, c.ha_feedforward, c.ha_feedback, c.ha_force_fighting = 0.0, 0.0, 0.0, 0.0
             ha_mode = "damping"
         self.last = c
-        return Decision(command=c, measurement=m, ha_mode=ha_mode, eha_mode=eha_mode)
+        self._plant_modes = (ha_mode, eha_mode)
+        return Decision(command=c, measurement=m, ha_mode=ha_mode, eha_mode=eha_mode, detection=detection)
+
+    def _monitor(self, m: Measurement) -> Detection | None:
+        """Run the monitor on the step that ended at ``m.t``; on a detection go active/passive with the other."""
+        if self.monitor is None:
+            return None
+        found = self.monitor.update(m, self.last, self._plant_modes,
+                                    (self.mode != "eha_active", self.mode != "ha_active"))
+        if found is None or not self.monitor.enabled:
+            return None
+        other = "eha" if found.actuator == "ha" else "ha"
+        if self.mode == "active_active" and other not in self.monitor.detected:
+            self.set_mode(f"{other}_active", m.t, f"monitor: {found.describe()}")
+        return found

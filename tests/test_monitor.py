@@ -1,0 +1,152 @@
+"""Fault monitoring: each plant fault detected, isolated and answered with A/P within the bound, on the
+distributed system (through the runner, every node its own process) and in the monolithic reference;
+no false alarm on nominal runs of every scenario and controller, nor on +-10 % plants."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+
+from bags.traces import load_trace
+from sync_controller.controllers import CONTROLLERS
+from sync_controller.monolithic import System, simulate
+from sync_controller.runner import RunConfig, run_scenario
+from sync_controller.scenarios import SCENARIOS
+
+BOUND = 0.05          # detection within 50 ms of the fault
+FAULTS = {"valve_jam": "ha_plant", "supply_loss": "ha_plant", "torque_loss": "eha_plant"}
+T_FAULT = 2.0         # the square load is released then: the jammed valve's command moves at once
+
+
+def read(bag, topic: str) -> list:
+    with AnyReader([bag]) as r:
+        conns = [c for c in r.connections if c.topic == topic]
+        return [r.deserialize(raw, c.msgtype) for c, _, raw in r.messages(connections=conns)] if conns else []
+
+
+def stamp(m) -> float:
+    return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+
+
+def _after_switch(tr, t_switch: float, active: str) -> tuple[float, float]:
+    """Largest |e_f| and largest load of the active actuator once the passive mode acts."""
+    t = tr["t"]
+    after = t > t_switch + 1e-3 + 1e-9
+    ef = np.abs(tr["ha_force"][after] - tr["eha_force"][after])
+    return float(ef.max()), float(np.abs(tr[f"{active}_force"][after]).max())
+
+
+@pytest.fixture(scope="module", params=list(FAULTS))
+def faulty_run(request, tmp_path_factory):
+    kind = request.param
+    node = FAULTS[kind]
+    tmp = tmp_path_factory.mktemp(kind)
+    bag = tmp / "bag"
+    extra = {node: {"fault.kind": kind, "fault.time": T_FAULT}}
+    res = run_scenario(RunConfig(scenario="square", controller="integrated_fuzzy", duration=4.0, record=bag,
+                                 out_dir=tmp, quiet=True, extra=extra))
+    assert res.ok, res.message
+    return kind, node, bag, extra
+
+
+def test_distributed_fault_detected_isolated_and_answered_with_ap(faulty_run):
+    kind, node, bag, extra = faulty_run
+    who = node.split("_")[0]
+    other = "eha" if who == "ha" else "ha"
+    events = read(bag, "/faults")
+    detected = [e for e in events if e.kind == "fault_detected"]
+    assert len(detected) == 1, [(e.source, e.kind, e.target, e.detail) for e in events]
+    d = detected[0]
+    assert d.source == "sync_controller" and d.target == node and d.severity == d.SEVERITY_DEGRADED
+    assert kind in d.detail
+    injected = next(e for e in events if e.kind == kind)
+    latency = stamp(d) - stamp(injected)
+    assert stamp(injected) == pytest.approx(T_FAULT)
+    assert 0.0 < latency <= BOUND, latency
+    modes = [(stamp(m), m.mode) for m in read(bag, "/controller/state")]
+    t_switch = next(t for t, m in modes if m != "active_active")
+    assert t_switch == pytest.approx(stamp(d))
+    assert {m for t, m in modes if t >= t_switch} == {f"{other}_active"}
+    assert {m for t, m in modes if t < t_switch} == {"active_active"}
+    assert any(e.kind == "mode_change" and e.target == node for e in events)
+    tr = load_trace(bag)
+    ef_after, load_after = _after_switch(tr, t_switch, other)
+    print(f"{kind}: detected after {latency * 1e3:.0f} ms; max |e_f| after the switch {ef_after:.0f} N, "
+          f"active actuator's load up to {load_after:.0f} N")
+    assert ef_after <= 1.1 * load_after
+    # the distributed run equals the monolithic run of the same code, detection included
+    ref = simulate(System.from_file(None, "square", overrides=extra), "integrated_fuzzy", duration=4.0,
+                   coupling="interface")
+    assert [(x.actuator, x.kind) for x in ref.detections] == [(who, kind)]
+    assert ref.detections[0].t == pytest.approx(stamp(d), abs=1e-9)
+    assert np.max(np.abs(tr["surface_position"] - ref["surface_position"])) < 1e-9
+    assert np.max(np.abs(tr["ha_force"] - tr["eha_force"] - ref["force_fighting"])) < 1e-3
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+@pytest.mark.parametrize("kind", list(FAULTS))
+def test_monolithic_fault_detected_within_the_bound(kind, controller):
+    node = FAULTS[kind]
+    who, other = node.split("_")[0], "eha" if node == "ha_plant" else "ha"
+    for scenario, tf in (("square", 2.0), ("sine", 2.5)):
+        tr = simulate(System.from_file(None, scenario, overrides={node: {"fault.kind": kind, "fault.time": tf}}),
+                      controller, duration=4.0)
+        assert [(d.actuator, d.kind) for d in tr.detections] == [(who, kind)], (scenario, tr.detections)
+        d = tr.detections[0]
+        assert 0.0 < d.t - tf <= BOUND, (scenario, d.t - tf)
+        assert [m for _, m in tr.modes] == ["active_active", f"{other}_active"]
+        ef_after, load_after = _after_switch(tr, d.t, other)
+        assert ef_after <= 1.1 * load_after, (scenario, ef_after, load_after)
+
+
+def test_a_jam_that_the_command_never_leaves_is_harmless_and_not_reported():
+    """Step demand, no load: the command hardly moves after 2 s, so the stuck valve does what it would do anyway."""
+    tr = simulate(System.from_file(None, "step", overrides={"ha_plant": {"fault.kind": "valve_jam",
+                                                                         "fault.time": 2.0}}), "pid", duration=4.0)
+    healthy = simulate(System.from_file(None, "step"), "pid", duration=4.0)
+    assert tr.detections == []
+    assert np.max(np.abs(tr["surface_position"] - healthy["surface_position"])) < 1e-5
+
+
+@pytest.mark.parametrize("scenario", sorted(SCENARIOS))
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_no_false_alarm_on_nominal_monolithic_runs(scenario, controller):
+    tr = simulate(System.from_file(None, scenario), controller, duration=5.0)
+    assert tr.detections == [] and [m for _, m in tr.modes] == ["active_active"]
+
+
+@pytest.mark.parametrize("scenario, controller", [(s, c) for s in ("square", "sine") for c in CONTROLLERS]
+                         + [("identification", "integrated_fuzzy"), ("step", "pid")])
+def test_no_false_alarm_on_nominal_distributed_runs(distributed, scenario, controller):
+    bag = distributed(scenario, controller)
+    assert [e.kind for e in read(bag, "/faults") if e.kind in ("fault_detected", "mode_change")] == []
+    assert {m.mode for m in read(bag, "/controller/state")} == {"active_active"}
+
+
+def test_no_false_alarm_on_perturbed_plants():
+    """A small Monte Carlo of +-10 % plants (the documented one has 200: monitor_thresholds)."""
+    from sync_controller.monitor_study import perturbed
+
+    combos = [(s, c) for s in sorted(SCENARIOS) for c in CONTROLLERS]
+    for i, (scenario, controller) in enumerate(combos):
+        system = perturbed(System.from_file(None, scenario), (7, i), 0.1)
+        assert system.ha != system.controller_models()["ha"]
+        tr = simulate(system, controller, duration=5.0)
+        assert tr.detections == [], (scenario, controller, tr.detections)
+
+
+def test_monitor_off_keeps_both_actuators_active():
+    over = {"ha_plant": {"fault.kind": "supply_loss", "fault.time": 2.0}, "sync_controller": {"monitor.enabled": False}}
+    tr = simulate(System.from_file(None, "square", overrides=over), "pid", duration=3.0)
+    assert tr.detections == [] and [m for _, m in tr.modes] == ["active_active"]
+
+
+def test_thresholds_are_parameters_with_ranges():
+    from actuation_core.params import ParameterError
+    from sync_controller.monitor import MONITOR_SPECS
+
+    names = {s.name for s in MONITOR_SPECS}
+    assert {"monitor.enabled", "monitor.ha_flow.absolute", "monitor.eha_torque.relative"} <= names
+    with pytest.raises(ParameterError, match="monitor.ha_flow.relative"):
+        simulate(System.from_file(None, "step", overrides={"sync_controller": {"monitor.ha_flow.relative": -1.0}}),
+                 "pid", duration=0.01)
