@@ -29,6 +29,8 @@ setup(
             'fcc_emulator = sync_controller.fcc_emulator:main',
             'run = sync_controller.runner:main',
             'monolithic = sync_controller.monolithic:main',
+            'closed_loop = sync_controller.closed_loop:main',
+            'monitor_thresholds = sync_controller.monitor_study:main',
         ],
     },
 )

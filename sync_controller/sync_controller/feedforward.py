@@ -27,6 +27,14 @@ Realisation (each choice a parameter of :data:`FEEDFORWARD_SPECS`):
   error after a pressure step (``1 - (1 + tau s) F = s^2 / (s^2 + 2 zeta w s + w^2)``).
   The same filter for both cylinders (``C_hl = C_el`` in Table 5) gives both
   actuators the same load droop (condition 2 of Eq. 9).
+* When the two cylinders leak differently (an identified plant, a worn actuator), the part of
+  each one's leakage above the smaller of the two (``feedforward.leakage_split``) is compensated
+  with the raw measured pressure: both then droop alike through the filter, as condition 2 of
+  Eq. 9 asks, and the ~45 Hz mode keeps the leakage damping of the smaller leakage in both
+  cylinders (the raw term cancels only the extra). With equal leakages (Table 5) the extra is 0
+  and nothing changes. Measured with the HA's leakage doubled and known to the controller
+  (square load): peak force fighting before the load 877 -> 280 N, under the load -4226 -> -1464 N
+  (nominal plant: 215 N, -981 N).
 * Terms that act instantly, not through an integration - the valve's
   flow/pressure gain ``K_c P_h`` and the load torque ``V_p P_e`` on the motor -
   use the raw measurement.
@@ -58,6 +66,10 @@ FEEDFORWARD_SPECS: tuple[Spec, ...] = (
     Spec("feedforward.leakage_lead", "-",
          "leakage terms use P_hat = P_f + (2 zeta/w) dP_f/dt, removing the filter's lag, which would "
          "integrate into a rod position error after each load change", kind=bool, default=True),
+    Spec("feedforward.leakage_split", "-",
+         "the part of each cylinder's leakage above the smaller of the two uses the raw measured pressure, so "
+         "that both actuators droop alike through the filter (no effect with equal leakages)", kind=bool,
+         default=True),
     Spec("feedforward.step_mean", "-",
          "use the trajectory's mean velocity/acceleration over the control period (exact for a command "
          "held over the period) instead of its value at the sample", kind=bool, default=True),
@@ -125,18 +137,29 @@ class _PressureFeedforward:
         return self.filter.step(pressure)
 
 
+def _split(own: float, other: float | None) -> tuple[float, float]:
+    """(filtered, raw) parts of a cylinder's leakage ``own`` against the other cylinder's (None: no split)."""
+    if other is None or other >= own:
+        return own, 0.0
+    return other, own - other
+
+
 class HAFeedforward(_PressureFeedforward):
-    """Eq. (10) on the measured HA load pressure (see the module docstring for the realisation)."""
+    """Eq. (10) on the measured HA load pressure (see the module docstring for the realisation).
+
+    ``other_leakage``: the EHA cylinder's leakage, for ``feedforward.leakage_split`` (None: no split).
+    """
 
     def __init__(self, p: HAParams, dt: float, filter_hz: float = 8.0, filter_zeta: float = 0.70710678,
-                 leakage_lead: bool = True, pressure_compensation: bool = True):
+                 leakage_lead: bool = True, pressure_compensation: bool = True, other_leakage: float | None = None):
         super().__init__(dt, filter_hz, filter_zeta, leakage_lead, pressure_compensation)
         c = p.cyl
         k = 1.0 / (p.K_i * p.K_q)
+        leak, extra = _split(c.C_l, other_leakage)
         self._kv = k * c.A
         self._kdp = k * c.V / (4.0 * c.E)
-        self._kleak = k * c.C_l
-        self._kvalve = k * p.K_c
+        self._kleak = k * leak
+        self._kvalve = k * (p.K_c + extra)    # the extra leakage acts instantly, like the valve's K_c
         self.params = p
 
     def step(self, velocity: float, pressure: float) -> float:
@@ -149,18 +172,23 @@ class HAFeedforward(_PressureFeedforward):
 
 
 class EHAFeedforward(_PressureFeedforward):
-    """EHA analogue of Eq. (10) on the measured EHA load pressure."""
+    """EHA analogue of Eq. (10) on the measured EHA load pressure.
+
+    ``other_leakage``: the HA cylinder's leakage, for ``feedforward.leakage_split`` (None: no split).
+    """
 
     def __init__(self, p: EHAParams, dt: float, filter_hz: float = 8.0, filter_zeta: float = 0.70710678,
-                 leakage_lead: bool = True, pressure_compensation: bool = True):
+                 leakage_lead: bool = True, pressure_compensation: bool = True, other_leakage: float | None = None):
         super().__init__(dt, filter_hz, filter_zeta, leakage_lead, pressure_compensation)
         c = p.cyl
+        leak, extra = _split(c.C_l, other_leakage)
         g = p.R_e / (p.K_m * p.V_p)
         self._kv = g * p.B_me * c.A            # per m/s of rod velocity
         self._ka = g * p.J_m * c.A             # per m/s^2 of rod acceleration
         comp = c.V / (4.0 * c.E)
         self._kb_dp = g * p.B_me * comp        # B_me * compressibility * dP
-        self._kb_leak = g * p.B_me * c.C_l     # B_me * leakage * P_leak
+        self._kb_leak = g * p.B_me * leak      # B_me * leakage * P_leak
+        self._kb_raw = g * p.B_me * extra      # the extra leakage on the raw pressure
         self._kj_ddp = g * p.J_m * comp        # J_m * compressibility * d2P
         self._kj_leak = g * p.J_m * c.C_l      # J_m * leakage * dP_leak
         self._ktorque = p.R_e / p.K_m * p.V_p  # load torque
@@ -174,4 +202,4 @@ class EHAFeedforward(_PressureFeedforward):
         pf, dpf, ddpf = self._pressure(pressure)
         lead = self.lead
         return (u + self._kb_dp * dpf + self._kb_leak * (pf + lead * dpf) + self._kj_ddp * ddpf
-                + self._kj_leak * (dpf + lead * ddpf) + self._ktorque * pressure)
+                + self._kj_leak * (dpf + lead * ddpf) + (self._ktorque + self._kb_raw) * pressure)

@@ -104,8 +104,9 @@ class IntegratedFuzzy:
                   filter_zeta=p["feedforward.pressure_filter.damping"],
                   leakage_lead=p["feedforward.leakage_lead"],
                   pressure_compensation=p["feedforward.pressure_compensation"])
-        self.ha_ff = HAFeedforward(ha, dt, **ff)
-        self.eha_ff = EHAFeedforward(eha, dt, **ff)
+        split = p["feedforward.leakage_split"]
+        self.ha_ff = HAFeedforward(ha, dt, **ff, other_leakage=eha.cyl.C_l if split else None)
+        self.eha_ff = EHAFeedforward(eha, dt, **ff, other_leakage=ha.cyl.C_l if split else None)
         self.step_mean = p["feedforward.step_mean"]
         method, res = p["fuzzy.inference"], p["fuzzy.resolution"]
         fp = fptc_inference(method, res)
