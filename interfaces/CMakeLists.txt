@@ -3,8 +3,9 @@ project(interfaces)
 
 # ---------------------------------------------------------------------------------------------
 # Workarounds for building against the ROS 2 Jazzy wheels from PyPI through scikit-build-core
-# (`pip install ./interfaces`). SKBUILD is only defined by scikit-build-core, so a normal
-# `colcon build` against a full ROS 2 install never enters this block.
+# (`pip install ./interfaces`). SKBUILD is only defined by scikit-build-core, so `colcon build`
+# (against a full ROS 2 install, or in a venv holding the wheels) never enters this block; the
+# include-path workaround (2, below) applies to both.
 # ---------------------------------------------------------------------------------------------
 if(SKBUILD)
   find_package(Python3 REQUIRED COMPONENTS Interpreter Development.Module NumPy)
@@ -71,26 +72,43 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   DEPENDENCIES std_msgs builtin_interfaces
 )
 
-if(SKBUILD)
-  # 2. The wheels' imported *__rosidl_generator_py targets (std_msgs, builtin_interfaces, ...) carry
-  #    the include path of the machine that built the wheels (/opt/python/cp311-cp311/include/...).
-  #    Point them at this interpreter's Python and NumPy headers instead.
-  get_property(_imported_targets DIRECTORY PROPERTY IMPORTED_TARGETS)
-  foreach(_tgt IN LISTS _imported_targets)
-    if(_tgt MATCHES "__rosidl_generator_py$")
-      get_target_property(_incs ${_tgt} INTERFACE_INCLUDE_DIRECTORIES)
-      set(_fixed "")
-      if(_incs)
-        foreach(_inc IN LISTS _incs)
-          # drop the wheel build machine's Python/NumPy paths (and anything else that does not exist)
-          if(EXISTS "${_inc}" AND NOT _inc MATCHES "^/opt/python/")
-            list(APPEND _fixed "${_inc}")
-          endif()
-        endforeach()
+# 2. The ROS 2 wheels from PyPI (whether built here by scikit-build-core or by `colcon build` in a venv
+#    holding them) ship imported *__rosidl_generator_py targets (std_msgs, builtin_interfaces, ...) whose
+#    include path is the one of the machine that built the wheels (/opt/python/cp311-cp311/include/...):
+#    CMake refuses a non-existent path at generate time. Point them at this interpreter's Python and NumPy
+#    headers instead. A full ROS 2 install has no such path, so nothing changes there.
+get_property(_imported_targets DIRECTORY PROPERTY IMPORTED_TARGETS)
+set(_broken_targets "")
+foreach(_tgt IN LISTS _imported_targets)
+  if(_tgt MATCHES "__rosidl_generator_py$")
+    get_target_property(_incs ${_tgt} INTERFACE_INCLUDE_DIRECTORIES)
+    foreach(_inc IN LISTS _incs)
+      if(NOT EXISTS "${_inc}")
+        list(APPEND _broken_targets ${_tgt})
+        break()
       endif()
-      list(APPEND _fixed ${Python3_INCLUDE_DIRS} ${Python3_NumPy_INCLUDE_DIRS})
-      set_target_properties(${_tgt} PROPERTIES INTERFACE_INCLUDE_DIRECTORIES "${_fixed}")
-    endif()
+    endforeach()
+  endif()
+endforeach()
+if(_broken_targets)
+  if(NOT SKBUILD)
+    set(Python3_FIND_VIRTUALENV FIRST)
+    find_package(Python3 REQUIRED COMPONENTS Interpreter Development.Module NumPy)
+  endif()
+  list(LENGTH _broken_targets _n_broken)
+  message(STATUS "ROS wheels: rewriting the include path of ${_n_broken} imported rosidl_generator_py targets "
+                 "to ${Python3_INCLUDE_DIRS};${Python3_NumPy_INCLUDE_DIRS}")
+  foreach(_tgt IN LISTS _broken_targets)
+    get_target_property(_incs ${_tgt} INTERFACE_INCLUDE_DIRECTORIES)
+    set(_fixed "")
+    foreach(_inc IN LISTS _incs)
+      # drop the wheel build machine's Python/NumPy paths (and anything else that does not exist)
+      if(EXISTS "${_inc}" AND NOT _inc MATCHES "^/opt/python/")
+        list(APPEND _fixed "${_inc}")
+      endif()
+    endforeach()
+    list(APPEND _fixed ${Python3_INCLUDE_DIRS} ${Python3_NumPy_INCLUDE_DIRS})
+    set_target_properties(${_tgt} PROPERTIES INTERFACE_INCLUDE_DIRECTORIES "${_fixed}")
   endforeach()
 endif()
 

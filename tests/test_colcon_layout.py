@@ -1,18 +1,17 @@
-"""The ament_python packages build with `colcon build` into the layout `ros2 run` expects.
+"""The whole repository builds with `colcon build` into the layout `ros2 run` expects.
 
 A user with a full ROS 2 Jazzy install builds this repository with colcon; here colcon (colcon-core,
-colcon-ros from the venv) builds a copy of the node packages into a temporary build/install/log base,
-and the test checks, per package: the ament index marker, the installed package.xml, and every console
-script of setup.py as an executable under lib/<pkg>/ (where `ros2 run` looks; not in bin/).
-
-The `interfaces` package (ament_cmake + rosidl) is not built: colcon's cmake build needs a full ROS
-install (ament_cmake on CMAKE_PREFIX_PATH through setup files the PyPI wheels do not ship). It is not
-copied into the workspace either, so colcon treats it as an external dependency instead of demanding its
-install/interfaces/share/interfaces/package.sh (what --packages-skip would do).
+colcon-ros from the venv) builds a copy of every package, `interfaces` (ament_cmake + rosidl, against the
+ament_cmake and rosidl wheels of requirements.txt) included, into a temporary build/install/log base.
+The tests check, per package: the ament index marker, the installed package.xml, and every console
+script of setup.py as an executable under lib/<pkg>/ (where `ros2 run` looks; not in bin/); and that
+after `source install/setup.bash` the overlay takes precedence over the venv (ament index, Python
+modules, the message libraries).
 """
 from __future__ import annotations
 
 import ast
+import json
 import os
 import shutil
 import subprocess
@@ -25,7 +24,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 NODE_PACKAGES = ("actuation_core", "bags", "eha_plant", "ha_plant", "surface_plant", "sync_controller")
-BUILD_TIMEOUT = 300
+BUILD_TIMEOUT = 1200  # interfaces (rosidl, C and C++ type supports) takes one to four minutes on 2 cores
 
 
 def _build_type(pkg_dir: Path) -> str | None:
@@ -60,12 +59,12 @@ def console_scripts(setup_py: Path) -> list[tuple[str, str]]:
 
 @pytest.fixture(scope="module")
 def colcon_install(tmp_path_factory):
-    """Build a copy of the ament_python packages with colcon; return (install base, seconds, log)."""
+    """Build a copy of every package with colcon; return (install base, seconds, log)."""
     pytest.importorskip("colcon_core", reason="colcon is installed by scripts/setup (requirements.txt)")
     base = tmp_path_factory.mktemp("colcon")
     src = base / "src"
     ignore = shutil.ignore_patterns("__pycache__", "*.egg-info", "build", "install", "log", "*.pyc")
-    for pkg in ament_python_packages():
+    for pkg in ament_python_packages() + ["interfaces"]:
         shutil.copytree(ROOT / pkg, src / pkg, ignore=ignore, symlinks=True)
     env = dict(os.environ)
     env["COLCON_HOME"] = str(base / "colcon_home")  # no user defaults.yaml / mixins
@@ -99,9 +98,68 @@ def test_node_packages_are_ament_python():
 
 def test_colcon_builds_every_package(colcon_install):
     install, took, log = colcon_install
-    print(f"colcon build of {len(ament_python_packages())} packages: {took:.1f} s")
-    for pkg in ament_python_packages():
+    print(f"colcon build of {len(ament_python_packages()) + 1} packages: {took:.1f} s")
+    for pkg in ament_python_packages() + ["interfaces"]:
         assert f"Finished <<< {pkg}" in log, f"colcon did not build {pkg}:\n{log[-2000:]}"
+
+
+OVERLAY_CHECK = """
+import json, os, rclpy
+from ament_index_python.packages import get_package_prefix
+import interfaces.msg, sync_controller.node
+rclpy.init()
+node = rclpy.create_node('overlay_check')
+pub = node.create_publisher(interfaces.msg.FaultEvent, '/overlay_check', 10)  # loads the C type support
+pub.publish(interfaces.msg.FaultEvent(severity=interfaces.msg.FaultEvent.SEVERITY_INVALID))
+print(json.dumps({'prefix': {p: get_package_prefix(p) for p in ('interfaces', 'sync_controller', 'surface_plant')},
+                  'interfaces': interfaces.msg.__file__, 'sync_controller': sync_controller.node.__file__}))
+"""
+
+
+@pytest.mark.parametrize("shell_setup", ["source scripts/env.sh", ". .venv/bin/activate"])
+def test_overlay_takes_precedence_over_the_venv(colcon_install, shell_setup, tmp_path):
+    """After `source install/setup.bash` on top of the venv, everything comes from the overlay."""
+    from actuation_core.ros import loopback_env  # noqa: PLC0415
+    from sync_controller.runner import free_domain_id  # noqa: PLC0415
+
+    install, _, _ = colcon_install
+    script = tmp_path / "check.py"
+    script.write_text(OVERLAY_CHECK)
+    env = {k: v for k, v in loopback_env(free_domain_id()).items()
+           if k not in ("AMENT_PREFIX_PATH", "PYTHONPATH", "VIRTUAL_ENV", "_ROS_WHEELS_BOOTSTRAP_COMPLETE")}
+    cmd = f"cd {ROOT} && {shell_setup} && source {install}/setup.bash && python {script}"
+    res = subprocess.run(["bash", "-c", cmd], env=env, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+    got = json.loads(res.stdout.strip().splitlines()[-1])
+    for pkg, prefix in got["prefix"].items():
+        assert Path(prefix).is_relative_to(install), f"{pkg} resolves to {prefix}, not the overlay {install}"
+    for key in ("interfaces", "sync_controller"):
+        assert Path(got[key]).is_relative_to(install), f"{key} imported from {got[key]}, not the overlay"
+
+
+def test_pip_check_is_clean():
+    """Every declared requirement of what scripts/setup installed is installed (`interfaces` included)."""
+    res = subprocess.run([sys.executable, "-m", "pip", "check"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_interfaces_pins_match_requirements():
+    """interfaces/pyproject.toml's build and run requirements are pinned identically in requirements.txt
+    (the venv's colcon build uses the latter, pip's isolated build the former)."""
+    import tomllib  # noqa: PLC0415
+
+    meta = tomllib.loads((ROOT / "interfaces" / "pyproject.toml").read_text())
+    wanted = meta["build-system"]["requires"] + meta["project"]["dependencies"]
+    pins = {}
+    for line in (ROOT / "requirements.txt").read_text().splitlines():
+        line = line.split("#", 1)[0].strip()
+        if "==" in line:
+            name, version = line.split("==")
+            pins[name.split("[")[0].strip().lower().replace("_", "-")] = version.strip()
+    for req in wanted:
+        name, version = req.split("==")
+        key = name.split("[")[0].strip().lower().replace("_", "-")
+        assert pins.get(key) == version.strip(), f"{req} (interfaces/pyproject.toml) is {pins.get(key)!r} in requirements.txt"
 
 
 @pytest.mark.parametrize("pkg", NODE_PACKAGES)
