@@ -195,3 +195,62 @@ def test_hermite_discretisation_is_exact_for_cubic_inputs():
     # the first-order hold is the same construction with order 1
     foh = discretize(m, h)
     assert np.allclose(foh.G0 + foh.G1, discretize_poly(m, h, 1).G[0])
+
+
+def test_identification_scenario_flown_by_the_fcc_emulator(tmp_path):
+    """The FCC profile of the identification scenario, flown by the example FCC over /fcc/demand (the load
+    sweep from the scenario): the record identifies the HA and the EHA as well."""
+    from sync_controller.fcc_profile import config_file, load_profile
+    from sync_controller.runner import RunConfig, run_scenario
+
+    profile = config_file("identification.yaml")
+    bag = tmp_path / "fcc"
+    res = run_scenario(RunConfig(scenario="identification", controller="pid", duration=6.0, record=bag,
+                                 out_dir=tmp_path, quiet=True, fcc_profile=profile, fcc_summary=tmp_path / "fcc.json"))
+    assert res.ok, res.message
+    summary = json.loads((tmp_path / "fcc.json").read_text())
+    assert summary["demands_rejected"] == 0
+    demands = _read(bag, "/fcc/demand")
+    expected = load_profile(profile)
+    t0 = summary["profile_start_s"]
+    sent = {round((_stamp(m) - t0) * expected.rate): m.position for m in demands if _stamp(m) >= t0 - 1e-9}
+    assert len(sent) >= 0.9 * expected.duration * expected.rate
+    assert all(abs(v - expected(k / expected.rate)) < 1e-12 for k, v in sent.items())
+    out = tmp_path / "id"
+    r = _identify(str(bag), "--output-dir", str(out), "--groups", "ha", "eha", "--no-plots")
+    assert r.returncode == 0, r.stderr[-2000:]
+    doc = json.loads((out / "identification.json").read_text())
+    ha = {e["key"]: e for e in doc["groups"]["ha"]["estimates"]}
+    assert ha["KqKi"]["estimate"] == pytest.approx(ha["KqKi"]["prior"], rel=0.005)   # the nominal plant
+
+
+def _read(bag, topic):
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as r:
+        conns = [c for c in r.connections if c.topic == topic]
+        return [r.deserialize(raw, c.msgtype) for c, _, raw in r.messages(connections=conns)] if conns else []
+
+
+def _stamp(m) -> float:
+    return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+
+
+def test_closed_loop_command(tmp_path):
+    """`closed_loop --scenarios square`: the integrated fuzzy controller on the HA-leakage-x2 plant, before and
+    after it is given the identified model (distributed runs)."""
+    r = subprocess.run([sys.executable, "-m", "sync_controller.closed_loop", "--scenarios", "square", "--duration",
+                        "3", "--out", str(tmp_path)], capture_output=True, text=True, timeout=3600,
+                       env=loopback_env(0))
+    assert r.returncode == 0, r.stderr[-3000:]
+    session = next(tmp_path.glob("closed_loop-*"))
+    doc = json.loads((session / "report.json").read_text())
+    m = doc["metrics"]["square"]
+    for k in ("ef_peak_before_load", "ef_extremum_under_load", "ef_rms"):
+        nominal, before, after = (abs(m[x][k]) for x in ("nominal", "before", "after"))
+        print(f"{k}: nominal {nominal:.0f} N, before {before:.0f} N, after {after:.0f} N")
+        assert before > 10 * nominal                     # the unknown leakage is a large mismatch
+        assert after - nominal < 0.05 * (before - nominal)   # the identified model removes 95 % of it
+    ctrl = load_section(session / "identified" / "identified.yaml", "sync_controller")
+    assert ctrl["ha.servo_valve.pressure_gain"] + ctrl["ha.cylinder.leakage"] == pytest.approx(3.75e-11, rel=0.02)
+    assert "| square | ef_peak_before_load |" in (session / "report.md").read_text()
