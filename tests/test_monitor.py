@@ -160,3 +160,32 @@ def test_thresholds_are_parameters_with_ranges():
     with pytest.raises(ParameterError, match="monitor.ha_flow.relative"):
         simulate(System.from_file(None, "step", overrides={"sync_controller": {"monitor.ha_flow.relative": -1.0}}),
                  "pid", duration=0.01)
+
+
+def test_thresholds_command_writes_a_parameter_file_the_controller_accepts(tmp_path):
+    """`monitor_thresholds --plants 8 --no-faults` (the README's command): thresholds from healthy runs, no false
+    alarm on them, written as a sync_controller section."""
+    import json
+    import subprocess
+    import sys
+
+    from actuation_core.params import load_section, validate
+    from sync_controller.monitor import MONITOR_SPECS
+
+    out = tmp_path / "thr"
+    r = subprocess.run([sys.executable, "-m", "sync_controller.monitor_study", "--plants", "8", "--no-faults",
+                        "--output-dir", str(out)], capture_output=True, text=True, timeout=3600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    values = load_section(out / "thresholds.yaml", "sync_controller")
+    v = validate(MONITOR_SPECS, values, "thresholds.yaml")
+    doc = json.loads((out / "report.json").read_text())
+    assert doc["false_alarms"] == []
+    for key, t in doc["thresholds"].items():
+        assert v[f"monitor.{key}.absolute"] == pytest.approx(t["absolute"], rel=1e-6)
+        assert t["absolute"] >= 3.0 * t["nominal_max"] and t["relative"] == pytest.approx(1.5 * t["mc_ratio_max"])
+    assert "False alarms" in (out / "report.md").read_text()
+    # the thresholds work: the run with them answers a supply loss as the defaults do
+    tr = simulate(System.from_file(None, "square",
+                                   overrides={"ha_plant": {"fault.kind": "supply_loss", "fault.time": 2.0},
+                                              "sync_controller": values}), "pid", duration=2.5)
+    assert [(d.actuator, d.kind) for d in tr.detections] == [("ha", "supply_loss")]
