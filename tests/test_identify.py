@@ -254,3 +254,35 @@ def test_closed_loop_command(tmp_path):
     ctrl = load_section(session / "identified" / "identified.yaml", "sync_controller")
     assert ctrl["ha.servo_valve.pressure_gain"] + ctrl["ha.cylinder.leakage"] == pytest.approx(3.75e-11, rel=0.02)
     assert "| square | ef_peak_before_load |" in (session / "report.md").read_text()
+
+
+def test_noisy_record_intervals_cover_the_truth():
+    """The pure module on a monolithic record of a +-20 % HA with white noise at three times the resolution on
+    every compared HA signal (the states each stretch starts from are noisy too): all identified within 2 %,
+    every interval covering the truth."""
+    from dataclasses import replace
+
+    from bags.identification import RESOLUTION, Record, identify
+    from sync_controller.monolithic import System, simulate
+
+    s = System.from_file(None, "identification")
+    ha = replace(s.ha, K_q=s.ha.K_q * 1.2, K_c=s.ha.K_c * 0.8,
+                 cyl=replace(s.ha.cyl, E=s.ha.cyl.E * 0.8, B=s.ha.cyl.B * 1.2, C_l=s.ha.cyl.C_l * 1.2))
+    tr = simulate(replace(s, ha=ha, controller_ha=s.ha), "pid", duration=5.0)
+    d = tr.data
+    n = d["t"].size
+    sig = {k: np.array(v, dtype=float) for k, v in d.items()}
+    sig["ha_active"] = np.ones(n)
+    sig["load"] = np.concatenate([d["load"][1:], [np.nan]])     # the trace's load is that of the step before
+    rng = np.random.default_rng(0)
+    for key, kind in GROUPS["ha"].channels:
+        sig[key] = sig[key] + rng.normal(0.0, 3.0 * RESOLUTION[kind], n)
+    r = identify([Record("noisy", d["t"], sig)], "ha", subtree(load_section(default_params_file(), "sync_controller"),
+                                                             "ha."))
+    truth = {"K": ha.cyl.K, "m": ha.cyl.m, "A": ha.cyl.A, "B": ha.cyl.B, "EV": ha.cyl.E / ha.cyl.V,
+             "KqKi": ha.K_q * ha.K_i, "Kce": ha.K_c + ha.cyl.C_l}
+    for e in r.estimates:
+        assert e.identified, (e.key, e.reason)
+        assert abs(e.estimate / truth[e.key] - 1.0) < 0.02, e.key
+        assert e.low <= truth[e.key] <= e.high, (e.key, e.low, truth[e.key], e.high)
+    assert r.rms["ha_pressure"] == pytest.approx(3.0 * RESOLUTION["pressure"], rel=0.1)   # what the noise was

@@ -64,6 +64,10 @@ __all__ = ["RESOLUTION", "GROUPS", "Record", "Quantity", "Group", "Estimate", "G
 RESOLUTION: dict[str, float] = {"position": 1e-6, "velocity": 1e-4, "pressure": 1e4, "force": 10.0,
                                 "motor_speed": 0.1, "motor_current": 0.01}
 
+#: record key (without the part's prefix) -> kind of resolution, for the recorded states
+_KIND = {"position": "position", "velocity": "velocity", "pressure": "pressure", "motor_speed": "motor_speed",
+         "motor_current": "motor_current"}
+
 #: corner of the state-variable filter of the equation-error stage [rad/s]
 SVF_FREQUENCY = 2.0 * math.pi * 20.0
 #: filtered samples discarded at the start of each window (the filter's start-up, 8 / w)
@@ -379,14 +383,37 @@ def _window_data(rec: Record, group: str, a: int, b: int, sim: _Sim) -> _Window:
     return _Window(coeffs, w_samples, xs, y, rec.t[s])
 
 
-def _respond(sim: _Sim, wins: Sequence[_Window], h: float) -> list[np.ndarray]:
-    """Outputs of ``sim`` over each window: exact response to the polynomial inputs, from the recorded initial state."""
+def _respond(sim: _Sim, wins: Sequence[_Window], h: float, sigma: np.ndarray | None = None,
+             state_sigma: np.ndarray | None = None) -> list[np.ndarray]:
+    """Outputs of ``sim`` over each window: exact response to the polynomial inputs from its initial state.
+
+    The initial state is the recorded one, or with ``sigma`` (the outputs' errors) and ``state_sigma``
+    (the recorded states' errors) the one that best explains the window given both (a linear least-squares
+    problem per window, as the response is linear in it): a noisy recorded state must not start every
+    stretch with an error the parameters would absorb.
+    """
     step = discretize_poly(sim.model, h, order=max(len(w.coeffs) for w in wins) - 1)
     prop = Propagator(step.Phi)
     out = []
+    free = None
+    if sigma is not None:
+        n = max(w.y.shape[0] for w in wins)
+        powers = np.empty((n, *step.Phi.shape))     # Phi^k: the response to the initial state
+        powers[0] = np.eye(step.Phi.shape[0])
+        for k in range(1, n):
+            powers[k] = step.Phi @ powers[k - 1]
+        free = np.einsum("cs,kst->kct", sim.C, powers)   # (samples, channels, states)
+        prior = np.diag(1.0 / state_sigma ** 2)
     for w in wins:
         drive = sum(c @ g.T for c, g in zip(w.coeffs, step.G))       # (steps, states)
-        out.append(prop(drive, w.x0) @ sim.C.T + w.w_samples @ sim.D.T)
+        y = prop(drive, w.x0) @ sim.C.T + w.w_samples @ sim.D.T
+        if free is not None:
+            o = free[:y.shape[0]][1:] / sigma[None, :, None]            # compared from the second sample on
+            r = ((y[1:] - w.y[1:]) / sigma).ravel()
+            o = o.reshape(-1, o.shape[-1])
+            dx = -np.linalg.solve(o.T @ o + prior, o.T @ r)
+            y = y + free[:y.shape[0]] @ dx
+        out.append(y)
     return out
 
 
@@ -682,6 +709,13 @@ def identify(records: Sequence[Record], group: str, prior: Mapping[str, Any], *,
     data = [_window_data(rec, group, a0, min(a0 + horizon, b), sim0)
             for rec, a, b in wins for a0 in range(a, b, horizon) if min(a0 + horizon, b) - a0 >= 10]
     res_floor = np.array([RESOLUTION[kind] for _, kind in g.channels])
+    # the recorded states' errors: the error of the same signal as an output where it is one, else its resolution
+    chan = [key for key, _ in g.channels]
+    state_res = np.array([RESOLUTION[_KIND[k.split("_", 1)[1]]] for k in sim0.state_keys])
+    state_chan = [chan.index(k) if k in chan else -1 for k in sim0.state_keys]
+
+    def state_sigma_of(sigma: np.ndarray) -> np.ndarray:
+        return np.array([max(r, sigma[i]) if i >= 0 else r for r, i in zip(state_res, state_chan)])
     n_samples = sum(w.y.shape[0] - 1 for w in data)     # compared from each window's second sample on
     n_ch = len(g.channels)
 
@@ -693,7 +727,8 @@ def identify(records: Sequence[Record], group: str, prior: Mapping[str, Any], *,
     def residual(theta: np.ndarray, free: Sequence[str], sigma: np.ndarray) -> np.ndarray:
         q = {k: qprior[k] * math.exp(t) for k, t in zip(free, theta)}
         sim = _build(group, values_of(q), actuators)
-        return np.concatenate([((y[1:] - w.y[1:]) / sigma).ravel() for y, w in zip(_respond(sim, data, h), data)])
+        ys = _respond(sim, data, h, sigma, state_sigma_of(sigma))
+        return np.concatenate([((y[1:] - w.y[1:]) / sigma).ravel() for y, w in zip(ys, data)])
 
     # stage 1: equation error, used as the start where it is within START_FACTOR of the prior and fits better
     ee = equation_error(wins, group)
@@ -798,7 +833,7 @@ def identify(records: Sequence[Record], group: str, prior: Mapping[str, Any], *,
     sim = _build(group, values, actuators)
     rms = {}
     response = []
-    resid = [(y - w.y)[1:] for y, w in zip(_respond(sim, data, h), data)]
+    resid = [(y - w.y)[1:] for y, w in zip(_respond(sim, data, h, sigma, state_sigma_of(sigma)), data)]
     allres = np.concatenate(resid)
     for i, (key, _) in enumerate(g.channels):
         rms[key] = float(np.sqrt(np.mean(allres[:, i] ** 2)))
