@@ -22,6 +22,8 @@ thresholds). Three residuals, each expressed in the unit of the input a fault ta
   A torque loss (K_m lost) makes it about minus the current. (From the voltage instead, the
   back-EMF, 98 % of the voltage at speed, would hide a torque loss behind the K_e uncertainty.)
 
+The defaults are those ``monitor_thresholds --plants 200`` derived (docs/monitoring.md).
+
 Detection: a residual's mean over the last ``monitor.window`` evaluations exceeds
 ``monitor.<residual>.absolute + monitor.<residual>.relative * scale``, where ``scale`` is the mean
 magnitude of the terms of the same equation (the command and the flows or torques the model
@@ -69,15 +71,15 @@ MONITOR_SPECS: tuple[Spec, ...] = (
     non_negative("monitor.ha_flow.absolute", "A", "HA flow residual: absolute part of the threshold "
                  "(3 x its largest magnitude over the nominal runs)", default=1e-4),
     non_negative("monitor.ha_flow.relative", "-", "HA flow residual: part of the threshold relative to the scale "
-                 "(1.5 x its largest ratio over the +-10 % Monte Carlo)", default=0.25),
+                 "(1.5 x its largest ratio over the +-10 % Monte Carlo)", default=0.253),
     non_negative("monitor.ha_valve.absolute", "A", "HA valve residual: absolute part of the threshold (the spool "
                  "monitor's resolution; healthy runs give exactly 0)", default=5e-4),
     non_negative("monitor.ha_valve.relative", "-", "HA valve residual: part relative to the commanded current",
                  default=0.0),
     non_negative("monitor.eha_torque.absolute", "A", "EHA torque residual: absolute part of the threshold "
-                 "(3 x its largest magnitude over the nominal runs)", default=0.05),
+                 "(3 x its largest magnitude over the nominal runs)", default=2.31),
     non_negative("monitor.eha_torque.relative", "-", "EHA torque residual: part relative to the scale "
-                 "(1.5 x its largest ratio over the +-10 % Monte Carlo)", default=0.25),
+                 "(1.5 x its largest ratio over the +-10 % Monte Carlo)", default=0.133),
 )
 
 

@@ -28,6 +28,7 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import fields, replace
+from functools import lru_cache
 from datetime import datetime
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -185,7 +186,18 @@ def fault_run(job: tuple[str, str, str, str, float, Mapping[str, Any], float]) -
         u = tr["ha_current" if who == "ha" else "eha_voltage"][int(round(tf * 1000)) - 1:-1]
         row["max_command_change"] = float(np.max(np.abs(u - u[0]), initial=0.0))   # from the command at the fault
     row["ef_max_after_fault"] = float(np.max(np.abs(tr["force_fighting"][tr["t"] >= tf])))
+    # what the fault did before it was found, against the healthy run over the same stretch
+    t = tr["t"]
+    until = (t >= tf) & (t <= (row["detection_time"] if det else t[-1]) + 1e-9)
+    healthy = _healthy(scenario, controller, duration)
+    row["ef_until_detection"] = float(np.max(np.abs(tr["force_fighting"][until])))
+    row["ef_healthy_same_stretch"] = float(np.max(np.abs(healthy["force_fighting"][until])))
     return row
+
+
+@lru_cache(maxsize=16)
+def _healthy(scenario: str, controller: str, duration: float) -> Any:
+    return _simulate(_system(scenario), controller, duration)[0]
 
 
 def _map(fn, jobs: list, workers: int, what: str) -> list:
@@ -221,29 +233,36 @@ def _yaml(thr: Mapping[str, Mapping[str, float]], window: int, persistence: int,
 
 def report(thr: Mapping[str, Mapping[str, float]], false_alarms: list, n_nominal: int, n_mc: int, spread: float,
            faults: list[dict[str, Any]], seconds: float) -> str:
-    lines = ["# Fault monitor: thresholds from healthy runs, and the plant faults", "",
-             f"{n_nominal} nominal runs (every scenario under every controller) and a Monte Carlo of {n_mc} plants "
-             f"(every physical parameter within +-{100 * spread:g} %, the controller and the monitor on the nominal "
-             f"model), monolithic reference, {seconds:.0f} s.", "",
-             "| residual | unit | largest nominal | absolute threshold | largest (r - abs)/scale, Monte Carlo | "
-             "relative threshold |", "|---|---|---:|---:|---:|---:|"]
-    for key, v in thr.items():
-        lines.append(f"| {key} | {RESIDUALS[key][1]} | {v['nominal_max']:.3g} | {v['absolute']:.3g} | "
-                     f"{v['mc_ratio_max']:.3g} | {v['relative']:.3g} |")
-    lines += ["", f"Absolute: {ABS_MARGIN:g} x the largest nominal residual, at least the floor "
-              f"({', '.join(f'{k} {v:g}' for k, v in FLOORS.items())}); relative: {REL_MARGIN:g} x the largest ratio.",
-              "", f"**False alarms** with these thresholds on the {n_nominal + n_mc} healthy runs: "
-              f"{len(false_alarms)}" + (": " + ", ".join(false_alarms) if false_alarms else "") + ".", ""]
+    lines = ["# Fault monitor: thresholds from healthy runs, and the plant faults", ""]
+    if n_nominal == 0:
+        lines += ["Thresholds: the monitor's defaults (`--faults-only`: no derivation): "
+                  + ", ".join(f"{k} {v['absolute']:.3g} {RESIDUALS[k][1]} + {v['relative']:.3g} x scale"
+                              for k, v in thr.items()) + f"; {seconds:.0f} s.", ""]
+    else:
+        lines += [f"{n_nominal} nominal runs (every scenario under every controller) and a Monte Carlo of {n_mc} plants "
+                  f"(every physical parameter within +-{100 * spread:g} %, the controller and the monitor on the nominal "
+                  f"model), monolithic reference, {seconds:.0f} s.", "",
+                  "| residual | unit | largest nominal | absolute threshold | largest (r - abs)/scale, Monte Carlo | "
+                  "relative threshold |", "|---|---|---:|---:|---:|---:|"]
+        for key, v in thr.items():
+            lines.append(f"| {key} | {RESIDUALS[key][1]} | {v['nominal_max']:.3g} | {v['absolute']:.3g} | "
+                         f"{v['mc_ratio_max']:.3g} | {v['relative']:.3g} |")
+        lines += ["", f"Absolute: {ABS_MARGIN:g} x the largest nominal residual, at least the floor "
+                  f"({', '.join(f'{k} {v:g}' for k, v in FLOORS.items())}); relative: {REL_MARGIN:g} x the largest "
+                  "ratio.", "", f"**False alarms** with these thresholds on the {n_nominal + n_mc} healthy runs: "
+                  f"{len(false_alarms)}" + (": " + ", ".join(false_alarms) if false_alarms else "") + ".", ""]
     if faults:
         lines += ["## Plant faults (monitor acting)", "",
-                  "| scenario | controller | fault at (s) | detected after (ms) | isolated | A/P | max \\|e_f\\| after "
-                  "the switch (N) | max load of the active actuator (N) | ratio |", "|---|---|---|---:|---|---|---:|---:|---:|"]
+                  "| scenario | controller | fault at (s) | detected after (ms) | max \\|e_f\\| until then (N) | healthy "
+                  "run, same stretch (N) | isolated | A/P | max \\|e_f\\| after the switch (N) | max load of the active "
+                  "actuator (N) | ratio |", "|---|---|---|---:|---:|---:|---|---|---:|---:|---:|"]
         for f in faults:
             unit = "mA" if f["actuator"] == "ha" else "mV"
             lat = f"{f['latency'] * 1e3:.0f}" if f["detected"] else "not detected" + (
                 f" (the command stayed within {f['max_command_change'] * 1e3:.2g} {unit} of its value at the fault)"
                 if "max_command_change" in f else "")
             lines.append(f"| {f['scenario']} | {f['controller']} | {f['fault']} {f['fault_time']:g} | {lat} | "
+                         f"{f['ef_until_detection']:.0f} | {f['ef_healthy_same_stretch']:.0f} | "
                          f"{'yes' if f['isolated'] else 'no'} | {'yes' if f['ap_reached'] else 'no'} | "
                          f"{f.get('ef_after_max', float('nan')):.0f} | {f.get('active_load_max', float('nan')):.0f} | "
                          f"{f.get('ef_over_active_load', float('nan')):.3f} |")
@@ -264,8 +283,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run (default 5)")
     ap.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     ap.add_argument("--no-faults", action="store_true", help="skip the plant-fault check")
+    ap.add_argument("--faults-only", action="store_true",
+                    help="only the plant-fault check, with the monitor's default thresholds (no derivation)")
     ap.add_argument("--output-dir", "-o", type=Path, help="default: monitor_thresholds_<time>")
     a = ap.parse_args(argv)
+    if a.faults_only and a.no_faults:
+        print("monitor_thresholds: --faults-only and --no-faults exclude each other", file=sys.stderr)
+        return 2
     if a.plants < 0 or not (0.0 <= a.spread < 1.0) or a.workers < 1 or a.duration <= 0:
         print("monitor_thresholds: --plants >= 0, --spread in [0, 1), --workers >= 1, --duration > 0", file=sys.stderr)
         return 2
@@ -277,14 +301,19 @@ def main(argv: list[str] | None = None) -> int:
     window, persistence = defaults["monitor.window"], defaults["monitor.persistence"]
     t0 = time.monotonic()
     combos = [(s, c) for s in SCENARIOS for c in CONTROLLERS]
-    nominal = _map(healthy_run, [(f"{s}/{c}", s, c, None, 0.0, a.duration) for s, c in combos], a.workers,
-                   "nominal runs")
-    mc_jobs = [(f"plant {i} {combos[i % len(combos)][0]}/{combos[i % len(combos)][1]}", *combos[i % len(combos)],
-                (a.seed, i), a.spread, a.duration) for i in range(a.plants)]
-    mc = _map(healthy_run, mc_jobs, a.workers, "Monte Carlo")
-    thr = derive(nominal, mc, window)
-    false_alarms = [f"{run['label']}: {key} at {t:.3f} s" for run in nominal + mc
-                    for key, t in replay(run["history"], thr, window, persistence)]
+    if a.faults_only:
+        nominal, mc, false_alarms = [], [], []
+        thr = {k: {"absolute": defaults[f"monitor.{k}.absolute"], "relative": defaults[f"monitor.{k}.relative"],
+                   "nominal_max": math.nan, "mc_ratio_max": math.nan} for k in RESIDUALS}
+    else:
+        nominal = _map(healthy_run, [(f"{s}/{c}", s, c, None, 0.0, a.duration) for s, c in combos], a.workers,
+                       "nominal runs")
+        mc_jobs = [(f"plant {i} {combos[i % len(combos)][0]}/{combos[i % len(combos)][1]}", *combos[i % len(combos)],
+                    (a.seed, i), a.spread, a.duration) for i in range(a.plants)]
+        mc = _map(healthy_run, mc_jobs, a.workers, "Monte Carlo")
+        thr = derive(nominal, mc, window)
+        false_alarms = [f"{run['label']}: {key} at {t:.3f} s" for run in nominal + mc
+                        for key, t in replay(run["history"], thr, window, persistence)]
     values = {"monitor.enabled": True}
     for key, v in thr.items():
         values[f"monitor.{key}.absolute"], values[f"monitor.{key}.relative"] = v["absolute"], v["relative"]

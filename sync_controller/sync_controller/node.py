@@ -10,7 +10,9 @@ Demands come from the built-in scenario profile or, with
 ``demand.source: topic``, from an external FCC on ``/fcc/demand`` (validated:
 see :class:`sync_controller.demand.FCCDemand`). Operator services:
 ``/controller/select`` and ``/controller/set_mode``. Status (controller,
-mode, FCC state, rejected demands) on ``/controller/status``.
+mode, FCC state, rejected demands) on ``/controller/status``. The fault
+monitor (:mod:`sync_controller.monitor`, run by the Supervisor) reports what
+it detects on ``/faults``.
 """
 from __future__ import annotations
 
