@@ -93,3 +93,25 @@ def test_recorded_inputs_drive_a_fresh_run(distributed, tmp_path):
     assert np.array_equal(fresh["load"], orig["load"])
     assert np.array_equal(fresh["demand"][:-1], orig["demand"][:-1])
     assert np.max(np.abs(fresh["surface_position"] - orig["surface_position"])) < 1e-12
+
+
+def test_distributed_equals_reference_under_controller_plant_mismatch(run_dir):
+    """The controller's nominal model is off (its ha.cylinder.leakage twice the plant's): the reference
+    represents that mismatch as the nodes do, and the distributed run equals it to the usual bounds."""
+    from sync_controller.runner import RunConfig, run_scenario
+
+    mismatch = {"sync_controller": {"ha.cylinder.leakage": 2e-11}}
+    bag = run_dir / "square-integrated_fuzzy-mismatch"
+    res = run_scenario(RunConfig(scenario="square", controller="integrated_fuzzy", duration=5.0, record=bag,
+                                 out_dir=run_dir, quiet=True, extra=mismatch))
+    assert res.ok, res.message
+    tr = load_trace(bag)
+    ref = simulate(System.from_file(None, "square", overrides=mismatch), "integrated_fuzzy", duration=5.0)
+    nominal = simulate(System.from_file(None, "square"), "integrated_fuzzy", duration=5.0)
+    ef = tr["ha_force"] - tr["eha_force"]
+    # the mismatch matters (tens of kN of force fighting instead of about 1 kN) ...
+    assert np.max(np.abs(ref["force_fighting"])) > 10.0 * np.max(np.abs(nominal["force_fighting"][1000:]))
+    # ... and the distributed run follows the reference, not the nominal case
+    assert tr["t"].size == ref["t"].size
+    assert np.max(np.abs(tr["surface_position"] - ref["surface_position"])) < 1e-4
+    assert np.max(np.abs(ef - ref["force_fighting"])) < 0.02 * np.max(np.abs(ref["force_fighting"]))

@@ -9,7 +9,10 @@ the last bit, and its distance to ``exact`` is the coupling error.
 
 Samples follow the distributed run: plant outputs at ``t_k = k h``,
 ``k = 0..N``; the command computed from the samples at ``t_k`` is held over
-``[t_k, t_k+1)``. Plant faults (``fault.*`` of ``ha_plant`` / ``eha_plant``,
+``[t_k, t_k+1)``. As in the nodes, the controller's nominal models (``ha.*`` / ``eha.*`` of
+the ``sync_controller`` section, :attr:`System.controller_ha` / :attr:`System.controller_eha`)
+are read independently of the plant's true parameters (the ``ha_plant`` / ``eha_plant``
+sections), so a controller/plant mismatch is represented. Plant faults (``fault.*`` of ``ha_plant`` / ``eha_plant``,
 :mod:`actuation_core.plant_fault`) act as in the nodes: from the first step
 starting at or after ``fault.time``.
 """
@@ -29,6 +32,7 @@ from actuation_core.assembly import assemble
 from actuation_core.coupling import ActuatorCoupling, SurfaceCoupling
 from actuation_core.cylinder import MODES
 from actuation_core.lti import discretize
+from actuation_core.metrics import run_metrics
 from actuation_core.params import ParameterError, default_params_file, load_section, subtree, validate
 from actuation_core.plant_fault import VALVE_JAM, PlantFault
 from eha_plant.model import FAULTS as EHA_FAULTS
@@ -40,12 +44,12 @@ from ha_plant.model import with_fault as ha_with_fault
 from surface_plant.loads import LoadProfile
 from surface_plant.model import SurfaceParams, surface_model
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
-from sync_controller.controllers import controller_specs
+from sync_controller.controllers import CONTROLLERS, controller_specs
 from sync_controller.demand import DemandProfile
 from sync_controller.scenarios import scenario_overrides
 from sync_controller.supervisor import Supervisor
 
-__all__ = ["System", "Trace", "simulate", "main"]
+__all__ = ["System", "Trace", "simulate", "trace_metrics", "main"]
 
 TRACE_FIELDS = ("t", "demand", "reference_position", "ha_position", "ha_velocity", "ha_pressure", "ha_force",
                 "eha_position", "eha_velocity", "eha_pressure", "eha_force", "surface_position", "surface_velocity",
@@ -66,7 +70,11 @@ class Trace:
 
 @dataclass(frozen=True)
 class System:
-    """Validated parameters of one configuration of the whole system."""
+    """Validated parameters of one configuration of the whole system.
+
+    ``ha`` / ``eha`` are the plant's true parameters; ``controller_ha`` / ``controller_eha`` the
+    nominal models of the model-based controllers (None: the plant's own, no mismatch).
+    """
 
     ha: HAParams
     eha: EHAParams
@@ -76,11 +84,22 @@ class System:
     controller_values: Mapping[str, Any]
     ha_fault: PlantFault = PlantFault()
     eha_fault: PlantFault = PlantFault()
+    controller_ha: HAParams | None = None
+    controller_eha: EHAParams | None = None
+
+    def controller_models(self) -> dict[str, Any]:
+        """The nominal models the controller is built with (``ha``, ``eha``)."""
+        return {"ha": self.controller_ha or self.ha, "eha": self.controller_eha or self.eha}
 
     @classmethod
     def from_file(cls, params_file: str | Path | None = None, scenario: str = "square",
                   overrides: Mapping[str, Mapping[str, Any]] | None = None) -> "System":
-        """Read ``params_file`` (default: the project's Table 5 file) and apply ``scenario``."""
+        """Read ``params_file`` (default: the project's Table 5 file) and apply ``scenario``.
+
+        ``overrides`` maps node names to parameter values, as ``run --set NODE.PARAM=VALUE``:
+        ``ha_plant`` / ``eha_plant`` change the plant, ``sync_controller`` the controller (its
+        ``ha.*`` / ``eha.*`` entries are its nominal models).
+        """
         path = Path(params_file) if params_file else default_params_file()
         over = scenario_overrides(scenario)
         for node, vals in (overrides or {}).items():
@@ -99,7 +118,10 @@ class System:
                    surface=SurfaceParams.from_values(surf), load=LoadProfile.from_values(surf),
                    demand=DemandProfile.from_values(ctrl), controller_values=ctrl,
                    ha_fault=PlantFault.from_values(ha, HA_FAULTS, "ha_plant"),
-                   eha_fault=PlantFault.from_values(eha, EHA_FAULTS, "eha_plant"))
+                   eha_fault=PlantFault.from_values(eha, EHA_FAULTS, "eha_plant"),
+                   controller_ha=HAParams.from_values(subtree(ctrl, "ha."), owner="sync_controller (nominal ha.*)"),
+                   controller_eha=EHAParams.from_values(subtree(ctrl, "eha."),
+                                                        owner="sync_controller (nominal eha.*)"))
 
 
 def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt: float = 1e-3,
@@ -125,7 +147,7 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
     vals = validate(LIMIT_SPECS + PID_SPECS + controller_specs(), system.controller_values, "sync_controller")
     vals.update({k: v for k, v in system.controller_values.items() if k not in vals})
     sup = Supervisor(dt, vals, Limits.from_values(vals), controller, system.demand,
-                     extra={"ha": system.ha, "eha": system.eha})
+                     extra=system.controller_models())
     pending = sorted(events)
     n_steps = max(1, round(duration / dt))
     nh, ne = models["ha", "active"].A.shape[0], models["eha", "active"].A.shape[0]
@@ -210,11 +232,20 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
     return Trace(out)
 
 
+def trace_metrics(trace: Trace) -> dict[str, Any]:
+    """:func:`actuation_core.metrics.run_metrics` of a monolithic run (the numbers ``bags analyze`` gives)."""
+    d = trace.data
+    return run_metrics(t=d["t"], force_fighting=trace["force_fighting"], load=d["load"],
+                       position=d["surface_position"], t_controller=d["t"], demand=d["demand"],
+                       reference_position=d["reference_position"], t_ha=d["t"], ha_load_pressure=d["ha_pressure"],
+                       t_eha=d["t"], eha_load_pressure=d["eha_pressure"])
+
+
 def main(argv: list[str] | None = None) -> int:
     """``monolithic``: run the reference in one process and print its force-fighting summary."""
     ap = argparse.ArgumentParser(prog="monolithic", description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default="square", help="square, sine or step (default: square)")
-    ap.add_argument("--controller", default="pid", help="pid or integrated_fuzzy (default: pid)")
+    ap.add_argument("--controller", default="pid", choices=CONTROLLERS, help="default: pid")
     ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds (default: 5)")
     ap.add_argument("--control-rate", type=float, default=1000.0, help="Hz (default: 1000)")
     ap.add_argument("--coupling", default="exact", choices=("exact", "interface"))
@@ -230,9 +261,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ParameterError, ValueError) as exc:
         print(f"monolithic: {exc}", file=sys.stderr)
         return 2
-    from actuation_core.metrics import force_fighting_metrics  # noqa: PLC0415
-
-    summary = force_fighting_metrics(tr.data)
+    summary = trace_metrics(tr)
     summary["real_time_factor"] = a.duration / wall
     print(json.dumps(summary, indent=2))
     if a.json:
