@@ -53,19 +53,22 @@ ROBUST_SPECS: tuple[Spec, ...] = (
                  "position loop per actuator, velocity command per metre of X_tr - x", default=20.0),
     non_negative("robust.position.ki", "1/s^2", "position loop integral gain", default=40.0),
     non_negative("robust.force.kp", "m/(s*N)", "force-fighting loop: velocity difference per newton of e_f",
-                 default=4.0e-6),
-    non_negative("robust.force.ki", "m/(s^2*N)", "force-fighting loop integral gain", default=4.0e-4),
+                 default=8.0e-6),
+    non_negative("robust.force.ki", "m/(s^2*N)", "force-fighting loop integral gain", default=1.0e-3),
     non_negative("robust.force.kd", "m/N", "force-fighting loop derivative gain (on the filtered e_f rate)",
                  default=0.0),
     Spec("robust.force.ha_share", "-", "share of the force-fighting velocity taken from the HA (the rest is "
          "added to the EHA)", low=0.0, high=1.0, default=0.8),
-    positive("robust.filter.frequency", "Hz", "corner of the state-variable filter on pressures, velocities "
-             "and commands (feed-forward derivatives and estimation)", default=8.0),
+    positive("robust.filter.frequency", "Hz", "corner of the state-variable filter on the measured pressures and e_f "
+             "(feed-forward terms and their derivatives)", default=8.0),
     positive("robust.filter.damping", "-", "damping of that filter", default=0.70710678),
+    positive("robust.adapt.filter_frequency", "Hz", "corner of the state-variable filter on the commands, "
+             "velocities and pressures of the estimators' regressions", default=20.0),
     Spec("robust.adapt.ha", "-", "estimate the HA inverse model online (false: nominal model)", kind=bool,
          default=True),
-    Spec("robust.adapt.eha", "-", "estimate the EHA inverse model online (false: nominal model)", kind=bool,
-         default=True),
+    Spec("robust.adapt.eha", "-", "estimate the EHA inverse model online (false: nominal model; the default: "
+         "the unmodelled armature inductance biases the estimate, see docs/robustness.md)", kind=bool,
+         default=False),
     Spec("robust.adapt.forgetting", "-", "RLS forgetting factor per control period", low=0.9, high=1.0,
          default=0.9995),
     positive("robust.adapt.initial_covariance", "-", "initial RLS covariance of the relative factors",
@@ -77,7 +80,7 @@ ROBUST_SPECS: tuple[Spec, ...] = (
     positive("robust.adapt.max_factor", "-", "upper bound of every estimated factor on its nominal value",
              default=2.0),
     Spec("robust.feedforward.pressure_fraction", "-", "share of the estimated pressure (leakage/valve/load "
-         "torque) terms in the feed-forward", low=0.0, high=1.0, default=1.0),
+         "torque) terms in the feed-forward", low=0.0, high=1.0, default=0.9),
     non_negative("robust.align.transfer_time", "s", "bumpless transfer: the previous controller's command "
                  "difference decays with this time constant", default=0.1),
 )
@@ -207,8 +210,11 @@ class RobustSync:
         self.rls_h = RecursiveLeastSquares(np.ones(3), **rls)
         self.rls_e = RecursiveLeastSquares(np.ones(4), **rls)
         # filtered signals: HA (I, v, P), EHA (U, v, P), force fighting
-        self.sig_h = _FilteredSignals(3, w, z, dt)
-        self.sig_e = _FilteredSignals(3, w, z, dt)
+        wa = 2.0 * math.pi * p["robust.adapt.filter_frequency"]
+        self.sig_h = _FilteredSignals(3, wa, z, dt)
+        self.sig_e = _FilteredSignals(3, wa, z, dt)
+        self.f_ph = StateVariableFilter(w, z, dt)
+        self.f_pe = StateVariableFilter(w, z, dt)
         self.f_ef = StateVariableFilter(w, z, dt)
         self.lead = self.f_ef.lag  # low-frequency lag of F: leakage terms use F P + lag sF P
         tau = p["robust.align.transfer_time"]
@@ -231,6 +237,8 @@ class RobustSync:
         self.sig_h.reset((self._last_cmd[0], m.ha_velocity, m.ha_pressure))
         self.sig_e.reset((self._last_cmd[1], m.eha_velocity, m.eha_pressure))
         self.f_ef.reset(m.force_fighting)
+        self.f_ph.reset(m.ha_pressure)
+        self.f_pe.reset(m.eha_pressure)
         self._fresh = False
 
     @property
@@ -246,7 +254,7 @@ class RobustSync:
     def _estimate(self, m: Measurement) -> tuple[tuple, tuple]:
         """Advance the filters with the command applied over the last period; update the estimates."""
         ih, ue = self._last_cmd
-        (fi, dfi, _), (fv, dfv, _), (fp, dfp, ddfp) = self.sig_h.step((ih, m.ha_velocity, m.ha_pressure))
+        (fi, _, _), (fv, _, _), (fp, dfp, _) = self.sig_h.step((ih, m.ha_velocity, m.ha_pressure))
         if self.adapt_h and not self._sat[0]:
             phi = np.array([self.a_h * fv, dfp, fp]) * self.nom_h
             self.rls_h.update(phi, fi, abs(self.nom_h[0] * self.a_h) * 0.01 + abs(fi))
@@ -254,6 +262,8 @@ class RobustSync:
         if self.adapt_e and not self._sat[1]:
             phi = np.array([self.a_e * dgv + self.c_e * ddgp, dgp, self.a_e * gv + self.c_e * dgp, gp]) * self.nom_e
             self.rls_e.update(phi, fu, abs(self.nom_e[2] * self.a_e) * 0.01 + abs(fu))
+        fp, dfp, _ = self.f_ph.step(m.ha_pressure)
+        gp, dgp, ddgp = self.f_pe.step(m.eha_pressure)
         return (fp, dfp), (gp, dgp, ddgp)
 
     def step(self, m: Measurement) -> Command:
@@ -330,9 +340,12 @@ class RobustSync:
         dh, de = previous.ha_current - c.ha_current, previous.eha_voltage - c.eha_voltage
         self._transfer_h, self._transfer_e = dh, de
 
+    def _filters(self) -> list:
+        return self.sig_h.f + self.sig_e.f + [self.f_ph, self.f_pe, self.f_ef]
+
     def _snapshot(self):
         return (self.trajectory.position, self.trajectory.velocity, self.int_h, self.int_e, self.int_f,
-                [(f.y, f.dy) for f in self.sig_h.f + self.sig_e.f + [self.f_ef]],
+                [(f.y, f.dy) for f in self._filters()],
                 self.rls_h.theta.copy(), self.rls_h.P.copy(), self.rls_e.theta.copy(), self.rls_e.P.copy(),
                 self._last_cmd, self._sat, self._transfer_h, self._transfer_e)
 
@@ -340,5 +353,5 @@ class RobustSync:
         (self.trajectory.position, self.trajectory.velocity, self.int_h, self.int_e, self.int_f, filt,
          self.rls_h.theta, self.rls_h.P, self.rls_e.theta, self.rls_e.P, self._last_cmd, self._sat,
          self._transfer_h, self._transfer_e) = s
-        for f, (y, dy) in zip(self.sig_h.f + self.sig_e.f + [self.f_ef], filt):
+        for f, (y, dy) in zip(self._filters(), filt):
             f.y, f.dy = y, dy
