@@ -53,12 +53,12 @@ ROBUST_SPECS: tuple[Spec, ...] = (
                  "position loop per actuator, velocity command per metre of X_tr - x", default=20.0),
     non_negative("robust.position.ki", "1/s^2", "position loop integral gain", default=40.0),
     non_negative("robust.force.kp", "m/(s*N)", "force-fighting loop: velocity difference per newton of e_f",
-                 default=8.0e-6),
-    non_negative("robust.force.ki", "m/(s^2*N)", "force-fighting loop integral gain", default=1.0e-3),
+                 default=1.2e-5),
+    non_negative("robust.force.ki", "m/(s^2*N)", "force-fighting loop integral gain", default=2.0e-3),
     non_negative("robust.force.kd", "m/N", "force-fighting loop derivative gain (on the filtered e_f rate)",
                  default=0.0),
     Spec("robust.force.ha_share", "-", "share of the force-fighting velocity taken from the HA (the rest is "
-         "added to the EHA)", low=0.0, high=1.0, default=0.8),
+         "added to the EHA): the valve acts at once, the motor lags", low=0.0, high=1.0, default=1.0),
     positive("robust.filter.frequency", "Hz", "corner of the state-variable filter on the measured pressures and e_f "
              "(feed-forward terms and their derivatives)", default=8.0),
     positive("robust.filter.damping", "-", "damping of that filter", default=0.70710678),
