@@ -81,6 +81,9 @@ ROBUST_SPECS: tuple[Spec, ...] = (
              default=2.0),
     Spec("robust.feedforward.pressure_fraction", "-", "share of the estimated pressure (leakage/valve/load "
          "torque) terms in the feed-forward", low=0.0, high=1.0, default=0.9),
+    non_negative("robust.trajectory.prefilter", "s", "time constant of a first-order filter on the demand "
+                 "before the trajectory generator (0: none): the reference velocity then starts smoothly, and "
+                 "the estimators have learnt the valve gain before the rods move fast", default=0.03),
     non_negative("robust.align.transfer_time", "s", "bumpless transfer: the previous controller's command "
                  "difference decays with this time constant", default=0.1),
 )
@@ -183,6 +186,8 @@ class RobustSync:
         self.limits = limits or Limits()
         w_i, z_i = trajectory_parameters(values, eha)
         self.trajectory = TrajectoryGenerator(w_i, z_i, dt)
+        tp = p["robust.trajectory.prefilter"]
+        self._pre_gain = 1.0 - math.exp(-dt / tp) if tp > 0 else 1.0
         self.kp, self.ki = p["robust.position.kp"], p["robust.position.ki"]
         self.kpf, self.kif, self.kdf = p["robust.force.kp"], p["robust.force.ki"], p["robust.force.kd"]
         self.share = p["robust.force.ha_share"]
@@ -234,6 +239,7 @@ class RobustSync:
 
     def _start(self, m: Measurement) -> None:
         self.trajectory.reset(0.5 * (m.ha_position + m.eha_position), 0.5 * (m.ha_velocity + m.eha_velocity))
+        self._demand = self.trajectory.position
         self.sig_h.reset((self._last_cmd[0], m.ha_velocity, m.ha_pressure))
         self.sig_e.reset((self._last_cmd[1], m.eha_velocity, m.eha_pressure))
         self.f_ef.reset(m.force_fighting)
@@ -271,7 +277,9 @@ class RobustSync:
             self._start(m)
             self._sat = (False, False)
         (fp, dfp), (gp, dgp, ddgp) = self._estimate(m)
-        tr = self.trajectory.step(m.demand)
+        demand = self._demand
+        self._demand += self._pre_gain * (m.demand - self._demand)
+        tr = self.trajectory.step(demand if self._pre_gain < 1.0 else m.demand)
         v_ref, a_ref = tr.mean_velocity, tr.mean_acceleration
         # position loop per actuator, in velocity units
         eh, ee = tr.position - m.ha_position, tr.position - m.eha_position
@@ -344,13 +352,13 @@ class RobustSync:
         return self.sig_h.f + self.sig_e.f + [self.f_ph, self.f_pe, self.f_ef]
 
     def _snapshot(self):
-        return (self.trajectory.position, self.trajectory.velocity, self.int_h, self.int_e, self.int_f,
+        return (self.trajectory.position, self.trajectory.velocity, self._demand, self.int_h, self.int_e, self.int_f,
                 [(f.y, f.dy) for f in self._filters()],
                 self.rls_h.theta.copy(), self.rls_h.P.copy(), self.rls_e.theta.copy(), self.rls_e.P.copy(),
                 self._last_cmd, self._sat, self._transfer_h, self._transfer_e)
 
     def _restore(self, s) -> None:
-        (self.trajectory.position, self.trajectory.velocity, self.int_h, self.int_e, self.int_f, filt,
+        (self.trajectory.position, self.trajectory.velocity, self._demand, self.int_h, self.int_e, self.int_f, filt,
          self.rls_h.theta, self.rls_h.P, self.rls_e.theta, self.rls_e.P, self._last_cmd, self._sat,
          self._transfer_h, self._transfer_e) = s
         for f, (y, dy) in zip(self._filters(), filt):

@@ -15,7 +15,8 @@ The study file (YAML)::
 
     design: oat                     # oat | grid | monte_carlo
     scenarios: [square, sine]
-    controllers: [pid, integrated_fuzzy, robust]   # the first is the baseline of the reductions
+    controllers: [pid, integrated_fuzzy, robust]   # the first is the baseline of the reductions;
+                                    # or {label: X, controller: robust, set: {robust.adapt.ha: false}}
     duration: 5.0                   # simulated seconds
     seed: 1                         # monte_carlo draws
     samples: 1000                   # monte_carlo plants
@@ -58,7 +59,7 @@ from actuation_core.params import ParameterError, default_params_file, load_sect
 from sync_controller.controllers import CONTROLLERS
 from sync_controller.scenarios import SCENARIOS
 
-__all__ = ["StudySpec", "Case", "load_spec", "make_cases", "run_case", "run_study", "main"]
+__all__ = ["StudySpec", "Variant", "Case", "load_spec", "make_cases", "run_case", "run_study", "main"]
 
 DESIGNS = ("oat", "grid", "monte_carlo")
 PLANT_NODES = ("ha_plant", "eha_plant")
@@ -84,16 +85,30 @@ class Parameter:
 
 
 @dataclass(frozen=True)
+class Variant:
+    """A controller of the study: ``label`` in the results, the registry name, its parameter changes."""
+
+    label: str
+    controller: str
+    settings: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class StudySpec:
     design: str
     scenarios: tuple[str, ...]
-    controllers: tuple[str, ...]
+    variants: tuple[Variant, ...]
     parameters: tuple[Parameter, ...]
     duration: float = 5.0
     seed: int = 0
     samples: int = 0
     params_file: str | None = None
     source: dict = field(default_factory=dict)
+
+    @property
+    def controllers(self) -> tuple[str, ...]:
+        """Labels of the controllers, baseline first."""
+        return tuple(v.label for v in self.variants)
 
 
 @dataclass(frozen=True)
@@ -130,12 +145,19 @@ def load_spec(path: str | Path, **overrides: Any) -> StudySpec:
     for s in scenarios:
         if s not in SCENARIOS:
             raise StudyError(f"{where}: scenario {s!r}; expected one of {', '.join(SCENARIOS)}")
-    controllers = tuple(doc.get("controllers", CONTROLLERS))
-    for c in controllers:
-        if c not in CONTROLLERS:
-            raise StudyError(f"{where}: controller {c!r}; expected one of {', '.join(CONTROLLERS)}")
-    if len(controllers) < 1:
+    controllers = []
+    for c in doc.get("controllers", CONTROLLERS):
+        if isinstance(c, str):
+            c = {"label": c, "controller": c}
+        if not (isinstance(c, Mapping) and c.get("controller") in CONTROLLERS and isinstance(c.get("label"), str)
+                and isinstance(c.get("set", {}), Mapping)):
+            raise StudyError(f"{where}: controller {c!r}; expected one of {', '.join(CONTROLLERS)} or a mapping "
+                             f"{{label: NAME, controller: ONE_OF_THEM, set: {{PARAM: VALUE}}}}")
+        controllers.append(Variant(c["label"], c["controller"], dict(c.get("set", {}))))
+    if not controllers:
         raise StudyError(f"{where}: 'controllers' is empty")
+    if len({v.label for v in controllers}) != len(controllers):
+        raise StudyError(f"{where}: controller labels must be unique")
     duration = doc.get("duration", 5.0)
     if not (isinstance(duration, (int, float)) and 0 < duration <= 600):
         raise StudyError(f"{where}: 'duration' = {duration!r}; expected seconds in (0, 600]")
@@ -177,7 +199,7 @@ def load_spec(path: str | Path, **overrides: Any) -> StudySpec:
         if p.normal is not None and not (p.normal[0] > 0 and p.normal[1] >= 0):
             raise StudyError(f"{w}: normal {list(p.normal)} must be a positive mean factor and sigma >= 0")
         params.append(p)
-    return StudySpec(design=design, scenarios=scenarios, controllers=controllers, parameters=tuple(params),
+    return StudySpec(design=design, scenarios=scenarios, variants=tuple(controllers), parameters=tuple(params),
                      duration=float(duration), seed=seed, samples=int(samples or 0),
                      params_file=doc.get("params_file"), source=doc)
 
@@ -237,7 +259,7 @@ def make_cases(spec: StudySpec) -> list[Case]:
     return out
 
 
-def run_case(case: Case, scenario: str, controllers: Sequence[str], duration: float = 5.0,
+def run_case(case: Case, scenario: str, variants: Sequence[Variant | str], duration: float = 5.0,
              params_file: str | None = None) -> list[dict[str, Any]]:
     """Every controller on the plant of ``case`` in ``scenario`` (monolithic reference, exact coupling).
 
@@ -246,13 +268,17 @@ def run_case(case: Case, scenario: str, controllers: Sequence[str], duration: fl
     from sync_controller.control import LIMIT_SPECS, Limits  # noqa: PLC0415
     from sync_controller.monolithic import System, simulate, trace_metrics  # noqa: PLC0415
 
-    system = System.from_file(params_file, scenario, overrides=case.overrides)
-    limit = Limits.from_values({k: v for k, v in system.controller_values.items()
-                                if k in {s.name for s in LIMIT_SPECS}}).servo_current
     rows = []
-    for ctrl in controllers:
+    for v in variants:
+        v = Variant(v, v) if isinstance(v, str) else v
+        over = {node: dict(vals) for node, vals in case.overrides.items()}
+        over.setdefault("sync_controller", {}).update(v.settings)
+        system = System.from_file(params_file, scenario, overrides=over)
+        limit = Limits.from_values({k: x for k, x in system.controller_values.items()
+                                    if k in {s.name for s in LIMIT_SPECS}}).servo_current
+        ctrl = v.label
         t0 = time.perf_counter()
-        tr = simulate(system, ctrl, duration=duration)
+        tr = simulate(system, v.controller, duration=duration)
         m = trace_metrics(tr)
         ih = np.abs(tr["ha_current"][:-1])
         finite = bool(np.all(np.isfinite(tr["force_fighting"])))
@@ -260,6 +286,7 @@ def run_case(case: Case, scenario: str, controllers: Sequence[str], duration: fl
                      "ef_initial": m["ef_peak_before_load"], "ef_under_load": m["ef_extremum_under_load"],
                      "ef_rms": m["ef_rms"], "ha_saturation": float(np.mean(ih >= limit * (1.0 - 1e-9))),
                      "tracking_error_max": m["reference_error_max"], "tracking_error_rms": m["reference_error_rms"],
+                     "demand_error_rms": m["demand_error_rms"], "settling_time": m["settling_time_before_load"],
                      "finite": finite, "seconds": time.perf_counter() - t0, **{f"p.{k}": v for k, v in case.changes.items()}})
     base = rows[0]
     for r in rows:
@@ -340,7 +367,7 @@ def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None, wo
             tries: dict[tuple[str, str], int] = {}
 
             def submit(c: Case, s: str):
-                f = client.submit(_task, (c, s, spec.controllers, spec.duration, spec.params_file), pure=False)
+                f = client.submit(_task, (c, s, spec.variants, spec.duration, spec.params_file), pure=False)
                 by_key[f.key] = (c, s)
                 return f
 
@@ -515,15 +542,17 @@ def rerun_distributed(spec: StudySpec, case_ids: Iterable[str], out: Path) -> li
             raise StudyError(f"--rerun {cid!r}: no such case (e.g. {', '.join(list(cases)[:4])})")
         c = cases[cid]
         for s in spec.scenarios:
-            for ctrl in spec.controllers:
-                bag = out / "rerun" / f"{cid}-{s}-{ctrl}".replace("@", "_").replace("=", "_")
-                res = run_scenario(RunConfig(scenario=s, controller=ctrl, duration=spec.duration, record=bag,
-                                             out_dir=out / "rerun", quiet=True, extra=c.overrides,
+            for v in spec.variants:
+                over = {node: dict(vals) for node, vals in c.overrides.items()}
+                over.setdefault("sync_controller", {}).update(v.settings)
+                bag = out / "rerun" / f"{cid}-{s}-{v.label}".replace("@", "_").replace("=", "_")
+                res = run_scenario(RunConfig(scenario=s, controller=v.controller, duration=spec.duration, record=bag,
+                                             out_dir=out / "rerun", quiet=True, extra=over,
                                              params_file=Path(spec.params_file) if spec.params_file else None))
-                row = {"case": cid, "scenario": s, "controller": ctrl, "ok": res.ok, "message": res.message}
+                row = {"case": cid, "scenario": s, "controller": v.label, "ok": res.ok, "message": res.message}
                 if res.ok:
                     tr = load_trace(bag)
-                    ref = simulate(System.from_file(spec.params_file, s, overrides=c.overrides), ctrl,
+                    ref = simulate(System.from_file(spec.params_file, s, overrides=over), v.controller,
                                    duration=spec.duration)
                     ef = tr["ha_force"] - tr["eha_force"]
                     row["max_position_error"] = float(np.max(np.abs(tr["surface_position"] - ref["surface_position"])))
