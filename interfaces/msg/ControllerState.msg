@@ -2,7 +2,7 @@
 
 std_msgs/Header header          # stamp: t_k [s]
 uint64 seq                      # +1 per control step
-string controller               # "pid" or "integrated_fuzzy"
+string controller               # "pid", "integrated_fuzzy" or "robust"
 string mode                     # "active_active", "ha_active", "eha_active"
 float64 demand                  # demand X_r in use [m]
 float64 reference_position      # trajectory X_tr [m]

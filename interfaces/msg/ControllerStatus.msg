@@ -7,7 +7,7 @@ uint8 FCC_HOLD=3         # FCC silent past demand.timeout: last valid demand hel
 uint8 FCC_SAFE=4         # FCC silent past demand.safe_timeout: demand moved to demand.safe_position
 
 std_msgs/Header header   # stamp: simulation time [s]
-string controller        # "pid" or "integrated_fuzzy"
+string controller        # "pid", "integrated_fuzzy" or "robust"
 string mode              # "active_active", "ha_active" (EHA passive) or "eha_active" (HA passive)
 float64 mode_since       # simulation time the mode was entered [s]
 string mode_reason       # why: "start", "operator", or the watchdog's finding

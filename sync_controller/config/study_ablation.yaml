@@ -12,6 +12,8 @@ controllers:
   - {label: no_prefilter, controller: robust, set: {robust.trajectory.prefilter: 0.0}}
   - {label: force_loop_split, controller: robust, set: {robust.force.ha_share: 0.8}}
   - {label: no_force_loop, controller: robust, set: {robust.force.kp: 0.0, robust.force.ki: 0.0}}
+  - {label: force_gain_half, controller: robust, set: {robust.force.kp: 6.0e-6, robust.force.ki: 1.0e-3}}
+  - {label: force_gain_x2, controller: robust, set: {robust.force.kp: 2.4e-5, robust.force.ki: 4.0e-3}}
 duration: 5.0
 parameters:
   ha_leakage:   {keys: [ha_plant.ha.cylinder.leakage], levels: [0.8, 1.2]}

@@ -27,6 +27,7 @@ from typing import Any
 from actuation_core.params import default_params_file, yaml_value
 from actuation_core.ros import loopback_env
 from actuation_core.topics import RECORDED
+from sync_controller.controllers import CONTROLLERS
 from sync_controller.scenarios import SCENARIOS, scenario_overrides
 
 __all__ = ["RunConfig", "RunResult", "run_scenario", "resolve_executable", "loopback_env", "main"]
@@ -385,7 +386,7 @@ def _recorder_ready(node, watcher) -> tuple[bool, str]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="run", description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default="square", choices=sorted(SCENARIOS))
-    ap.add_argument("--controller", default="pid", choices=("pid", "integrated_fuzzy"))
+    ap.add_argument("--controller", default="pid", choices=CONTROLLERS)
     ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds (default 5)")
     ap.add_argument("--control-rate", type=float, default=1000.0, help="controller rate = exchange rate [Hz]")
     ap.add_argument("--nodes", type=int, default=10, help="interface nodes per exchange step (default 10)")

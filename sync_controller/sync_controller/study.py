@@ -351,6 +351,7 @@ def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None, wo
     say(f"{spec.design}: {len(cases)} plants x {len(spec.scenarios)} scenarios x {len(spec.controllers)} "
         f"controllers; {len(todo)} tasks to run ({len(ckpt.done)} done before)")
     cluster = None
+    n_workers = 0
     own_client = client is None
     t0 = time.perf_counter()
     try:
@@ -362,7 +363,8 @@ def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None, wo
                     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                            dashboard_address=None, host="127.0.0.1")
                     client = Client(cluster)
-            say(f"Dask scheduler {client.scheduler.address}, {len(client.scheduler_info()['workers'])} workers")
+            n_workers = len(client.scheduler_info()["workers"])
+            say(f"Dask scheduler {client.scheduler.address}, {n_workers} workers")
             by_key = {}
             tries: dict[tuple[str, str], int] = {}
 
@@ -398,7 +400,8 @@ def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None, wo
             cluster.close()
     rows = [r for c in cases for s in spec.scenarios for r in ckpt.done[(c.id, s)]]
     result = {"spec": _jsonable(spec.source), "design": spec.design, "cases": len(cases),
-              "rows": rows, "summary": summarise(spec, rows), "wall_time": time.perf_counter() - t0}
+              "rows": rows, "summary": summarise(spec, rows), "wall_time": time.perf_counter() - t0,
+              "workers": n_workers}
     write_table(out / "cases.csv", rows)
     (out / "study.json").write_text(json.dumps(result, indent=1, default=str))
     plots(spec, rows, out)

@@ -1,0 +1,250 @@
+"""The robustness report (docs/robustness.md) from finished studies (no ROS imports).
+
+``study report OAT_DIR ABLATION_DIR MC_DIR -o docs/robustness.md`` reads each folder's
+``study.json`` (written by ``study run``) and writes the Markdown report, with the plots copied
+next to it (``<report stem>/``). The study folders are recognised by their content: the
+Monte Carlo study by its design, the one-at-a-time study of the registry's controllers, and any
+one-at-a-time study with controller variants (``{label, controller, set}``) as the ablation.
+Every number in the report is read from the studies; nothing is typed in.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+from sync_controller.controllers import CONTROLLERS
+
+__all__ = ["write_report", "TARGETS"]
+
+#: the issue's targets: (key, text, scenario, measure, comparison, threshold)
+TARGETS = (
+    ("oat_square", "one at a time: reduction vs PID, square", "square", "reduction_min", ">=", 79.0),
+    ("oat_sine", "one at a time: reduction vs PID, sine", "sine", "reduction_min", ">=", 90.0),
+    ("oat_initial", "one at a time: initial e_f / PID's", None, "initial_ratio_max", "<=", 0.05),
+    ("oat_saturation", "one at a time: HA current saturated, fraction of steps", None, "ha_saturation_max", "<=",
+     0.01),
+    ("mc_median_square", "Monte Carlo: median reduction, square", "square", "reduction_median", ">=", 85.0),
+    ("mc_median_sine", "Monte Carlo: median reduction, sine", "sine", "reduction_median", ">=", 93.0),
+    ("mc_p5_square", "Monte Carlo: 5th percentile, square", "square", "reduction_p5", ">=", 70.0),
+    ("mc_p5_sine", "Monte Carlo: 5th percentile, sine", "sine", "reduction_p5", ">=", 85.0),
+    ("mc_worse", "Monte Carlo: plants worse than PID", None, "worse_than_baseline", "<=", 0),
+)
+
+
+def _load(dirs: Iterable[Path]) -> dict[str, tuple[Path, dict]]:
+    found: dict[str, tuple[Path, dict]] = {}
+    for d in dirs:
+        path = Path(d) / "study.json"
+        if not path.is_file():
+            raise ValueError(f"{d}: no study.json (run `study run ... -o {d}` first)")
+        res = json.loads(path.read_text())
+        labels = {r["controller"] for r in res["rows"]}
+        if res["design"] == "monte_carlo":
+            kind = "mc"
+        elif res["design"] == "oat" and labels <= set(CONTROLLERS):
+            kind = "oat"
+        elif res["design"] == "oat":
+            kind = "ablation"
+        else:
+            kind = res["design"]
+        if kind in found:
+            raise ValueError(f"{d} and {found[kind][0]} are both a {kind} study: give one of each")
+        found[kind] = (Path(d), res)
+    return found
+
+
+def _rows(res: dict, scenario: str | None = None, controller: str | None = None) -> list[dict]:
+    return [r for r in res["rows"] if (scenario is None or r["scenario"] == scenario)
+            and (controller is None or r["controller"] == controller)]
+
+
+def _measure(res: dict, controller: str, scenario: str | None, measure: str) -> float | None:
+    summ = res["summary"]
+    scen = [scenario] if scenario else sorted({k.split("/")[0] for k in summ})
+    vals = [summ[f"{s}/{controller}"][measure] for s in scen if f"{s}/{controller}" in summ]
+    vals = [v for v in vals if v is not None]
+    if not vals:
+        return None
+    if measure in ("initial_ratio_max", "ha_saturation_max", "worse_than_baseline", "tracking_error_max"):
+        return max(vals)
+    return min(vals)
+
+
+def _ok(value: float | None, op: str, threshold: float) -> str:
+    if value is None:
+        return "n/a"
+    return "yes" if (value >= threshold if op == ">=" else value <= threshold) else "**no**"
+
+
+def _f(x: Any, digits: int = 1, scale: float = 1.0) -> str:
+    if x is None:
+        return "n/a"
+    return f"{x * scale:.{digits}f}"
+
+
+def _fmt_target(key: str, value: float | None) -> str:
+    if value is None:
+        return "n/a"
+    if key in ("oat_initial", "oat_saturation"):
+        return f"{value * 100:.1f} %"
+    if key == "mc_worse":
+        return f"{int(value)}"
+    return f"{value:.1f} %"
+
+
+def targets_table(found: dict, controllers: Sequence[str]) -> list[str]:
+    lines = ["| target | threshold | " + " | ".join(f"`{c}`" for c in controllers) + " | met by the last |",
+             "|---|---|" + "---|" * len(controllers) + "---|"]
+    for key, text, scen, measure, op, thr in TARGETS:
+        study = found.get("mc" if key.startswith("mc") else "oat")
+        if study is None:
+            continue
+        res = study[1]
+        vals = [_measure(res, c, scen, measure) if any(r["controller"] == c for r in res["rows"]) else None
+                for c in controllers]
+        thr_s = (f"{op} {thr * 100:g} %" if key in ("oat_initial", "oat_saturation")
+                 else f"{op} {thr:g}" + ("" if key == "mc_worse" else " %"))
+        lines.append(f"| {text} | {thr_s} | " + " | ".join(_fmt_target(key, v) for v in vals)
+                     + f" | {_ok(vals[-1], op, thr)} |")
+    oat = found.get("oat")
+    if oat is not None:
+        res = oat[1]
+        for scen in ("square", "sine"):
+            nom = {c: res["summary"].get(f"{scen}/{c}", {}).get("nominal_reduction") for c in controllers}
+            if None in (nom.get("integrated_fuzzy"), nom.get(controllers[-1])):
+                continue
+            diff = nom[controllers[-1]] - nom["integrated_fuzzy"]
+            lines.append(f"| nominal plant: reduction, {scen} (no worse than integrated_fuzzy by > 2 points) | "
+                         f">= {nom['integrated_fuzzy'] - 2:.1f} % | "
+                         + " | ".join(_f(nom[c]) + " %" for c in controllers)
+                         + f" | {'yes' if diff >= -2 else '**no**'} ({diff:+.1f} points) |")
+    return lines
+
+
+def oat_table(res: dict, controllers: Sequence[str]) -> list[str]:
+    cases = []
+    for r in res["rows"]:
+        if r["case"] not in cases:
+            cases.append(r["case"])
+    by = {(r["case"], r["scenario"], r["controller"]): r for r in res["rows"]}
+    head = "| plant (controllers nominal) | " + " | ".join(
+        f"`{c}` square / sine | `{c}` initial" for c in controllers[1:]) + " | PID e_f square / sine |"
+    lines = [head, "|---|" + "---|---|" * (len(controllers) - 1) + "---|"]
+    for case in cases:
+        cells = []
+        for c in controllers[1:]:
+            sq, si = by.get((case, "square", c)), by.get((case, "sine", c))
+            red = f"{_f(sq and sq['reduction'])} / {_f(si and si['reduction'])} %"
+            sat = max((x["ha_saturation"] for x in (sq, si) if x), default=0.0)
+            if sat > 0.01:
+                red += f" (HA saturated {sat * 100:.0f} %)"
+            ini = sq and sq["initial_vs_baseline"]
+            cells += [red, f"{_f(ini, 1, 100)} %"]
+        p_sq, p_si = by.get((case, "square", controllers[0])), by.get((case, "sine", controllers[0]))
+        cells.append(f"{_f(p_sq and p_sq['ef_under_load'], 0)} / {_f(p_si and p_si['ef_under_load'], 0)} N")
+        lines.append(f"| {case} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def ablation_table(res: dict) -> list[str]:
+    labels = []
+    for r in res["rows"]:
+        if r["controller"] not in labels:
+            labels.append(r["controller"])
+    summ = res["summary"]
+    lines = ["| variant | changed | worst reduction square / sine | nominal square / sine | worst initial / PID | "
+             "max HA saturation | max tracking error |", "|---|---|---|---|---|---|---|"]
+    changes = {v["label"] if isinstance(v, dict) else v: (v.get("set", {}) if isinstance(v, dict) else {})
+               for v in res["spec"].get("controllers", [])}
+    for lab in labels[1:]:
+        sq, si = summ.get(f"square/{lab}", {}), summ.get(f"sine/{lab}", {})
+        what = ", ".join(f"`{k}: {v}`" for k, v in changes.get(lab, {}).items()) or "(the design)"
+        ini = max(x for x in (sq.get("initial_ratio_max"), si.get("initial_ratio_max")) if x is not None) \
+            if sq or si else None
+        sat = max(sq.get("ha_saturation_max") or 0, si.get("ha_saturation_max") or 0)
+        err = max(sq.get("tracking_error_max") or 0, si.get("tracking_error_max") or 0)
+        lines.append(f"| `{lab}` | {what} | {_f(sq.get('reduction_min'))} / {_f(si.get('reduction_min'))} % "
+                     f"({sq.get('worst_case')}) | {_f(sq.get('nominal_reduction'))} / "
+                     f"{_f(si.get('nominal_reduction'))} % | {_f(ini, 1, 100)} % | {sat * 100:.1f} % | "
+                     f"{err * 1e3:.2f} mm |")
+    return lines
+
+
+def mc_table(res: dict, controllers: Sequence[str]) -> list[str]:
+    lines = ["| controller | scenario | plants | median | 5th percentile | minimum (plant) | worse than PID | "
+             "max initial / PID | max HA saturation |", "|---|---|---|---|---|---|---|---|---|"]
+    for c in controllers[1:]:
+        for s in ("square", "sine"):
+            x = res["summary"].get(f"{s}/{c}")
+            if not x:
+                continue
+            lines.append(f"| `{c}` | {s} | {x['n']} | {_f(x['reduction_median'])} % | {_f(x['reduction_p5'])} % | "
+                         f"{_f(x['reduction_min'])} % ({x['worst_case']}) | {x['worse_than_baseline']} | "
+                         f"{_f(x['initial_ratio_max'], 1, 100)} % | {_f(x['ha_saturation_max'], 1, 100)} % |")
+    return lines
+
+
+def write_report(dirs: Sequence[Path], output: Path) -> Path:
+    """Write the report from the study folders ``dirs`` to ``output`` (plots into ``output``'s stem folder)."""
+    found = _load(dirs)
+    output = Path(output)
+    fig_dir = output.parent / output.stem
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    controllers = [c for c in CONTROLLERS if any(c in {r["controller"] for r in res["rows"]}
+                                                 for _, res in found.values())]
+    out = ["# Robustness of the synchronisation controllers", "",
+           "Generated by `study report` from the studies below; every number is measured (monolithic reference, "
+           "exact coupling, 1 kHz, controllers on their nominal model, the plant changed). Regenerate with:", "",
+           "```sh"]
+    for kind in ("oat", "ablation", "mc"):
+        if kind in found:
+            out.append(f".venv/lib/sync_controller/study run sync_controller/config/study_{kind}.yaml "
+                       f"-o study_out/{kind}")
+    out += [".venv/lib/sync_controller/study report " + " ".join(f"study_out/{k}" for k in ("oat", "ablation", "mc")
+                                                                  if k in found) + f" -o docs/{output.name}",
+            "```", "",
+            "Reduction = `100 (1 - |e_f extremum under load| / |PID's on the same plant|)`; initial = peak |e_f| "
+            "before the load acts, relative to the PID's on the same plant; HA saturation = fraction of control "
+            "steps with |I_s| at its 0.1 A limit; tracking error = max |X_tr - x_d| (each controller's own "
+            "reference). The controller design is in [controller.md](controller.md) (integrated fuzzy) and "
+            "`sync_controller/sync_controller/robust.py` (robust).", "",
+            "## Targets", ""]
+    out += targets_table(found, controllers)
+    out.append("")
+    if "oat" in found:
+        d, res = found["oat"]
+        out += ["## One parameter at a time (+-20 %, and the armature inductance modelled)", "",
+                f"{res['cases']} plants, {len(res['rows'])} runs, {res['wall_time']:.0f} s"
+                + (f" on {res['workers']} Dask workers." if res.get("workers") else "."), ""]
+        out += oat_table(res, controllers)
+        shutil.copy(d / "tornado.png", fig_dir / "tornado.png")
+        out += ["", f"![tornado]({output.stem}/tornado.png)", ""]
+    if "mc" in found:
+        d, res = found["mc"]
+        spec = res["spec"]
+        out += ["## Monte Carlo", "",
+                f"{res['cases'] - 1} plants (plus the nominal one), every parameter independently uniform "
+                f"{_ranges(spec)}, seed {spec.get('seed')} (the controller was tuned on the one-at-a-time "
+                f"plants, not on these draws); {res['wall_time']:.0f} s.", ""]
+        out += mc_table(res, controllers)
+        shutil.copy(d / "distribution.png", fig_dir / "distribution.png")
+        out += ["", f"![distribution]({output.stem}/distribution.png)", ""]
+    if "ablation" in found:
+        d, res = found["ablation"]
+        out += ["## What each design choice bought", "",
+                "The robust controller with one choice undone at a time, on the one-at-a-time plants "
+                "(worst case over the plants; the worst plant in brackets):", ""]
+        out += ablation_table(res)
+        out.append("")
+    output.write_text("\n".join(out) + "\n")
+    return output
+
+
+def _ranges(spec: dict) -> str:
+    rng = {tuple(v.get("uniform", ())) for v in spec.get("parameters", {}).values() if isinstance(v, dict)}
+    if len(rng) == 1:
+        lo, hi = next(iter(rng))
+        return f"in [{lo:g}, {hi:g}] x nominal"
+    return "as in the study file"
