@@ -115,3 +115,16 @@ def test_distributed_equals_reference_under_controller_plant_mismatch(run_dir):
     assert tr["t"].size == ref["t"].size
     assert np.max(np.abs(tr["surface_position"] - ref["surface_position"])) < 1e-4
     assert np.max(np.abs(ef - ref["force_fighting"])) < 0.02 * np.max(np.abs(ref["force_fighting"]))
+
+
+@pytest.mark.parametrize("scenario", ["square", "sine"])
+def test_distributed_robust_matches_monolithic(distributed, scenario):
+    """The robust controller (estimators, force loop) in the node equals the reference."""
+    tr = load_trace(distributed(scenario, "robust"))
+    ref = simulate(System.from_file(None, scenario), "robust", duration=5.0, coupling="exact")
+    assert tr["t"].size == ref["t"].size
+    ef = tr["ha_force"] - tr["eha_force"]
+    assert np.max(np.abs(tr["surface_position"] - ref["surface_position"])) < 0.05e-3
+    assert np.max(np.abs(ef - ref["force_fighting"])) < 20.0
+    assert np.max(np.abs(ef[tr["load"] != 0.0])) < 0.21 * np.max(np.abs(load_trace(
+        distributed(scenario, "pid"))["ha_force"] - load_trace(distributed(scenario, "pid"))["eha_force"]))
