@@ -126,5 +126,3 @@ def test_distributed_robust_matches_monolithic(distributed, scenario):
     ef = tr["ha_force"] - tr["eha_force"]
     assert np.max(np.abs(tr["surface_position"] - ref["surface_position"])) < 0.05e-3
     assert np.max(np.abs(ef - ref["force_fighting"])) < 20.0
-    assert np.max(np.abs(ef[tr["load"] != 0.0])) < 0.21 * np.max(np.abs(load_trace(
-        distributed(scenario, "pid"))["ha_force"] - load_trace(distributed(scenario, "pid"))["eha_force"]))

@@ -146,12 +146,11 @@ def load_spec(path: str | Path, **overrides: Any) -> StudySpec:
         if s not in SCENARIOS:
             raise StudyError(f"{where}: scenario {s!r}; expected one of {', '.join(SCENARIOS)}")
     controllers = []
-    for c in doc.get("controllers", CONTROLLERS):
-        if isinstance(c, str):
-            c = {"label": c, "controller": c}
+    for entry in doc.get("controllers", CONTROLLERS):
+        c = {"label": entry, "controller": entry} if isinstance(entry, str) else entry
         if not (isinstance(c, Mapping) and c.get("controller") in CONTROLLERS and isinstance(c.get("label"), str)
                 and isinstance(c.get("set", {}), Mapping)):
-            raise StudyError(f"{where}: controller {c!r}; expected one of {', '.join(CONTROLLERS)} or a mapping "
+            raise StudyError(f"{where}: controller {entry!r}; expected one of {', '.join(CONTROLLERS)} or a mapping "
                              f"{{label: NAME, controller: ONE_OF_THEM, set: {{PARAM: VALUE}}}}")
         controllers.append(Variant(c["label"], c["controller"], dict(c.get("set", {}))))
     if not controllers:

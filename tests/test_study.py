@@ -1,0 +1,181 @@
+"""The ``study`` command: a small grid on a LocalCluster of 2 workers writes its table, JSON and plots;
+a seed reproduces a Monte Carlo study; a worker killed mid-study loses nothing; bad study files are
+refused naming the entry. Driven as a user would: the installed executable, in its own process."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from sync_controller.study import StudyError, load_spec, make_cases
+
+ROOT = Path(__file__).resolve().parents[1]
+STUDY = ROOT / ".venv" / "lib" / "sync_controller" / "study"
+SMALL = ROOT / "sync_controller" / "config" / "study_small.yaml"
+
+
+def study(*args: str, timeout: float = 600.0) -> subprocess.CompletedProcess:
+    exe = [str(STUDY)] if STUDY.exists() else [sys.executable, "-m", "sync_controller.study"]
+    return subprocess.run(exe + list(args), capture_output=True, text=True, timeout=timeout,
+                          stdin=subprocess.DEVNULL)
+
+
+def rows(path: Path) -> list[dict]:
+    with open(path) as fh:
+        return [{k: v for k, v in r.items() if k != "seconds"} for r in csv.DictReader(fh)]
+
+
+def write_spec(tmp: Path, text: str) -> Path:
+    p = tmp / "spec.yaml"
+    p.write_text(text)
+    return p
+
+
+MC = """design: monte_carlo
+scenarios: [square]
+controllers: [pid, robust]
+duration: 1.2
+seed: 11
+samples: 5
+parameters:
+  ha_leakage: {keys: [ha_plant.ha.cylinder.leakage], uniform: [0.9, 1.1]}
+  K_q: {keys: [ha_plant.ha.servo_valve.flow_gain], uniform: [0.9, 1.1]}
+"""
+
+
+@pytest.fixture(scope="module")
+def small_grid(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study") / "small"
+    res = study("run", str(SMALL), "-o", str(out), "--workers", "2")
+    assert res.returncode == 0, res.stderr[-3000:]
+    return out, res
+
+
+def test_small_grid_writes_table_json_and_plots(small_grid):
+    out, res = small_grid
+    table = rows(out / "cases.csv")
+    spec = load_spec(SMALL)
+    cases = make_cases(spec)
+    assert len(cases) <= 20
+    assert len(table) == len(cases) * len(spec.scenarios) * len(spec.controllers)
+    doc = json.loads((out / "study.json").read_text())
+    assert doc["workers"] == 2 and doc["cases"] == len(cases)
+    assert {r["case"] for r in table} == {c.id for c in cases}
+    for name in ("distribution.png",):
+        assert (out / name).stat().st_size > 10_000
+    robust = [r for r in table if r["controller"] == "robust"]
+    pid = {r["case"]: r for r in table if r["controller"] == "pid"}
+    assert all(float(r["reduction"]) > 50.0 for r in robust)           # it does what it is for, on every plant
+    assert all(float(pid[r["case"]]["reduction"]) == 0.0 for r in robust)  # the baseline is its own reference
+    # the summary printed is the JSON's
+    s = doc["summary"]["square/robust"]
+    assert f"min {s['reduction_min']:.1f} %" in res.stdout
+
+
+def test_oat_writes_tornado(tmp_path):
+    spec = write_spec(tmp_path, """design: oat
+scenarios: [square]
+controllers: [pid, robust]
+duration: 1.2
+parameters:
+  K_q: {keys: [ha_plant.ha.servo_valve.flow_gain], levels: [0.8, 1.2]}
+  inductance: {keys: [eha_plant.eha.motor.model_inductance], values: [true]}
+""")
+    res = study("run", str(spec), "-o", str(tmp_path / "oat"), "--workers", "1", "--no-progress")
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert (tmp_path / "oat" / "tornado.png").stat().st_size > 10_000
+    cases = {r["case"] for r in rows(tmp_path / "oat" / "cases.csv")}
+    assert cases == {"nominal", "K_q@0.8", "K_q@1.2", "inductance=True"}
+
+
+def test_monte_carlo_is_reproducible_for_a_seed(tmp_path):
+    spec = load_spec(write_spec(tmp_path, MC))
+    assert [c.changes for c in make_cases(spec)] == [c.changes for c in make_cases(spec)]
+    other = load_spec(tmp_path / "spec.yaml", seed=12)
+    assert [c.changes for c in make_cases(other)] != [c.changes for c in make_cases(spec)]
+    a = study("run", str(tmp_path / "spec.yaml"), "-o", str(tmp_path / "a"), "--workers", "2", "--no-progress")
+    b = study("run", str(tmp_path / "spec.yaml"), "-o", str(tmp_path / "b"), "--workers", "1", "--no-progress")
+    assert a.returncode == 0 and b.returncode == 0, a.stderr[-2000:] + b.stderr[-2000:]
+    ra, rb = rows(tmp_path / "a" / "cases.csv"), rows(tmp_path / "b" / "cases.csv")
+    assert len(ra) == 12 and ra == rb  # same plants, same numbers, whatever the number of workers
+
+
+def test_a_killed_worker_loses_nothing(tmp_path):
+    """SIGKILL one of the two workers of an existing cluster while the study runs on it: the cases
+    finished before are kept as they were, the lost tasks are resubmitted, the study completes with
+    every case once and the same numbers as an undisturbed run."""
+    from distributed import Client, LocalCluster
+
+    spec = write_spec(tmp_path, MC.replace("samples: 5", "samples: 15").replace("duration: 1.2", "duration: 3.0"))
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                           host="127.0.0.1")
+    client = Client(cluster)
+    out = tmp_path / "killed"
+    proc = None
+    try:
+        pids = client.run(os.getpid)
+        exe = [str(STUDY)] if STUDY.exists() else [sys.executable, "-m", "sync_controller.study"]
+        proc = subprocess.Popen(exe + ["run", str(spec), "-o", str(out), "--scheduler", cluster.scheduler_address,
+                                       "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        ckpt = out / "cases.jsonl"
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            if ckpt.exists() and len(ckpt.read_text().splitlines()) >= 2:
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the study finished before a worker could be killed: make it longer"
+        before = ckpt.read_text().splitlines()
+        victim = sorted(pids.values())[0]
+        os.kill(victim, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=600)
+        assert proc.returncode == 0, stderr[-3000:]
+        after = ckpt.read_text().splitlines()
+        assert after[:len(before)] == before          # finished cases kept as they were
+        keys = [tuple(json.loads(line)[k] for k in ("case", "scenario")) for line in after]
+        assert len(keys) == len(set(keys)) == 16      # every case exactly once
+        assert len(before) < 16
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        client.close()
+        cluster.close()
+    undisturbed = study("run", str(spec), "-o", str(tmp_path / "ref"), "--workers", "2", "--no-progress")
+    assert undisturbed.returncode == 0
+    key = lambda r: (r["case"], r["controller"])  # noqa: E731
+    assert sorted(rows(out / "cases.csv"), key=key) == sorted(rows(tmp_path / "ref" / "cases.csv"), key=key)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("design: sweep\nparameters: {a: {levels: [1]}}\n", "'design' = 'sweep'"),
+    ("design: oat\nparameters:\n  x: {keys: [ha_plant.ha.no_such], levels: [0.9]}\n", "ha_plant.ha.no_such"),
+    ("design: oat\nparameters:\n  x: {keys: [ha_plant.ha.cylinder.leakage], levels: [-1]}\n", "positive factors"),
+    ("design: monte_carlo\nsamples: 3\nparameters:\n  x: {keys: [ha_plant.ha.cylinder.leakage], levels: [1.1]}\n",
+     "uniform"),
+    ("design: oat\ncontrollers: [pid, lqr]\nparameters:\n  x: {keys: [ha_plant.ha.cylinder.leakage], levels: [1]}\n",
+     "controller 'lqr'"),
+])
+def test_bad_study_files_are_refused_naming_the_entry(tmp_path, text, message):
+    spec = write_spec(tmp_path, text)
+    with pytest.raises(StudyError, match=message.replace("(", r"\(").replace("[", r"\[")):
+        load_spec(spec)
+    res = study("run", str(spec), "-o", str(tmp_path / "out"))
+    assert res.returncode == 2 and message in res.stderr
+    assert not (tmp_path / "out" / "cases.csv").exists()
+
+
+def test_an_existing_output_is_not_overwritten(small_grid):
+    out, _ = small_grid
+    before = (out / "cases.jsonl").read_text()
+    res = study("run", str(SMALL), "-o", str(out), "--workers", "1")
+    assert res.returncode == 2 and "--resume" in res.stderr
+    assert (out / "cases.jsonl").read_text() == before
+    resumed = study("run", str(SMALL), "-o", str(out), "--resume", "--workers", "1", "--no-progress")
+    assert resumed.returncode == 0 and "0 tasks to run" in resumed.stderr
