@@ -2,7 +2,7 @@
 
 ``study report OAT_DIR ABLATION_DIR MC_DIR -o docs/robustness.md`` reads each folder's
 ``study.json`` (written by ``study run``) and writes the Markdown report, with the plots copied
-next to it (``<report stem>/``). The study folders are recognised by their content: the
+made again from the studies' rows next to it (``<report stem>/``). The study folders are recognised by their content: the
 Monte Carlo study by its design, the one-at-a-time study of the registry's controllers, and any
 one-at-a-time study with controller variants (``{label, controller, set}``) as the ablation.
 Every number in the report is read from the studies; nothing is typed in.
@@ -10,11 +10,11 @@ Every number in the report is read from the studies; nothing is typed in.
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 from sync_controller.controllers import CONTROLLERS
+from sync_controller.study import distribution, parse_spec, tornado
 
 __all__ = ["write_report", "TARGETS"]
 
@@ -188,6 +188,9 @@ def mc_table(res: dict, controllers: Sequence[str]) -> list[str]:
 
 def write_report(dirs: Sequence[Path], output: Path) -> Path:
     """Write the report from the study folders ``dirs`` to ``output`` (plots into ``output``'s stem folder)."""
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
     found = _load(dirs)
     output = Path(output)
     fig_dir = output.parent / output.stem
@@ -219,7 +222,7 @@ def write_report(dirs: Sequence[Path], output: Path) -> Path:
                 f"{res['cases']} plants, {len(res['rows'])} runs, {res['wall_time']:.0f} s"
                 + (f" on {res['workers']} Dask workers." if res.get("workers") else "."), ""]
         out += oat_table(res, controllers)
-        shutil.copy(d / "tornado.png", fig_dir / "tornado.png")
+        tornado(parse_spec(res["spec"]), res["rows"], fig_dir / "tornado.png")
         out += ["", f"![tornado]({output.stem}/tornado.png)", ""]
     if "mc" in found:
         d, res = found["mc"]
@@ -229,7 +232,7 @@ def write_report(dirs: Sequence[Path], output: Path) -> Path:
                 f"{_ranges(spec)}, seed {spec.get('seed')} (the controller was tuned on the one-at-a-time "
                 f"plants, not on these draws); {res['wall_time']:.0f} s.", ""]
         out += mc_table(res, controllers)
-        shutil.copy(d / "distribution.png", fig_dir / "distribution.png")
+        distribution(parse_spec(res["spec"]), res["rows"], fig_dir / "distribution.png")
         out += ["", f"![distribution]({output.stem}/distribution.png)", ""]
     if "ablation" in found:
         d, res = found["ablation"]

@@ -59,7 +59,7 @@ from actuation_core.params import ParameterError, default_params_file, load_sect
 from sync_controller.controllers import CONTROLLERS
 from sync_controller.scenarios import SCENARIOS
 
-__all__ = ["StudySpec", "Variant", "Case", "load_spec", "make_cases", "run_case", "run_study", "main"]
+__all__ = ["StudySpec", "Variant", "Case", "load_spec", "parse_spec", "make_cases", "run_case", "run_study", "main"]
 
 DESIGNS = ("oat", "grid", "monte_carlo")
 PLANT_NODES = ("ha_plant", "eha_plant")
@@ -137,7 +137,11 @@ def load_spec(path: str | Path, **overrides: Any) -> StudySpec:
         raise StudyError(f"study file {path}: expected a mapping at the top level")
     doc = dict(doc)
     doc.update({k: v for k, v in overrides.items() if v is not None})
-    where = f"study file {path}"
+    return parse_spec(doc, f"study file {path}")
+
+
+def parse_spec(doc: Mapping[str, Any], where: str = "study") -> StudySpec:
+    """Check a study given as a mapping (the content of a study file, or ``study.json``'s ``spec``)."""
     design = doc.get("design")
     if design not in DESIGNS:
         raise StudyError(f"{where}: 'design' = {design!r}; expected one of {', '.join(DESIGNS)}")
@@ -471,32 +475,50 @@ def plots(spec: StudySpec, rows: list[dict[str, Any]], out: Path) -> list[Path]:
 
 
 def tornado(spec: StudySpec, rows: list[dict[str, Any]], path: Path) -> Path:
-    """One-at-a-time sensitivities: reduction against the baseline at each level, per controller."""
+    """One-at-a-time sensitivities: bars from the nominal reduction to the reduction at each level.
+
+    One panel per scenario and non-baseline controller; parameters sorted by their largest swing
+    (largest on top); values below -100 % are drawn at -100 % and written out.
+    """
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
     ctrls = [c for c in spec.controllers[1:]] or list(spec.controllers)
-    fig, axes = plt.subplots(len(spec.scenarios), len(ctrls), figsize=(4.2 * len(ctrls), 0.45 * len(
-        spec.parameters) * len(spec.scenarios) + 1.5), squeeze=False, sharey=True)
-    labels = [p.label for p in spec.parameters]
+    n = len(spec.parameters)
+    fig, axes = plt.subplots(len(spec.scenarios), len(ctrls), figsize=(4.6 * len(ctrls),
+                             (0.42 * n + 1.3) * len(spec.scenarios)), squeeze=False)
+    colours = ("tab:blue", "tab:orange", "tab:green", "tab:purple")
     for i, s in enumerate(spec.scenarios):
         for j, c in enumerate(ctrls):
             ax = axes[i][j]
             red = {r["case"]: r["reduction"] for r in rows if r["scenario"] == s and r["controller"] == c}
             nom = red.get("nominal") or 0.0
-            for k, p in enumerate(spec.parameters):
-                ids = [f"{p.label}@{lv:g}" for lv in p.levels] + [f"{p.label}={v}" for v in p.values]
-                vals = [red[i_] for i_ in ids if red.get(i_) is not None]
-                lo, hi = (min(vals), max(vals)) if vals else (nom, nom)
-                lo_c, hi_c = max(lo, -100.0), max(hi, -100.0)
-                ax.barh(k, hi_c - lo_c, left=lo_c, color="tab:red" if lo < 0 else "tab:blue", alpha=0.7)
-                ax.plot([lo_c, hi_c], [k, k], "k|")
+            entries = []
+            for p in spec.parameters:
+                ids = [(f"{p.label}@{lv:g}", f"x{lv:g}") for lv in p.levels] + [
+                    (f"{p.label}={v}", f"={v}") for v in p.values]
+                vals = [(tag, red.get(cid)) for cid, tag in ids]
+                swing = max((abs((v if v is not None else -1e9) - nom) for _, v in vals), default=0.0)
+                entries.append((swing, p.label, vals))
+            entries.sort(key=lambda e: e[0])
+            tags = list(dict.fromkeys(tag for _, _, vals in entries for tag, _ in vals))
+            seen: set[str] = set()
+            for k, (_, label, vals) in enumerate(entries):
+                for q, (tag, v) in enumerate(vals):
+                    shown = -100.0 if v is None or v < -100.0 else v
+                    ax.barh(k + (q - (len(vals) - 1) / 2) * 0.38, shown - nom, left=nom, height=0.36,
+                            color=colours[tags.index(tag) % len(colours)], label=None if tag in seen else tag)
+                    seen.add(tag)
+                    if v is None or v < -100.0:
+                        ax.text(-98, k + (q - (len(vals) - 1) / 2) * 0.38,
+                                "diverged" if v is None else f"{v:.0f} %", va="center", fontsize=6, color="white")
             ax.axvline(nom, color="k", lw=0.8, ls="--")
             ax.set_xlim(-100, 100)
-            ax.set_title(f"{c}, {s}", fontsize=9)
-            ax.set_yticks(range(len(labels)), labels, fontsize=8)
-            ax.set_xlabel("reduction of e_f under load vs PID [%] (clipped at -100)", fontsize=8)
+            ax.set_yticks(range(len(entries)), [e[1] for e in entries], fontsize=8)
+            ax.set_title(f"{c}, {s} (nominal {nom:.1f} %)", fontsize=9)
+            ax.set_xlabel("reduction of e_f under load vs PID on the same plant [%]", fontsize=8)
             ax.grid(axis="x", alpha=0.3)
-    fig.suptitle("One at a time: range of the reduction over each parameter's levels (dashed: nominal)", fontsize=10)
+            ax.legend(fontsize=7, loc="lower right", title="level", title_fontsize=7)
+    fig.suptitle("One at a time: reduction at each parameter level (bars from the nominal value)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -1,0 +1,58 @@
+"""Study throughput (cases/s): a plain loop in one process against Dask with 1 and 2 workers, side by side.
+
+One case = one plant in one scenario under every controller of the study (the unit a Dask task runs).
+The same Monte Carlo plants run in each configuration (seeded), in one session, so the ratios compare
+like with like; the Dask numbers include the cluster's start-up, as a user's ``study run`` pays it.
+Benchmark, not a test: it prints and asserts nothing about speed (it does check that every
+configuration gives the same numbers).
+
+    source scripts/env.sh && python bench/bench_study.py [--samples N] [--duration S]
+"""
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+from sync_controller.study import make_cases, parse_spec, run_case, run_study
+
+
+def spec(samples: int, duration: float):
+    return parse_spec({"design": "monte_carlo", "scenarios": ["square"], "controllers": ["pid", "robust"],
+                       "duration": duration, "seed": 5, "samples": samples,
+                       "parameters": {"ha_leakage": {"keys": ["ha_plant.ha.cylinder.leakage"], "uniform": [0.9, 1.1]},
+                                      "K_q": {"keys": ["ha_plant.ha.servo_valve.flow_gain"], "uniform": [0.9, 1.1]}}},
+                      "bench_study")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--samples", type=int, default=15, help="Monte Carlo plants (plus the nominal one)")
+    ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds per run")
+    a = ap.parse_args()
+    sp = spec(a.samples, a.duration)
+    cases = make_cases(sp)
+    n = len(cases) * len(sp.scenarios)
+    results = {}
+    t0 = time.perf_counter()
+    loop = [r for c in cases for s in sp.scenarios for r in run_case(c, s, sp.variants, sp.duration)]
+    results["plain loop, one process"] = (time.perf_counter() - t0, loop)
+    for workers in (1, 2):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            res = run_study(sp, Path(tmp) / "out", workers=workers, progress=False)
+            results[f"Dask LocalCluster, {workers} worker{'s' if workers > 1 else ''}"] = (
+                time.perf_counter() - t0, res["rows"])
+    ref = [{k: v for k, v in r.items() if k != "seconds"} for r in loop]
+    base = results["plain loop, one process"][0]
+    print(f"\nstudy throughput: {n} cases ({len(cases)} plants x {len(sp.scenarios)} scenario, "
+          f"{len(sp.variants)} controllers each, {a.duration:g} s simulated)")
+    print(f"{'configuration':32s} {'wall [s]':>9s} {'cases/s':>8s} {'vs loop':>8s}  same numbers")
+    for name, (wall, rows) in results.items():
+        same = [{k: v for k, v in r.items() if k != "seconds"} for r in rows] == ref
+        print(f"{name:32s} {wall:9.2f} {n / wall:8.2f} {base / wall:8.2f}  {'yes' if same else 'NO'}")
+
+
+if __name__ == "__main__":
+    main()
