@@ -115,6 +115,7 @@ def test_distributed_equals_reference_under_controller_plant_mismatch(run_dir):
     assert tr["t"].size == ref["t"].size
     assert np.max(np.abs(tr["surface_position"] - ref["surface_position"])) < 1e-4
     assert np.max(np.abs(ef - ref["force_fighting"])) < 0.02 * np.max(np.abs(ref["force_fighting"]))
+    assert np.max(np.abs(ef - ref["force_fighting"])) < 20.0  # measured 2.6 N of a 60.7 kN peak
 
 
 @pytest.mark.parametrize("scenario", ["square", "sine"])
