@@ -49,10 +49,13 @@ def test_distributed_pid_reproduces_paper_rows(distributed, scenario, loaded):
     assert under[np.argmax(np.abs(under))] == pytest.approx(loaded, rel=0.05)
 
 
+@pytest.mark.parametrize("controller", ["integrated_fuzzy", "robust"])
 @pytest.mark.parametrize("scenario", ["square", "sine"])
-def test_distributed_integrated_fuzzy_matches_monolithic(distributed, scenario):
-    tr = load_trace(distributed(scenario, "integrated_fuzzy"))
-    ref = simulate(System.from_file(None, scenario), "integrated_fuzzy", duration=5.0, coupling="exact")
+def test_distributed_model_based_controller_matches_monolithic(distributed, scenario, controller):
+    """The model-based controllers (the robust one with its estimators and force loop) in the node
+    equal the reference."""
+    tr = load_trace(distributed(scenario, controller))
+    ref = simulate(System.from_file(None, scenario), controller, duration=5.0, coupling="exact")
     assert tr["t"].size == ref["t"].size
     ef = tr["ha_force"] - tr["eha_force"]
     assert np.max(np.abs(tr["surface_position"] - ref["surface_position"])) < 0.05e-3
@@ -117,13 +120,3 @@ def test_distributed_equals_reference_under_controller_plant_mismatch(run_dir):
     assert np.max(np.abs(ef - ref["force_fighting"])) < 0.02 * np.max(np.abs(ref["force_fighting"]))
     assert np.max(np.abs(ef - ref["force_fighting"])) < 20.0  # measured 2.6 N of a 60.7 kN peak
 
-
-@pytest.mark.parametrize("scenario", ["square", "sine"])
-def test_distributed_robust_matches_monolithic(distributed, scenario):
-    """The robust controller (estimators, force loop) in the node equals the reference."""
-    tr = load_trace(distributed(scenario, "robust"))
-    ref = simulate(System.from_file(None, scenario), "robust", duration=5.0, coupling="exact")
-    assert tr["t"].size == ref["t"].size
-    ef = tr["ha_force"] - tr["eha_force"]
-    assert np.max(np.abs(tr["surface_position"] - ref["surface_position"])) < 0.05e-3
-    assert np.max(np.abs(ef - ref["force_fighting"])) < 20.0

@@ -31,7 +31,7 @@ from sync_controller.fuzzy import (FFTC_SPECS, FPTC_SPECS, FUZZY_SPECS, build_ff
                                    fptc_inference)
 from sync_controller.trajectory import TRAJECTORY_SPECS, TrajectoryGenerator, trajectory_parameters
 
-__all__ = ["INTEGRATED_SPECS", "ALIGN_SPECS", "IntegratedFuzzy", "nominal_models"]
+__all__ = ["INTEGRATED_SPECS", "ALIGN_SPECS", "IntegratedFuzzy", "nominal_models", "model_based_setup"]
 
 ALIGN_SPECS: tuple[Spec, ...] = (
     non_negative("align.transfer_time", "s",
@@ -66,6 +66,22 @@ def nominal_models(values: Mapping[str, Any] | None = None) -> tuple[HAParams, E
             EHAParams.from_values(eha, owner="sync_controller (nominal eha.*)"))
 
 
+def model_based_setup(dt: float, values: Mapping[str, Any] | None, specs: tuple[Spec, ...],
+                      ha: HAParams | None, eha: EHAParams | None) -> tuple[dict[str, Any], HAParams, EHAParams]:
+    """Checked control period, validated ``specs`` values and the nominal models of a model-based controller.
+
+    ``ha`` / ``eha`` default to :func:`nominal_models` of ``values``.
+    """
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ParameterError(f"sync_controller: control period dt = {dt!r} must be a positive number of seconds")
+    values = dict(values or {})
+    p = validate(specs, values, "sync_controller")
+    if ha is None or eha is None:
+        nh, ne = nominal_models(values)
+        ha, eha = ha or nh, eha or ne
+    return p, ha, eha
+
+
 def _sign(clipped: bool, value: float) -> int:
     return (1 if value > 0 else -1) if clipped else 0
 
@@ -89,13 +105,7 @@ class IntegratedFuzzy:
 
     def __init__(self, dt: float, values: Mapping[str, Any] | None = None, limits: Limits | None = None,
                  ha: HAParams | None = None, eha: EHAParams | None = None):
-        if not (dt > 0 and math.isfinite(dt)):
-            raise ParameterError(f"sync_controller: control period dt = {dt!r} must be a positive number of seconds")
-        values = dict(values or {})
-        p = validate(INTEGRATED_SPECS, values, "sync_controller")
-        if ha is None or eha is None:
-            nh, ne = nominal_models(values)
-            ha, eha = ha or nh, eha or ne
+        p, ha, eha = model_based_setup(dt, values, INTEGRATED_SPECS, ha, eha)
         self.dt, self.params, self.ha_model, self.eha_model = dt, p, ha, eha
         self.limits = limits or Limits()
         w_i, z_i = trajectory_parameters(p, eha)

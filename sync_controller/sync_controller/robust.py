@@ -169,15 +169,10 @@ class RobustSync:
 
     def __init__(self, dt: float, values: Mapping[str, Any] | None = None, limits: Limits | None = None,
                  ha: HAParams | None = None, eha: EHAParams | None = None):
-        if not (dt > 0 and math.isfinite(dt)):
-            raise ParameterError(f"sync_controller: control period dt = {dt!r} must be a positive number of seconds")
-        values = dict(values or {})
-        p = validate(ROBUST_SPECS + TRAJECTORY_SPECS, values, "sync_controller")
-        if ha is None or eha is None:
-            from sync_controller.integrated import nominal_models  # noqa: PLC0415
+        from sync_controller.integrated import model_based_setup  # noqa: PLC0415
 
-            nh, ne = nominal_models(values)
-            ha, eha = ha or nh, eha or ne
+        p, ha, eha = model_based_setup(dt, values, ROBUST_SPECS + TRAJECTORY_SPECS, ha, eha)
+        values = dict(values or {})
         if p["robust.adapt.min_factor"] >= p["robust.adapt.max_factor"]:
             raise ParameterError("sync_controller: parameter 'robust.adapt.min_factor' must be below "
                                  f"'robust.adapt.max_factor' ({p['robust.adapt.min_factor']:g} >= "
@@ -332,8 +327,8 @@ class RobustSync:
     def align(self, m: Measurement, previous: Command) -> None:
         """Bumpless transfer: restart from ``m``; the next command continues ``previous`` per actuator.
 
-        The estimators start again from the nominal models (what they learnt under the previous
-        controller is kept only if this controller was running); the difference between
+        The estimates are kept (a mode change realigns the running controller; a controller
+        selected anew starts from the nominal models); the difference between
         ``previous`` and this controller's command from ``m`` decays with ``robust.align.transfer_time``.
         """
         theta = (self.rls_h.theta.copy(), self.rls_e.theta.copy())
