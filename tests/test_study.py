@@ -179,3 +179,27 @@ def test_an_existing_output_is_not_overwritten(small_grid):
     assert (out / "cases.jsonl").read_text() == before
     resumed = study("run", str(SMALL), "-o", str(out), "--resume", "--workers", "1", "--no-progress")
     assert resumed.returncode == 0 and "0 tasks to run" in resumed.stderr
+
+
+def test_rerun_a_case_distributed(tmp_path):
+    """--rerun: the chosen plant again with every node its own process (sync_controller.runner); the
+    study reports the distance to its reference and succeeds only within the bounds."""
+    spec = write_spec(tmp_path, """design: oat
+scenarios: [square]
+controllers: [pid, robust]
+duration: 2.0
+parameters:
+  K_q: {keys: [ha_plant.ha.servo_valve.flow_gain], levels: [0.8]}
+""")
+    res = study("run", str(spec), "-o", str(tmp_path / "out"), "--workers", "1", "--no-progress",
+                "--rerun", "K_q@0.8")
+    assert res.returncode == 0, res.stderr[-3000:]
+    rerun = json.loads((tmp_path / "out" / "rerun.json").read_text())
+    assert [(r["case"], r["controller"]) for r in rerun] == [("K_q@0.8", "pid"), ("K_q@0.8", "robust")]
+    for r in rerun:
+        assert r["ok"] and r["within_bounds"], r
+        assert r["max_ef_error"] < 20.0 and r["max_position_error"] < 1e-6, r
+    bad = study("run", str(spec), "-o", str(tmp_path / "out2"), "--workers", "1", "--no-progress",
+                "--rerun", "no_such_case")
+    assert bad.returncode == 2 and "no_such_case" in bad.stderr
+    assert not (tmp_path / "out2").exists()  # refused before anything ran

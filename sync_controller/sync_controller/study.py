@@ -585,7 +585,7 @@ def rerun_distributed(spec: StudySpec, case_ids: Iterable[str], out: Path) -> li
                     row["within_bounds"] = bool(row["max_position_error"] < 1e-4
                                                 and row["max_ef_error"] < 0.02 * row["ef_peak_reference"])
                 report.append(row)
-                print(f"study: rerun {cid} / {s} / {ctrl}: {json.dumps(row)}", file=sys.stderr, flush=True)
+                print(f"study: rerun {cid} / {s} / {v.label}: {json.dumps(row)}", file=sys.stderr, flush=True)
     (out / "rerun.json").write_text(json.dumps(report, indent=1))
     return report
 
@@ -621,6 +621,10 @@ def main(argv: list[str] | None = None) -> int:
         if a.workers < 1:
             raise StudyError(f"--workers {a.workers}: expected at least 1")
         spec = load_spec(a.spec, seed=a.seed, samples=a.samples)
+        ids = {c.id for c in make_cases(spec)}
+        unknown = [c for c in a.rerun if c not in ids]
+        if unknown:  # before hours of study, not after
+            raise StudyError(f"--rerun {', '.join(unknown)}: no such case (cases: {', '.join(sorted(ids)[:6])}, ...)")
         res = run_study(spec, a.out, scheduler=a.scheduler, workers=a.workers, resume=a.resume, retries=a.retries,
                         progress=not a.no_progress)
         if a.rerun:
