@@ -159,6 +159,7 @@ def test_a_killed_worker_loses_nothing(tmp_path):
     ("design: oat\nparameters:\n  x: {keys: [ha_plant.ha.cylinder.leakage], levels: [-1]}\n", "positive factors"),
     ("design: monte_carlo\nsamples: 3\nparameters:\n  x: {keys: [ha_plant.ha.cylinder.leakage], levels: [1.1]}\n",
      "uniform"),
+    ("design: oat\nparameters:\n  jam: {values: [{ha_plant.fault.kind: melt}]}\n", "fault.kind"),
     ("design: oat\ncontrollers: [pid, lqr]\nparameters:\n  x: {keys: [ha_plant.ha.cylinder.leakage], levels: [1]}\n",
      "controller 'lqr'"),
 ])

@@ -2,6 +2,7 @@
 #   .venv/lib/sync_controller/study run sync_controller/config/study_mc.yaml -o study_out/mc
 # The robust controller was tuned on the one-at-a-time study and on seed 1; this file's seed is
 # the reporting seed.
+report: monte_carlo
 design: monte_carlo
 scenarios: [square, sine]
 controllers: [pid, integrated_fuzzy, robust]

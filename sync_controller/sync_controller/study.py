@@ -180,10 +180,13 @@ def parse_spec(doc: Mapping[str, Any], where: str = "study") -> StudySpec:
         w = f"{where}: parameter {label!r}"
         if not isinstance(entry, Mapping):
             raise StudyError(f"{w}: expected a mapping with keys, levels/values, uniform/normal")
-        keys = tuple(entry.get("keys", (label,)))
-        for key in keys:
+        mapped = [v for v in entry.get("values", ()) if isinstance(v, Mapping)]
+        if mapped and len(entry.get("values", ())) != 1:
+            raise StudyError(f"{w}: a mapping in 'values' ({{NODE.PARAM: value, ...}}) must be the only value")
+        keys = tuple(entry.get("keys", () if mapped else (label,)))
+        for key in keys + tuple(k for v in mapped for k in v):
             node, _, name = str(key).partition(".")
-            if node not in PLANT_NODES or name not in plant[node]:
+            if node not in PLANT_NODES or not (name in plant[node] or (mapped and name)):
                 raise StudyError(f"{w}: key {key!r} is not a plant parameter (NODE.PARAM with NODE one of "
                                  f"{', '.join(PLANT_NODES)} and PARAM in the parameter file)")
         p = Parameter(label=str(label), keys=keys, levels=tuple(float(x) for x in entry.get("levels", ())),
@@ -214,7 +217,13 @@ def _nominal(spec: StudySpec) -> dict[str, dict[str, Any]]:
 
 def _apply(nominal: Mapping[str, Mapping[str, Any]], p: Parameter, change: Any,
            over: dict[str, dict[str, Any]]) -> None:
-    """Write ``change`` of parameter ``p`` (a factor if numeric and the value is numeric) into ``over``."""
+    """Write ``change`` of parameter ``p`` into ``over``: a factor on a numeric nominal value, a value
+    as it is otherwise, or a mapping ``{NODE.PARAM: value}`` set as it is (e.g. a plant fault)."""
+    if isinstance(change, Mapping):
+        for key, value in change.items():
+            node, _, name = str(key).partition(".")
+            over.setdefault(node, {})[name] = value
+        return
     for key in p.keys:
         node, _, name = key.partition(".")
         base = nominal[node][name]
@@ -242,7 +251,7 @@ def make_cases(spec: StudySpec) -> list[Case]:
             for lv in p.levels:
                 out.append(case(f"{p.label}@{lv:g}", {p.label: lv}))
             for v in p.values:
-                out.append(case(f"{p.label}={v}", {p.label: v}))
+                out.append(case(p.label if isinstance(v, Mapping) else f"{p.label}={v}", {p.label: v}))
     elif spec.design == "grid":
         axes = [[(p.label, lv) for lv in p.levels] + [(p.label, v) for v in p.values] for p in spec.parameters]
         for i, combo in enumerate(itertools.product(*axes)):
@@ -259,6 +268,13 @@ def make_cases(spec: StudySpec) -> list[Case]:
                 else:
                     changes[p.label] = p.values[int(rng.integers(len(p.values)))]
             out.append(case(f"mc-{i:05d}", changes))
+    from sync_controller.monolithic import System  # noqa: PLC0415
+
+    for c in out:  # every plant is valid before anything runs (names the parameter and its range)
+        try:
+            System.from_file(spec.params_file, spec.scenarios[0], overrides=c.overrides)
+        except (ParameterError, ValueError) as exc:
+            raise StudyError(f"case {c.id}: {exc}") from None
     return out
 
 
@@ -495,7 +511,7 @@ def tornado(spec: StudySpec, rows: list[dict[str, Any]], path: Path) -> Path:
             entries = []
             for p in spec.parameters:
                 ids = [(f"{p.label}@{lv:g}", f"x{lv:g}") for lv in p.levels] + [
-                    (f"{p.label}={v}", f"={v}") for v in p.values]
+                    (p.label, "set") if isinstance(v, Mapping) else (f"{p.label}={v}", f"={v}") for v in p.values]
                 vals = [(tag, red.get(cid)) for cid, tag in ids]
                 swing = max((abs((v if v is not None else -1e9) - nom) for _, v in vals), default=0.0)
                 entries.append((swing, p.label, vals))
