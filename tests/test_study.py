@@ -114,7 +114,7 @@ def test_a_killed_worker_loses_nothing(tmp_path):
     from distributed import Client, LocalCluster
 
     spec = write_spec(tmp_path, MC.replace("samples: 5", "samples: 15").replace("duration: 1.2", "duration: 3.0"))
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
                            host="127.0.0.1")
     client = Client(cluster)
     out = tmp_path / "killed"
@@ -166,7 +166,7 @@ def test_a_killed_worker_loses_nothing(tmp_path):
 def test_bad_study_files_are_refused_naming_the_entry(tmp_path, text, message):
     spec = write_spec(tmp_path, text)
     with pytest.raises(StudyError, match=message.replace("(", r"\(").replace("[", r"\[")):
-        load_spec(spec)
+        make_cases(load_spec(spec))
     res = study("run", str(spec), "-o", str(tmp_path / "out"))
     assert res.returncode == 2 and message in res.stderr
     assert not (tmp_path / "out" / "cases.csv").exists()

@@ -380,7 +380,7 @@ def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None, wo
                     client = Client(scheduler, timeout="30s")
                 else:
                     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                           dashboard_address=None, host="127.0.0.1")
+                                           dashboard_address="127.0.0.1:0", host="127.0.0.1")
                     client = Client(cluster)
             n_workers = len(client.scheduler_info()["workers"])
             say(f"Dask scheduler {client.scheduler.address}, {n_workers} workers")
