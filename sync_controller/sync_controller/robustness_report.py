@@ -220,6 +220,33 @@ def write_report(dirs: Sequence[Path], output: Path) -> Path:
             "steps with |I_s| at its 0.1 A limit; tracking error = max |X_tr - x_d| (each controller's own "
             "reference). The controller design is in [controller.md](controller.md) (integrated fuzzy) and "
             "`sync_controller/sync_controller/robust.py` (robust).", "",
+            "## Why the integrated fuzzy controller is fragile, and what the robust one does", "",
+            "The integrated fuzzy controller's feed-forward (Eq. 10 and its EHA analogue) cancels the "
+            "leakage and valve terms exactly on the measured pressure. At the 5 MPa each cylinder carries "
+            "under 15 kN, Table 5 gives a leakage flow C_l P / A of 35 mm/s of rod velocity and a valve term "
+            "K_c P / A of 60 mm/s (computed, not measured); a 10-20 % error in those coefficients is a velocity difference of millimetres per second "
+            "between two rods that K = 1e8 N/m holds together, i.e. kN of force fighting within "
+            "milliseconds, which the FFTC (a slow loop, tuned for an exact feed-forward) does not catch. An "
+            "over-estimated K_c or leakage also turns the cancellation into net positive pressure feedback "
+            "(limit cycles, HA current saturation).", "",
+            "`robust` (`sync_controller/sync_controller/robust.py`, parameters `robust.*`):", "",
+            "1. every loop produces a rod velocity; each actuator's inverse model turns it into current "
+            "or voltage, so the two position-loop integrators push the rods at the same speed;",
+            "2. the HA inverse model (1/(K_i K_q), V/(4 E K_i K_q), (K_c + C_l)/(K_i K_q)) is estimated "
+            "online by recursive least squares with forgetting on filtered command, rod velocity and "
+            "pressure (the plant's own equation, linear in the unknowns), bounded to [0.5, 2] x nominal, "
+            "updated only with excitation and without saturation; the EHA model stays nominal (its "
+            "estimate is biased by the unmodelled armature inductance, see `eha_estimation` below);",
+            "3. the pressure terms are applied at 0.9 of their estimate, so an error never removes all of "
+            "the valve's natural pressure feedback;",
+            "4. a PI on e_f with a velocity output acts on the HA alone (the valve acts at once, the motor "
+            "lags by its mechanical and electrical time constants);",
+            "5. a 30 ms first-order prefilter on the demand ahead of the trajectory generator: the reference "
+            "velocity starts smoothly and the estimator has learnt K_q before the rods move fast.", "",
+            "The ablation table at the end measures each of these choices; its `force_gain_half` and "
+            "`force_gain_x2` rows measure the force loop's gain margin on these plants, and the "
+            "`no_estimation` row what a +20 % K_q (a 20 % higher HA loop gain) does to that loop without "
+            "the estimator.", "",
             "## Targets", ""]
     out += targets_table(found, controllers)
     out.append("")
