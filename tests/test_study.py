@@ -204,3 +204,19 @@ parameters:
                 "--rerun", "no_such_case")
     assert bad.returncode == 2 and "no_such_case" in bad.stderr
     assert not (tmp_path / "out2").exists()  # refused before anything ran
+
+
+def test_a_partial_study_is_summarised_and_reported_as_incomplete(small_grid, tmp_path):
+    """What a stopped study finished can be tabulated and reported, and both say it is incomplete."""
+    out, _ = small_grid
+    part = tmp_path / "part"
+    part.mkdir()
+    lines = (out / "cases.jsonl").read_text().splitlines()
+    (part / "cases.jsonl").write_text("\n".join(lines[:4]) + "\n" + lines[4][:20])  # and a torn last line
+    res = study("run", str(SMALL), "-o", str(part), "--summarise")
+    assert res.returncode == 1 and "INCOMPLETE: 4 of 10" in res.stderr and "incomplete record" in res.stderr
+    doc = json.loads((part / "study.json").read_text())
+    assert doc["complete"] is False and doc["tasks_done"] == 4 and len(rows(part / "cases.csv")) == 8
+    full = study("run", str(SMALL), "-o", str(out), "--summarise")
+    assert full.returncode == 0
+    assert json.loads((out / "study.json").read_text())["complete"] is True

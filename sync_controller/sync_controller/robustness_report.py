@@ -58,6 +58,10 @@ def _load(dirs: Iterable[Path]) -> dict[str, tuple[Path, dict]]:
             kind = res["design"]
         if kind in found:
             raise ValueError(f"{d} and {found[kind][0]} are both a {kind} study: give one of each")
+        if not res.get("complete", True):
+            res["incomplete_note"] = (f"**INCOMPLETE: {res['tasks_done']} of {res['tasks_total']} (plant, scenario) "
+                                      f"runs were finished when this report was written; the numbers below hold "
+                                      f"only those.**")
         found[kind] = (Path(d), res)
     return found
 
@@ -113,6 +117,8 @@ def targets_table(found: dict, controllers: Sequence[str]) -> list[str]:
                 for c in controllers]
         thr_s = (f"{op} {thr * 100:g} %" if key in ("oat_initial", "oat_saturation")
                  else f"{op} {thr:g}" + ("" if key == "mc_worse" else " %"))
+        if not res.get("complete", True):
+            text += f" (INCOMPLETE: {res['tasks_done']} of {res['tasks_total']} runs)"
         lines.append(f"| {text} | {thr_s} | " + " | ".join(_fmt_target(key, v) for v in vals)
                      + f" | {_ok(vals[-1], op, thr)} |")
     oat = found.get("oat")
@@ -253,8 +259,10 @@ def write_report(dirs: Sequence[Path], output: Path) -> Path:
     if "oat" in found:
         d, res = found["oat"]
         out += ["## One parameter at a time (+-20 %, and the armature inductance modelled)", "",
-                f"{res['cases']} plants, {len(res['rows'])} runs, {res['wall_time']:.0f} s"
+                f"{res['cases']} plants, {len(res['rows'])} runs{_wall(res)}"
                 + (f" on {res['workers']} Dask workers." if res.get("workers") else "."), ""]
+        if res.get("incomplete_note"):
+            out += [res["incomplete_note"], ""]
         out += oat_table(res, controllers)
         tornado(parse_spec(res["spec"]), res["rows"], fig_dir / "tornado.png")
         out += ["", f"![tornado]({output.stem}/tornado.png)", ""]
@@ -270,7 +278,9 @@ def write_report(dirs: Sequence[Path], output: Path) -> Path:
         out += ["## Monte Carlo", "",
                 f"{res['cases'] - 1} plants (plus the nominal one), every parameter independently uniform "
                 f"{_ranges(spec)}, seed {spec.get('seed')} (the controller was tuned on the one-at-a-time "
-                f"plants, not on these draws); {res['wall_time']:.0f} s.", ""]
+                f"plants, not on these draws){_wall(res)}.", ""]
+        if res.get("incomplete_note"):
+            out += [res["incomplete_note"], ""]
         out += mc_table(res, controllers)
         distribution(parse_spec(res["spec"]), res["rows"], fig_dir / "distribution.png")
         out += ["", f"![distribution]({output.stem}/distribution.png)", ""]
@@ -283,6 +293,10 @@ def write_report(dirs: Sequence[Path], output: Path) -> Path:
         out.append("")
     output.write_text("\n".join(out) + "\n")
     return output
+
+
+def _wall(res: dict) -> str:
+    return f", {res['wall_time']:.0f} s" if res.get("wall_time") else ""
 
 
 def _ranges(spec: dict) -> str:

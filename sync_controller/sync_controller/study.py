@@ -417,17 +417,42 @@ def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None, wo
             client.close()
         if cluster is not None:
             cluster.close()
-    rows = [r for c in cases for s in spec.scenarios for r in ckpt.done[(c.id, s)]]
-    result = {"spec": _jsonable(spec.source), "design": spec.design, "cases": len(cases),
-              "rows": rows, "summary": summarise(spec, rows), "wall_time": time.perf_counter() - t0,
-              "workers": n_workers}
+    return write_results(spec, cases, ckpt.done, out, wall_time=time.perf_counter() - t0, workers=n_workers)
+
+
+def write_results(spec: StudySpec, cases: Sequence[Case], done: Mapping[tuple[str, str], list[dict]], out: Path,
+                  wall_time: float | None = None, workers: int = 0) -> dict[str, Any]:
+    """``cases.csv``, ``study.json`` and the plots from the finished (case, scenario) rows ``done``.
+
+    A study with cases missing is written with ``"complete": false`` and the number done, and
+    every report made from it says so.
+    """
+    present = [(c, s) for c in cases for s in spec.scenarios if (c.id, s) in done]
+    rows = [r for c, s in present for r in done[(c.id, s)]]
+    total = len(cases) * len(spec.scenarios)
+    result = {"spec": _jsonable(spec.source), "design": spec.design, "cases": len({c.id for c, _ in present}),
+              "rows": rows, "summary": summarise(spec, rows), "wall_time": wall_time, "workers": workers,
+              "complete": len(present) == total, "tasks_done": len(present), "tasks_total": total}
     write_table(out / "cases.csv", rows)
     (out / "study.json").write_text(json.dumps(result, indent=1, default=str))
     plots(spec, rows, out)
+    say = (lambda msg: print(f"study: {msg}", file=sys.stderr, flush=True))
+    if not result["complete"]:
+        say(f"INCOMPLETE: {len(present)} of {total} tasks done; the table and plots hold only those")
     bad = [r for r in rows if not r["finite"]]
     if bad:
         say(f"WARNING: {len(bad)} runs diverged (non-finite force fighting): {', '.join(r['case'] for r in bad[:5])}")
     return result
+
+
+def summarise_checkpoint(spec: StudySpec, out: Path) -> dict[str, Any]:
+    """Write the results of what ``out/cases.jsonl`` holds (a study still running or stopped)."""
+    path = Path(out) / "cases.jsonl"
+    if not path.exists():
+        raise StudyError(f"{path} does not exist: nothing to summarise")
+    ckpt = _Checkpoint(path, resume=True)
+    ckpt.close()
+    return write_results(spec, make_cases(spec), ckpt.done, Path(out))
 
 
 def _progress(total: int, enabled: bool):
@@ -623,6 +648,9 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--rerun", action="append", default=[], metavar="CASE",
                    help="also re-run this case distributed (every node its own process) and compare")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--summarise", action="store_true",
+                   help="run nothing: write the table, JSON and plots of what OUT/cases.jsonl holds (marked "
+                        "incomplete if cases are missing; exit 1 then)")
     rep = sub.add_parser("report", help="write the robustness report from finished studies")
     rep.add_argument("studies", type=Path, nargs="+", help="output folders of study run")
     rep.add_argument("-o", "--output", type=Path, required=True, help="Markdown file to write")
@@ -641,6 +669,10 @@ def main(argv: list[str] | None = None) -> int:
         unknown = [c for c in a.rerun if c not in ids]
         if unknown:  # before hours of study, not after
             raise StudyError(f"--rerun {', '.join(unknown)}: no such case (cases: {', '.join(sorted(ids)[:6])}, ...)")
+        if a.summarise:
+            res = summarise_checkpoint(spec, a.out)
+            print(json.dumps(res["summary"], indent=1))
+            return 0 if res["complete"] else 1
         res = run_study(spec, a.out, scheduler=a.scheduler, workers=a.workers, resume=a.resume, retries=a.retries,
                         progress=not a.no_progress)
         if a.rerun:
