@@ -2,7 +2,8 @@
 
 One case = one plant in one scenario under every controller of the study (the unit a Dask task runs).
 The same Monte Carlo plants run in each configuration (seeded), in one session, so the ratios compare
-like with like; the Dask numbers include the cluster's start-up, as a user's ``study run`` pays it.
+like with like. The Dask cluster's start-up (worker processes, imports) is measured apart: the
+throughput is the study's, and the last column includes the start-up, as a user's ``study run`` pays it.
 Benchmark, not a test: it prints and asserts nothing about speed (it does check that every
 configuration gives the same numbers).
 
@@ -38,20 +39,36 @@ def main() -> None:
     t0 = time.perf_counter()
     loop = [r for c in cases for s in sp.scenarios for r in run_case(c, s, sp.variants, sp.duration)]
     results["plain loop, one process"] = (time.perf_counter() - t0, loop)
+    from distributed import Client, LocalCluster
+
+    startup = {}
     for workers in (1, 2):
+        name = f"Dask LocalCluster, {workers} worker{'s' if workers > 1 else ''}"
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            res = run_study(sp, Path(tmp) / "out", workers=workers, progress=False)
-            results[f"Dask LocalCluster, {workers} worker{'s' if workers > 1 else ''}"] = (
-                time.perf_counter() - t0, res["rows"])
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address="127.0.0.1:0", host="127.0.0.1")
+            client = Client(cluster)
+            client.run(lambda: __import__("sync_controller.monolithic"))  # workers import the models once
+            startup[name] = time.perf_counter() - t0
+            try:
+                t0 = time.perf_counter()
+                res = run_study(sp, Path(tmp) / "out", progress=False, client=client)
+                results[name] = (time.perf_counter() - t0, res["rows"])
+            finally:
+                client.close()
+                cluster.close()
     ref = [{k: v for k, v in r.items() if k != "seconds"} for r in loop]
     base = results["plain loop, one process"][0]
     print(f"\nstudy throughput: {n} cases ({len(cases)} plants x {len(sp.scenarios)} scenario, "
           f"{len(sp.variants)} controllers each, {a.duration:g} s simulated)")
-    print(f"{'configuration':32s} {'wall [s]':>9s} {'cases/s':>8s} {'vs loop':>8s}  same numbers")
+    print(f"{'configuration':32s} {'start-up [s]':>12s} {'study [s]':>9s} {'cases/s':>8s} {'vs loop':>8s}"
+          f" {'incl. start-up':>14s}  same numbers")
     for name, (wall, rows) in results.items():
         same = [{k: v for k, v in r.items() if k != "seconds"} for r in rows] == ref
-        print(f"{name:32s} {wall:9.2f} {n / wall:8.2f} {base / wall:8.2f}  {'yes' if same else 'NO'}")
+        up = startup.get(name, 0.0)
+        print(f"{name:32s} {up:12.2f} {wall:9.2f} {n / wall:8.2f} {base / wall:8.2f} {base / (wall + up):14.2f}"
+              f"  {'yes' if same else 'NO'}")
 
 
 if __name__ == "__main__":
