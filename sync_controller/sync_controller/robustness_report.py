@@ -133,6 +133,14 @@ def targets_table(found: dict, controllers: Sequence[str]) -> list[str]:
                          f">= {nom['integrated_fuzzy'] - 2:.1f} % | "
                          + " | ".join(_f(nom[c]) + " %" for c in controllers)
                          + f" | {'yes' if diff >= -2 else '**no**'} ({diff:+.1f} points) |")
+        settle = {r["controller"]: r.get("settling_time") for r in res["rows"]
+                  if r["case"] == "nominal" and r["scenario"] == "square"}
+        err = {r["controller"]: r.get("tracking_error_max") for r in res["rows"]
+               if r["case"] == "nominal" and r["scenario"] == "square"}
+        lines.append("| nominal plant: settling time (2 %) of the 30 mm step (the price, no target) | - | "
+                     + " | ".join(f"{_f(settle.get(c), 3)} s" for c in controllers) + " | - |")
+        lines.append("| nominal plant: max \\|X_tr - x_d\\| (PID: its reference is the step itself) | - | "
+                     + " | ".join(f"{_f(err.get(c), 2, 1e3)} mm" for c in controllers) + " | - |")
     return lines
 
 
@@ -168,7 +176,9 @@ def ablation_table(res: dict) -> list[str]:
             labels.append(r["controller"])
     summ = res["summary"]
     lines = ["| variant | changed | worst reduction square / sine | nominal square / sine | worst initial / PID | "
-             "max HA saturation | max tracking error |", "|---|---|---|---|---|---|---|"]
+             "max HA saturation | max tracking error | settling time (2 %), nominal |", "|---|---|---|---|---|---|---|---|"]
+    settle = {r["controller"]: r.get("settling_time") for r in res["rows"]
+              if r["case"] == "nominal" and r["scenario"] == "square"}
     changes = {v["label"] if isinstance(v, dict) else v: (v.get("set", {}) if isinstance(v, dict) else {})
                for v in res["spec"].get("controllers", [])}
     for lab in labels[1:]:
@@ -181,7 +191,7 @@ def ablation_table(res: dict) -> list[str]:
         lines.append(f"| `{lab}` | {what} | {_f(sq.get('reduction_min'))} / {_f(si.get('reduction_min'))} % "
                      f"({sq.get('worst_case')}) | {_f(sq.get('nominal_reduction'))} / "
                      f"{_f(si.get('nominal_reduction'))} % | {_f(ini, 1, 100)} % | {sat * 100:.1f} % | "
-                     f"{err * 1e3:.2f} mm |")
+                     f"{err * 1e3:.2f} mm | {_f(settle.get(lab), 3)} s |")
     return lines
 
 
