@@ -11,9 +11,11 @@ position loop per actuator, force-fighting loop) and changes what is uncertain:
    model turns its velocity command into current or voltage. The position loop (PI on
    ``X_tr - x``) has the same gains in velocity units for both actuators, so its two integrators
    push the rods at the same speed instead of against each other.
-2. **Online estimation of each actuator's inverse model** (recursive least squares with exponential
-   forgetting, :class:`RecursiveLeastSquares`): from the applied command, the measured rod velocity
-   and load pressure, all passed through one state-variable filter ``F(s)``::
+2. **Online estimation of the inverse models** (recursive least squares with exponential
+   forgetting, :class:`RecursiveLeastSquares`; the HA's by default, the EHA's with
+   ``robust.adapt.eha``, off by default: the armature inductance, when the plant has it, is not in
+   the regression and biases it): from the applied command, the measured rod velocity and load
+   pressure, all passed through one state-variable filter ``F(s)``::
 
        HA:   F[I]  = th1 A F[v] + th2 s F[P] + th3 F[P]
              th1 = 1/(K_i K_q),  th2 = V/(4 E K_i K_q),  th3 = (K_c + C_l)/(K_i K_q)
@@ -25,9 +27,16 @@ position loop per actuator, force-fighting loop) and changes what is uncertain:
    relative factors on the nominal values, bounded to ``[robust.adapt.min_factor,
    robust.adapt.max_factor]``, updated only while the regressor carries information (its
    normalised size above ``robust.adapt.excitation``) and never while the command saturates.
-3. **Force-fighting loop** on ``e_f = F_h - F_e``: a PI(D) whose output is a velocity difference,
-   ``robust.force.ha_share`` of it taken from the HA (the valve acts at once) and the rest added to
-   the EHA; its integral removes what the estimates have not (yet) learnt.
+3. **Pressure terms at a fraction** (``robust.feedforward.pressure_fraction``, 0.9) of their
+   estimate: an error never removes all of the valve's natural pressure feedback.
+4. **Force-fighting loop** on ``e_f = F_h - F_e``: a PI(D) whose output is a velocity difference,
+   ``robust.force.ha_share`` of it (all, by default) taken from the HA (the valve acts at once) and
+   the rest added to the EHA; its integral removes what the estimates have not (yet) learnt.
+5. **Prefilter on the demand** (``robust.trajectory.prefilter``, 30 ms) ahead of the trajectory
+   generator: the reference velocity starts smoothly, so the estimator has learnt K_q before the
+   rods move fast.
+
+What each choice buys is measured by ``study`` (docs/robustness.md, ablation table).
 
 Every tunable value is a :class:`~actuation_core.params.Spec` in :data:`ROBUST_SPECS`
 (``robust.*``; the trajectory shares the ``trajectory.*`` values of the integrated controller).
