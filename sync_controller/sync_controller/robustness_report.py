@@ -117,10 +117,11 @@ def targets_table(found: dict, controllers: Sequence[str]) -> list[str]:
                 for c in controllers]
         thr_s = (f"{op} {thr * 100:g} %" if key in ("oat_initial", "oat_saturation")
                  else f"{op} {thr:g}" + ("" if key == "mc_worse" else " %"))
+        verdict = _ok(vals[-1], op, thr)
         if not res.get("complete", True):
             text += f" (INCOMPLETE: {res['tasks_done']} of {res['tasks_total']} runs)"
-        lines.append(f"| {text} | {thr_s} | " + " | ".join(_fmt_target(key, v) for v in vals)
-                     + f" | {_ok(vals[-1], op, thr)} |")
+            verdict = f"{verdict} so far, not final"
+        lines.append(f"| {text} | {thr_s} | " + " | ".join(_fmt_target(key, v) for v in vals) + f" | {verdict} |")
     oat = found.get("oat")
     if oat is not None:
         res = oat[1]
