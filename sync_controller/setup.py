@@ -31,6 +31,7 @@ setup(
             'monolithic = sync_controller.monolithic:main',
             'closed_loop = sync_controller.closed_loop:main',
             'monitor_thresholds = sync_controller.monitor_study:main',
+            'study = sync_controller.study:main',
         ],
     },
 )

@@ -32,6 +32,7 @@ from actuation_core.assembly import assemble
 from actuation_core.coupling import ActuatorCoupling, SurfaceCoupling
 from actuation_core.cylinder import MODES
 from actuation_core.lti import discretize
+from actuation_core.metrics import run_metrics
 from actuation_core.params import ParameterError, default_params_file, load_section, subtree, validate
 from actuation_core.plant_fault import VALVE_JAM, PlantFault
 from eha_plant.model import FAULTS as EHA_FAULTS
@@ -43,12 +44,12 @@ from ha_plant.model import with_fault as ha_with_fault
 from surface_plant.loads import LoadProfile
 from surface_plant.model import SurfaceParams, surface_model
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
-from sync_controller.controllers import controller_specs
+from sync_controller.controllers import CONTROLLERS, controller_specs
 from sync_controller.demand import DemandProfile
 from sync_controller.scenarios import scenario_overrides
 from sync_controller.supervisor import Supervisor
 
-__all__ = ["System", "Trace", "simulate", "main"]
+__all__ = ["System", "Trace", "simulate", "trace_metrics", "main"]
 
 TRACE_FIELDS = ("t", "demand", "reference_position", "ha_position", "ha_velocity", "ha_pressure", "ha_force",
                 "eha_position", "eha_velocity", "eha_pressure", "eha_force", "eha_motor_speed", "surface_position",
@@ -244,11 +245,20 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
     return Trace(out, detections, modes)
 
 
+def trace_metrics(trace: Trace) -> dict[str, Any]:
+    """:func:`actuation_core.metrics.run_metrics` of a monolithic run (the numbers ``bags analyze`` gives)."""
+    d = trace.data
+    return run_metrics(t=d["t"], force_fighting=trace["force_fighting"], load=d["load"],
+                       position=d["surface_position"], t_controller=d["t"], demand=d["demand"],
+                       reference_position=d["reference_position"], t_ha=d["t"], ha_load_pressure=d["ha_pressure"],
+                       t_eha=d["t"], eha_load_pressure=d["eha_pressure"])
+
+
 def main(argv: list[str] | None = None) -> int:
     """``monolithic``: run the reference in one process and print its force-fighting summary."""
     ap = argparse.ArgumentParser(prog="monolithic", description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default="square", help="square, sine or step (default: square)")
-    ap.add_argument("--controller", default="pid", help="pid or integrated_fuzzy (default: pid)")
+    ap.add_argument("--controller", default="pid", choices=CONTROLLERS, help="default: pid")
     ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds (default: 5)")
     ap.add_argument("--control-rate", type=float, default=1000.0, help="Hz (default: 1000)")
     ap.add_argument("--coupling", default="exact", choices=("exact", "interface"))
@@ -264,9 +274,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ParameterError, ValueError) as exc:
         print(f"monolithic: {exc}", file=sys.stderr)
         return 2
-    from actuation_core.metrics import force_fighting_metrics  # noqa: PLC0415
-
-    summary = force_fighting_metrics(tr.data)
+    summary = trace_metrics(tr)
     summary["real_time_factor"] = a.duration / wall
     print(json.dumps(summary, indent=2))
     if a.json:
