@@ -145,6 +145,20 @@ def test_no_false_alarm_on_perturbed_plants():
         assert tr.detections == [], (scenario, controller, tr.detections)
 
 
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_no_false_alarm_with_the_armature_inductance_the_model_neglects(controller):
+    """The plant's motor has its 14 ms armature time constant, the controller's model does not (issue 11's
+    `inductance` plant): the current between samples is continuous, not the jump the nominal model implies."""
+    over = {"eha_plant": {"eha.motor.model_inductance": True}}
+    for scenario in ("square", "sine"):
+        tr = simulate(System.from_file(None, scenario, overrides=over), controller, duration=5.0)
+        assert tr.detections == [] and [m for _, m in tr.modes] == ["active_active"], (scenario, tr.detections)
+    over["eha_plant"].update({"fault.kind": "torque_loss", "fault.time": 2.0})
+    tr = simulate(System.from_file(None, "square", overrides=over), controller, duration=2.5)
+    assert [(d.actuator, d.kind) for d in tr.detections] == [("eha", "torque_loss")]
+    assert 0.0 < tr.detections[0].t - 2.0 <= BOUND
+
+
 def test_monitor_off_keeps_both_actuators_active():
     over = {"ha_plant": {"fault.kind": "supply_loss", "fault.time": 2.0}, "sync_controller": {"monitor.enabled": False}}
     tr = simulate(System.from_file(None, "square", overrides=over), "pid", duration=3.0)

@@ -21,6 +21,10 @@ thresholds). Three residuals, each expressed in the unit of the input a fault ta
   armature current (the motor's torque equation), as the armature current that would explain it.
   A torque loss (K_m lost) makes it about minus the current. (From the voltage instead, the
   back-EMF, 98 % of the voltage at speed, would hide a torque loss behind the K_e uncertainty.)
+  The current between two samples is not measured: continuous with the armature inductance
+  (L_e / R_e = 14 ms), jumping with the voltage at the sample without it. The monitor assumes
+  neither: the residual is the one nearest zero between the two (a plant with the inductance under
+  a controller model without it gave false alarms at 5 ms otherwise).
 
 The defaults are those ``monitor_thresholds --plants 200`` derived (docs/monitoring.md).
 
@@ -185,7 +189,6 @@ class Monitor:
             c.reset()
         self._prev = None
         self._fresh = {"ha": False, "eha": False}  # the previous sample of each actuator was a new one
-        self._cmds: deque = deque(maxlen=2)       # commands applied over the last two steps
         self._modes: deque = deque(maxlen=2)      # plant modes decided in the last two steps
         self.detected: dict[str, Detection] = {}  # actuator -> its detection
         if self.history is not None:
@@ -210,7 +213,6 @@ class Monitor:
         Returns the first new detection, or None.
         """
         prev, self._prev = self._prev, m
-        self._cmds.append(command)
         self._modes.append(modes)
         if prev is None:
             return None
@@ -242,15 +244,17 @@ class Monitor:
         i0, i1 = getattr(prev, "eha_motor_current", math.nan), getattr(m, "eha_motor_current", math.nan)
         w0 = getattr(prev, "eha_motor_speed", math.nan)
         if watch[1] and plant[1] == "active" and ok["eha"] and math.isfinite(i0 + i1 + w0):
-            if not self.eha.model_inductance:
-                # the reported current is the end of the step before: it jumps with the voltage at the sample
-                # (before the first command the plant applied 0)
-                before = self._cmds[0].eha_voltage if len(self._cmds) == 2 and self._cmds[0] is not None else 0.0
-                i0 += (command.eha_voltage - before) / self.eha.R_e
+            # The current between the samples is not measured: with the armature inductance (L_e / R_e = 14 ms)
+            # it is continuous (linear between the samples), without it it jumps with the voltage at the sample
+            # and then follows the speed (i = i_1 + K_e (w_1 - w) / R_e). Which one the plant does is not the
+            # monitor's to assume: the residual is the one nearest zero between the two (0 if they differ in sign).
             x0 = (prev.eha_position, prev.eha_velocity, prev.eha_pressure, w0)
-            pred = _dot(self._eha_phi, x0) + self._eha_gi[0] * i0 + self._eha_gi[1] * (i1 - i0) \
-                + _dot(self._eha_gx, xd)
-            r = (m.eha_motor_speed - pred) / self._eha_gain
+            free = _dot(self._eha_phi, x0) + _dot(self._eha_gx, xd)
+            back = self.eha.K_e / self.eha.R_e * (m.eha_motor_speed - w0)
+            r_cont = (m.eha_motor_speed - free - self._eha_gi[0] * i0 - self._eha_gi[1] * (i1 - i0)) / self._eha_gain
+            r_jump = (m.eha_motor_speed - free - self._eha_gi[0] * (i1 + back) + self._eha_gi[1] * back) \
+                / self._eha_gain
+            r = 0.0 if r_cont * r_jump <= 0.0 else math.copysign(min(abs(r_cont), abs(r_jump)), r_cont)
             kj, kb, kp = self._eha_terms
             scale = abs(i0 + i1) * 0.5 + kj * abs(m.eha_motor_speed - w0) + kb * abs(w0 + m.eha_motor_speed) * 0.5 \
                 + kp * abs(prev.eha_pressure + m.eha_pressure) * 0.5
