@@ -134,15 +134,18 @@ def test_no_false_alarm_on_nominal_distributed_runs(distributed, scenario, contr
 
 
 def test_no_false_alarm_on_perturbed_plants():
-    """A small Monte Carlo of +-10 % plants (the documented one has 200: monitor_thresholds)."""
-    from sync_controller.monitor_study import perturbed
+    """A few plants of the monitor's Monte Carlo study (every physical parameter within +-10 %; the documented
+    estimate has 200 for the thresholds and 200 fresh ones for the false alarms: monitor_thresholds), fresh seed."""
+    from sync_controller.fcc_profile import config_file
+    from sync_controller.study import load_spec, make_cases
 
     combos = [(s, c) for s in sorted(SCENARIOS) for c in CONTROLLERS]
-    for i, (scenario, controller) in enumerate(combos):
-        system = perturbed(System.from_file(None, scenario), (7, i), 0.1)
-        assert system.ha != system.controller_models()["ha"]
+    cases = make_cases(load_spec(config_file("study_monitor.yaml"), seed=7, samples=len(combos)))[1:]
+    for case, (scenario, controller) in zip(cases, combos):
+        system = System.from_file(None, scenario, overrides=case.overrides)
+        assert system.ha != system.controller_models()["ha"] and system.surface != System.from_file().surface
         tr = simulate(system, controller, duration=5.0)
-        assert tr.detections == [], (scenario, controller, tr.detections)
+        assert tr.detections == [], (case.id, scenario, controller, tr.detections)
 
 
 @pytest.mark.parametrize("controller", CONTROLLERS)
@@ -176,9 +179,26 @@ def test_thresholds_are_parameters_with_ranges():
                  "pid", duration=0.01)
 
 
+MINI_STUDY = """design: monte_carlo
+scenarios: [square]
+controllers: [pid, robust]
+duration: 2.2
+seed: 3
+samples: 2
+parameters:
+  K_q:  {keys: [ha_plant.ha.servo_valve.flow_gain], uniform: [0.9, 1.1]}
+  C_el: {keys: [eha_plant.eha.cylinder.leakage], uniform: [0.9, 1.1]}
+  K_m:  {keys: [eha_plant.eha.motor.torque_constant], uniform: [0.9, 1.1]}
+"""
+
+
 def test_thresholds_command_writes_a_parameter_file_the_controller_accepts(tmp_path):
-    """`monitor_thresholds --plants 8 --no-faults` (the README's command): thresholds from healthy runs, no false
-    alarm on them, written as a sync_controller section."""
+    """`monitor_thresholds` on a small study of its own (the README runs the documented one): thresholds from
+    the nominal plant and two drawn ones, checked on three fresh plants with the monitor acting, the faults
+    found, every stage a study (Dask) with its table; the thresholds written as a sync_controller section.
+    Two plants are too few to cover +-10 %: one fresh plant raises the EHA torque residual past its threshold,
+    and the command says so (exit 1, the false alarms listed) instead of reporting success."""
+    import csv
     import json
     import subprocess
     import sys
@@ -186,20 +206,64 @@ def test_thresholds_command_writes_a_parameter_file_the_controller_accepts(tmp_p
     from actuation_core.params import load_section, validate
     from sync_controller.monitor import MONITOR_SPECS
 
+    study = tmp_path / "mini.yaml"
+    study.write_text(MINI_STUDY)
     out = tmp_path / "thr"
-    r = subprocess.run([sys.executable, "-m", "sync_controller.monitor_study", "--plants", "8", "--no-faults",
-                        "--output-dir", str(out)], capture_output=True, text=True, timeout=3600)
-    assert r.returncode == 0, r.stderr[-2000:]
+    r = subprocess.run([sys.executable, "-m", "sync_controller.monitor_study", "--study", str(study), "--no-progress",
+                        "--validation-plants", "3", "--output-dir", str(out)], capture_output=True, text=True,
+                       timeout=3600)
+    assert r.returncode == 1, r.stderr[-3000:]
+    assert "FALSE ALARMS: 2" in r.stderr
     values = load_section(out / "thresholds.yaml", "sync_controller")
     v = validate(MONITOR_SPECS, values, "thresholds.yaml")
     doc = json.loads((out / "report.json").read_text())
-    assert doc["false_alarms"] == []
+    assert doc["validation"]["runs"] == 4 * 2 and doc["validation"]["false_alarm_runs"] == 2
+    assert [a.split(":")[0] for a in doc["false_alarms"]] == ["mc-00002 / square / pid", "mc-00002 / square / robust"]
+    assert all("eha_torque" in a for a in doc["false_alarms"])
+    assert doc["validation"]["rate_upper_95"] == pytest.approx(0.6, abs=0.01)   # 2 of 8, Clopper-Pearson
+    md = (out / "report.md").read_text()
+    assert "**2 false alarms in 8 runs**" in md and "mc-00002 / square / pid: eha_torque" in md
     for key, t in doc["thresholds"].items():
         assert v[f"monitor.{key}.absolute"] == pytest.approx(t["absolute"], rel=1e-6)
         assert t["absolute"] >= 3.0 * t["nominal_max"] and t["relative"] == pytest.approx(1.5 * t["mc_ratio_max"])
-    assert "False alarms" in (out / "report.md").read_text()
+    assert doc["thresholds"]["ha_flow"]["relative"] > 0 and doc["thresholds"]["eha_torque"]["relative"] > 0
+    # every stage is a study: its table has the monitor's columns, the validation ran the monitor acting
+    with open(out / "validation" / "cases.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 8 and sorted(r["monitor_detections"] for r in rows) == ["0"] * 6 + ["1"] * 2
+    assert all(0.0 < float(r["ha_flow_margin"]) < 1.0 for r in rows)
+    assert all((float(r["eha_torque_margin"]) > 1.0) == (r["monitor_detections"] == "1") for r in rows)
+    spec = json.loads((out / "validation" / "study.json").read_text())["spec"]
+    assert all(c["set"]["monitor.enabled"] is True for c in spec["controllers"]) and spec["seed"] == 1003
+    # the faults (at 1.5 and 2 s: 2.5 s is beyond the run) detected and isolated, A/P reached
+    faults = doc["faults"]
+    assert len(faults) == 3 * 2 * 2 and all(f["isolated"] and f["ap_reached"] for f in faults if f["detected"])
+    assert sum(f["detected"] for f in faults) >= 10 and all(f["false_before_fault"] == 0 for f in faults)
     # the thresholds work: the run with them answers a supply loss as the defaults do
     tr = simulate(System.from_file(None, "square",
                                    overrides={"ha_plant": {"fault.kind": "supply_loss", "fault.time": 2.0},
                                               "sync_controller": values}), "pid", duration=2.5)
     assert [(d.actuator, d.kind) for d in tr.detections] == [("ha", "supply_loss")]
+
+
+def test_thresholds_command_refuses_bad_input(tmp_path):
+    import subprocess
+    import sys
+
+    def run(*args):
+        return subprocess.run([sys.executable, "-m", "sync_controller.monitor_study", *args], capture_output=True,
+                              text=True, timeout=600)
+
+    r = run("-o", str(tmp_path / "a"), "--faults-only", "--no-faults")
+    assert r.returncode == 2 and "exclude each other" in r.stderr
+    (tmp_path / "b").mkdir()
+    r = run("-o", str(tmp_path / "b"))
+    assert r.returncode == 2 and "already exists" in r.stderr
+    study = tmp_path / "short.yaml"
+    study.write_text(MINI_STUDY.replace("duration: 2.2", "duration: 1.0"))
+    r = run("-o", str(tmp_path / "c"), "--study", str(study))
+    assert r.returncode == 2 and "duration 1 s" in r.stderr and not (tmp_path / "c").exists()
+    study.write_text(MINI_STUDY.replace("uniform: [0.9, 1.1]}\n", "uniform: [0.9, 1.1]}\n", 1)
+                     .replace("ha_plant.ha.servo_valve.flow_gain", "ha_plant.ha.servo_valve.no_such"))
+    r = run("-o", str(tmp_path / "d"), "--study", str(study))
+    assert r.returncode == 2 and "no_such" in r.stderr

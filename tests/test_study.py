@@ -93,6 +93,32 @@ parameters:
     assert (tmp_path / "oat" / "tornado.png").stat().st_size > 10_000
     cases = {r["case"] for r in rows(tmp_path / "oat" / "cases.csv")}
     assert cases == {"nominal", "K_q@0.8", "K_q@1.2", "inductance=True"}
+    # every row says what the fault monitor did: nothing on these plants, and how close it came
+    table = rows(tmp_path / "oat" / "cases.csv")
+    assert {r["monitor_detections"] for r in table} == {"0"} and {r["mode_final"] for r in table} == {"active_active"}
+    assert all(0.0 <= float(r[f"{k}_margin"]) < 1.0 for r in table for k in ("ha_flow", "ha_valve", "eha_torque"))
+
+
+def test_a_plant_fault_in_a_study_is_found_by_the_monitor(tmp_path):
+    """Issue 11's valve jam as a study case: the monitor isolates the HA and goes to A/P with the EHA."""
+    spec = write_spec(tmp_path, """design: oat
+scenarios: [square]
+controllers: [pid, robust]
+duration: 2.3
+parameters:
+  ha_valve_jam: {values: [{ha_plant.fault.kind: valve_jam, ha_plant.fault.time: 2.0}]}
+  surface_mass: {keys: [surface_plant.surface.mass], levels: [1.1]}
+""")
+    res = study("run", str(spec), "-o", str(tmp_path / "jam"), "--workers", "1", "--no-progress")
+    assert res.returncode == 0, res.stderr[-3000:]
+    table = {(r["case"], r["controller"]): r for r in rows(tmp_path / "jam" / "cases.csv")}
+    for c in ("pid", "robust"):
+        jam = table["ha_valve_jam", c]
+        assert jam["fault_kind"] == "valve_jam" and jam["detection_actuator"] == "ha" and jam["isolated"] == "True"
+        assert 0.0 < float(jam["detection_latency"]) <= 0.05 and jam["mode_final"] == "eha_active"
+        assert float(jam["ef_over_active_load"]) <= 1.1
+        for case in ("nominal", "surface_mass@1.1"):
+            assert table[case, c]["monitor_detections"] == "0" and table[case, c]["fault_kind"] == ""
 
 
 def test_monte_carlo_is_reproducible_for_a_seed(tmp_path):

@@ -195,9 +195,9 @@ class Monitor:
             self.record()
 
     def record(self) -> None:
-        """Keep every evaluation in :attr:`history` (threshold studies): time, and per residual its value (key),
-        its scale (``.scale``) and the threshold its windowed mean was compared with (``.threshold``); NaN where
-        it was not evaluated."""
+        """Keep every evaluation in :attr:`history` (threshold studies): time, and per residual what the check
+        compared: the windowed mean of the residual (key), of its scale (``.scale``) and the threshold
+        (``.threshold``); NaN where it was not evaluated (the window restarts after such a step)."""
         self.history = {"t": []}
         for k in RESIDUALS:
             self.history.update({f"{k}": [], f"{k}.scale": [], f"{k}.threshold": []})
@@ -272,8 +272,8 @@ class Monitor:
                 continue
             hit, mean, mean_scale, thr = check.update(m.t, *got)
             if hist is not None:
-                hist[key].append(got[0])
-                hist[key + ".scale"].append(got[1])
+                hist[key].append(mean)
+                hist[key + ".scale"].append(mean_scale)
                 hist[key + ".threshold"].append(thr)
             who = RESIDUALS[key][0]
             if hit and who not in self.detected:

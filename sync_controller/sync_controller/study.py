@@ -49,9 +49,10 @@ import math
 import os
 import sys
 import time
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -62,7 +63,7 @@ from sync_controller.scenarios import SCENARIOS
 __all__ = ["StudySpec", "Variant", "Case", "load_spec", "parse_spec", "make_cases", "run_case", "run_study", "main"]
 
 DESIGNS = ("oat", "grid", "monte_carlo")
-PLANT_NODES = ("ha_plant", "eha_plant")
+PLANT_NODES = ("ha_plant", "eha_plant", "surface_plant")
 #: per-run metrics in the table, in column order
 METRICS = ("ef_initial", "ef_under_load", "reduction", "initial_vs_baseline", "ha_saturation",
            "tracking_error_max", "tracking_error_rms", "ef_rms")
@@ -282,9 +283,12 @@ def run_case(case: Case, scenario: str, variants: Sequence[Variant | str], durat
              params_file: str | None = None) -> list[dict[str, Any]]:
     """Every controller on the plant of ``case`` in ``scenario`` (monolithic reference, exact coupling).
 
-    Returns one row per controller; the first controller is the baseline of ``reduction``.
+    Returns one row per controller; the first controller is the baseline of ``reduction``. Each row also
+    says what the fault monitor did (:func:`sync_controller.monitor_study.monitor_row`: detections, the
+    operating mode, how close each residual came to its threshold, and for a plant fault its detection).
     """
     from sync_controller.control import LIMIT_SPECS, Limits  # noqa: PLC0415
+    from sync_controller.monitor_study import monitor_row  # noqa: PLC0415
     from sync_controller.monolithic import System, simulate, trace_metrics  # noqa: PLC0415
 
     rows = []
@@ -297,7 +301,14 @@ def run_case(case: Case, scenario: str, variants: Sequence[Variant | str], durat
                                     if k in {s.name for s in LIMIT_SPECS}}).servo_current
         ctrl = v.label
         t0 = time.perf_counter()
-        tr = simulate(system, v.controller, duration=duration)
+        seen: list = []
+
+        def watch(sup: Any) -> None:  # the monitor's residuals, for the row
+            if sup.monitor is not None:
+                sup.monitor.record()
+                seen.append(sup.monitor)
+
+        tr = simulate(system, v.controller, duration=duration, observe=watch)
         m = trace_metrics(tr)
         ih = np.abs(tr["ha_current"][:-1])
         finite = bool(np.all(np.isfinite(tr["force_fighting"])))
@@ -306,7 +317,8 @@ def run_case(case: Case, scenario: str, variants: Sequence[Variant | str], durat
                      "ef_rms": m["ef_rms"], "ha_saturation": float(np.mean(ih >= limit * (1.0 - 1e-9))),
                      "tracking_error_max": m["reference_error_max"], "tracking_error_rms": m["reference_error_rms"],
                      "demand_error_rms": m["demand_error_rms"], "settling_time": m["settling_time_before_load"],
-                     "finite": finite, "seconds": time.perf_counter() - t0, **{f"p.{k}": v for k, v in case.changes.items()}})
+                     "finite": finite, **monitor_row(tr, seen[0] if seen else None, system, v.controller, duration),
+                     "seconds": time.perf_counter() - t0, **{f"p.{k}": v for k, v in case.changes.items()}})
     base = rows[0]
     for r in rows:
         r["reduction"] = _reduction(base["ef_under_load"], r["ef_under_load"])
@@ -351,37 +363,59 @@ class _Checkpoint:
         self._fh.close()
 
 
+@contextmanager
+def dask_client(scheduler: str | None = None, workers: int = 2) -> Iterator[Any]:
+    """A ``distributed.Client`` on the scheduler at ``scheduler``, or on a new loopback LocalCluster of
+    ``workers`` single-threaded processes (closed on exit)."""
+    from distributed import Client, LocalCluster  # noqa: PLC0415
+
+    cluster = None
+    if scheduler:
+        client = Client(scheduler, timeout="30s")
+    else:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address="127.0.0.1:0", host="127.0.0.1")
+        client = Client(cluster)
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
 def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None, workers: int = 2,
               resume: bool = False, retries: int = 3, progress: bool = True,
-              client: Any = None) -> dict[str, Any]:
+              client: Any = None, only: Iterable[str] | None = None) -> dict[str, Any]:
     """Run ``spec`` on Dask; write ``cases.csv``, ``study.json``, ``cases.jsonl`` and plots into ``out``.
 
     ``client``: a ``distributed.Client`` to use (else one on ``scheduler`` or a new LocalCluster).
+    ``only``: run (and report) only these case ids, e.g. ``("nominal",)``.
     Raises :class:`StudyError` if a task still fails after ``retries`` resubmissions.
     """
-    from distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
+    from distributed import as_completed  # noqa: PLC0415
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cases = make_cases(spec)
+    if only is not None:
+        keep = set(only)
+        unknown = keep - {c.id for c in cases}
+        if unknown:
+            raise StudyError(f"no such case: {', '.join(sorted(unknown))}")
+        cases = [c for c in cases if c.id in keep]
     ckpt = _Checkpoint(out / "cases.jsonl", resume)
     todo = [(c, s) for c in cases for s in spec.scenarios if (c.id, s) not in ckpt.done]
     say = (lambda msg: print(f"study: {msg}", file=sys.stderr, flush=True))
     say(f"{spec.design}: {len(cases)} plants x {len(spec.scenarios)} scenarios x {len(spec.controllers)} "
         f"controllers; {len(todo)} tasks to run ({len(ckpt.done)} done before)")
-    cluster = None
     n_workers = 0
-    own_client = client is None
     t0 = time.perf_counter()
-    try:
+    with ExitStack() as stack:
+        stack.callback(ckpt.close)
+        if todo and client is None:
+            client = stack.enter_context(dask_client(scheduler, workers))
         if todo:
-            if client is None:
-                if scheduler:
-                    client = Client(scheduler, timeout="30s")
-                else:
-                    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                           dashboard_address="127.0.0.1:0", host="127.0.0.1")
-                    client = Client(cluster)
             n_workers = len(client.scheduler_info()["workers"])
             say(f"Dask scheduler {client.scheduler.address}, {n_workers} workers")
             by_key = {}
@@ -411,12 +445,6 @@ def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None, wo
                 ckpt.add(c.id, s, rows)
                 bar.update(1)
             bar.close()
-    finally:
-        ckpt.close()
-        if own_client and client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
     return write_results(spec, cases, ckpt.done, out, wall_time=time.perf_counter() - t0, workers=n_workers)
 
 
