@@ -119,6 +119,13 @@ parameters:
         assert float(jam["ef_over_active_load"]) <= 1.1
         for case in ("nominal", "surface_mass@1.1"):
             assert table[case, c]["monitor_detections"] == "0" and table[case, c]["fault_kind"] == ""
+    # the robustness report says where the monitor changed the operating mode (e_f is then no force fighting)
+    res = study("report", str(tmp_path / "jam"), "-o", str(tmp_path / "report.md"))
+    assert res.returncode == 0, res.stderr[-3000:]
+    jam_line = next(line for line in (tmp_path / "report.md").read_text().splitlines() if line.startswith("| ha_valve_jam"))
+    assert "the fault monitor switched to active/passive: pid square at 2.0" in jam_line and "robust square" in jam_line
+    assert not any("active/passive" in line for line in (tmp_path / "report.md").read_text().splitlines()
+                   if line.startswith(("| nominal", "| surface_mass")))
 
 
 def test_monte_carlo_is_reproducible_for_a_seed(tmp_path):

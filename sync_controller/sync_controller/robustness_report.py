@@ -166,7 +166,12 @@ def oat_table(res: dict, controllers: Sequence[str]) -> list[str]:
             cells += [red, f"{_f(ini, 1, 100)} %"]
         p_sq, p_si = by.get((case, "square", controllers[0])), by.get((case, "sine", controllers[0]))
         cells.append(f"{_f(p_sq and p_sq['ef_under_load'], 0)} / {_f(p_si and p_si['ef_under_load'], 0)} N")
-        lines.append(f"| {case} | " + " | ".join(cells) + " |")
+        switched = sorted({(r["controller"], r["scenario"], r["mode_switch_time"]) for r in res["rows"]
+                           if r["case"] == case and r.get("mode_switch_time") is not None})
+        note = (" (the fault monitor switched to active/passive: " + ", ".join(
+            f"{c} {s} at {t:.3f} s" for c, s, t in switched) + "; e_f is then the active actuator's load, "
+            "not force fighting)") if switched else ""
+        lines.append(f"| {case}{note} | " + " | ".join(cells) + " |")
     return lines
 
 
