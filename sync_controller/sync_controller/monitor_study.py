@@ -2,8 +2,8 @@
 plants, and every plant fault; every run is a case of a study (:mod:`sync_controller.study`, on Dask).
 
     monitor_thresholds -o DIR [--study FILE] [--plants 200] [--seed 1] [--validation-plants N]
-                       [--validation-seed S] [--workers 2 | --scheduler ADDRESS]
-                       [--no-faults | --faults-only] [--resume]
+                       [--validation-seed S] [--scenarios S...] [--controllers C...] [--duration T]
+                       [--workers 2 | --scheduler ADDRESS] [--no-faults | --faults-only] [--resume]
 
 The study file (default ``sync_controller/config/study_monitor.yaml``) gives the scenarios, the
 controllers, the duration and the plant parameters drawn (every physical parameter of the HA, the EHA
@@ -334,6 +334,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, help="seed of the derivation's plants (default: the file's seed)")
     ap.add_argument("--validation-plants", type=int, help="fresh plants for the false alarms (default: --plants)")
     ap.add_argument("--validation-seed", type=int, help="their seed (default: the derivation's + 1000)")
+    ap.add_argument("--scenarios", nargs="+", help="replace the study file's scenarios")
+    ap.add_argument("--controllers", nargs="+", help="replace the study file's controllers")
+    ap.add_argument("--duration", type=float, help="replace the study file's simulated seconds per run")
     ap.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (default 2)")
     ap.add_argument("--scheduler", help="address of an existing Dask scheduler (default: a LocalCluster)")
     ap.add_argument("--no-faults", action="store_true", help="skip the plant-fault stage")
@@ -355,8 +358,9 @@ def main(argv: list[str] | None = None) -> int:
         say(f"{out} already exists (choose a new folder, or --resume)")
         return 2
     try:
-        base = load_spec(a.study, seed=a.seed, samples=a.plants)
-        if base.design != "monte_carlo":
+        base = load_spec(a.study, seed=a.seed, samples=a.plants, scenarios=a.scenarios, controllers=a.controllers,
+                         duration=a.duration)
+        if base.design != "monte_carlo" and not a.faults_only:
             raise StudyError(f"study file {a.study}: design {base.design!r}; monitor_thresholds draws plants: "
                              "expected monte_carlo")
         doc = dict(base.source)
@@ -403,10 +407,11 @@ def main(argv: list[str] | None = None) -> int:
         say(str(exc))
         return 2
     fa = stages.get("validation", {}).get("false_alarms", []) + stages.get("faults", {}).get("false_alarms", [])
-    header = (f"Fault monitor thresholds derived by monitor_thresholds on {datetime.now():%Y-%m-%d %H:%M}"
-              + ("" if a.faults_only else f" from the nominal plant and {plants} plants (seed {seed}, {a.study.name});\n"
-                 f"false alarms on {vplants} fresh plants (seed {vseed}) and the nominal one: "
-                 f"{len(stages['validation']['false_alarms'])}."))
+    header = (f"The monitor's default thresholds (monitor_thresholds --faults-only, {datetime.now():%Y-%m-%d %H:%M}: "
+              "nothing derived)." if a.faults_only else
+              f"Fault monitor thresholds derived by monitor_thresholds on {datetime.now():%Y-%m-%d %H:%M} from the "
+              f"nominal plant and {plants} plants (seed {seed}, {a.study.name});\nfalse alarms on {vplants} fresh "
+              f"plants (seed {vseed}) and the nominal one: {len(stages['validation']['false_alarms'])}.")
     (out / "thresholds.yaml").write_text(_yaml(thr, window, persistence, header))
     validate(MONITOR_SPECS, load_section(out / "thresholds.yaml", "sync_controller"), str(out / "thresholds.yaml"))
     md = report(thr, stages, spread, seconds)
