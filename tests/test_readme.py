@@ -154,7 +154,8 @@ def test_readme_block_runs(line, cmds, tmp_path):
         runs = [" && ".join(setup + [c]) for c in cmds if c.startswith("ros2 run")]
         _run_ros2_block(runs, cwd, env, tmp_path)
         return
-    script = "set -euo pipefail\nsource scripts/env.sh\n" + "\n".join(cmds) + "\n"
+    # no `set -u`: users type these into interactive shells, and colcon's install/setup.bash reads unset variables
+    script = "set -eo pipefail\nsource scripts/env.sh\n" + "\n".join(cmds) + "\n"
     res = subprocess.run(["bash", "-c", script], cwd=cwd, env=env, capture_output=True, text=True, timeout=900,
                          stdin=subprocess.DEVNULL)
     assert res.returncode == 0, (f"README block at line {line} failed (exit {res.returncode}):\n"

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import subprocess
+import time
 
 import pytest
 import yaml
@@ -115,11 +116,17 @@ def test_master_services_answer_success_or_a_reason(tmp_path):
                                ("/sim/stop", Trigger, Trigger.Request()), ("/sim/reset", Trigger, Trigger.Request())):
             client = node.create_client(typ, name)
             assert client.wait_for_service(timeout_sec=30.0), name
-            fut = client.call_async(req)
             ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
             ex.add_node(node)
-            ex.spin_until_future_complete(fut, timeout_sec=10.0)
+            # the first reply after discovery can be lost (the server's reply writer has not yet matched
+            # this client's reader); every request here is idempotent, so ask again, as the runner does
+            for _ in range(3):
+                fut = client.call_async(req)
+                ex.spin_until_future_complete(fut, timeout_sec=10.0)
+                if fut.done():
+                    break
             ex.remove_node(node)
+            assert fut.done(), f"{name}: no answer to 3 requests of 10 s each"
             answers[name] = fut.result()
         assert not answers["/sim/start"].success
         assert "waiting for: " in answers["/sim/start"].message and "ha_plant" in answers["/sim/start"].message
@@ -152,6 +159,35 @@ class Hung(Node):
 
 sys.exit(run(Hung))
 '''
+
+
+GIL_HOLDER = HUNG_NODE.replace("""        while True:  # a callback that never returns, whatever signal comes
+            try:
+                time.sleep(10)
+            except KeyboardInterrupt:
+                pass""", """        sum(range(10 ** 15))  # C code that holds the GIL: no Python thread, no Python signal handler runs""")
+
+
+def test_a_node_holding_the_gil_is_stopped_and_its_log_says_where(tmp_path):
+    """The runner's stop sequence on a node whose Python threads cannot run (its watchdog cannot either):
+    before SIGTERM it sends SIGUSR1, on which the node prints its stacks at C level into its log; the run's
+    failure message carries that log's tail."""
+    import sys
+
+    from sync_controller.runner import _Proc, _stop
+
+    script = tmp_path / "held.py"
+    script.write_text(GIL_HOLDER)
+    log = tmp_path / "held.log"
+    proc = _Proc("held", [sys.executable, str(script)], loopback_env(free_domain_id()), log)
+    deadline = time.monotonic() + 60
+    while "stuck in a callback" not in log.read_text() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert "stuck in a callback" in log.read_text()
+    _stop([proc])
+    assert proc.p.returncode == -9  # nothing but SIGKILL ends it
+    text = log.read_text()
+    assert "in tick" in text and "held.py" in text, text  # the stack names the callback that holds the GIL
 
 
 def test_a_node_stuck_after_a_signal_leaves_with_its_stacks(tmp_path):

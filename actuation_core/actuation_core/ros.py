@@ -141,7 +141,10 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     still valid. rclpy's own handlers would shut the context down under a running
     callback, which then fails ("context is invalid") and ends the process with 1.
     A process still running ``EXIT_GRACE`` s after its shutdown began (a signal, the
-    node done) prints the stacks of all threads and leaves with that code.
+    node done) prints the stacks of all threads and leaves with that code. A process
+    whose Python threads cannot run at all (a C call or a collection holding the GIL)
+    prints them on SIGUSR1 (:data:`STACKS_SIGNAL`, at C level, without the GIL): the
+    runner sends it before it escalates to SIGTERM, so its log says where it hung.
     """
     from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
 
@@ -149,7 +152,9 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     proc = _Exit()
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, proc.on_signal)
+    faulthandler.register(STACKS_SIGNAL, all_threads=True)
     threading.Thread(target=proc.watch, name="exit-watchdog", daemon=True).start()
+    executor = None
     try:
         proc.node = make_node()
         executor = _executor()
@@ -164,6 +169,8 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
         proc.code = getattr(proc.node, "exit_code", 0)
     finally:
         proc.stopping.set()
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)  # no callback runs while the node's entities are destroyed
         if proc.node is not None:
             close = getattr(proc.node, "close", None)
             if close is not None:
@@ -172,6 +179,9 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
         rclpy.try_shutdown()
     return proc.code
 
+
+#: signal on which a node prints the stacks of all its threads (C level: works while the GIL is held)
+STACKS_SIGNAL = signal.SIGUSR1
 
 #: longest time the spin loop blocks before it looks at the stop flag [s]
 SPIN_PERIOD = 0.1

@@ -156,12 +156,21 @@ class _Proc:
 
 
 def _stop(procs: list[_Proc], grace: float = 5.0) -> None:
-    """SIGINT, then SIGTERM, then SIGKILL, each after a grace period; reap everything."""
+    """SIGINT, then SIGTERM, then SIGKILL, each after a grace period; reap everything.
+
+    A process still there after SIGINT's grace first gets ``STACKS_SIGNAL`` (it prints the stacks of its
+    threads into its log, even when its Python threads cannot run), then SIGTERM.
+    """
+    from actuation_core.ros import STACKS_SIGNAL  # noqa: PLC0415
+
     for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 3.0), (signal.SIGKILL, 2.0)):
         alive = [p for p in procs if p.alive()]
         if not alive:
             break
         for p in alive:
+            if sig == signal.SIGTERM:
+                p.signal(STACKS_SIGNAL)
+                time.sleep(0.2)
             p.signal(sig)
         deadline = time.monotonic() + wait
         while time.monotonic() < deadline and any(p.alive() for p in alive):
@@ -239,7 +248,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     bad = [f"{p.name} (exit {p.p.returncode})" for p in procs if p.p.returncode not in (0, None)]
     if bad and result.ok:
         result.ok = False
-        result.message = "node(s) failed at shutdown: " + ", ".join(bad)
+        result.message = "node(s) failed at shutdown: " + ", ".join(bad) + "".join(
+            f"\n  last lines of {p.log}:\n{p.tail(40)}" for p in procs if p.p.returncode not in (0, None))
     result.wall_time = time.monotonic() - t_wall0
     return result
 
