@@ -56,6 +56,7 @@ set(msg_files
   "msg/InterfaceMap.msg"
   "msg/InterfaceTrajectory.msg"
   "msg/Load.msg"
+  "msg/RunVerdict.msg"
   "msg/SimStatus.msg"
   "msg/SurfaceState.msg"
 )

@@ -489,6 +489,41 @@ def qos_columns(t) -> tuple[str, str, str, str]:
 
 
 # ------------------------------------------------------------------------------------------ the doc
+def verdict_section() -> list[str]:
+    """The verdicts, their exit codes and every reason kind, from ``actuation_core.verdict``."""
+    from actuation_core.verdict import EXIT_CODES, EXIT_USAGE, MEANING, REASONS, VERDICTS  # noqa: PLC0415
+
+    L = [
+        "## Run verdicts",
+        "",
+        "Every run of `run` (`sync_controller.runner`) ends with a verdict, the worst over its reasons: every "
+        "`/faults` event of the run at its `severity`, and what the runner and the recorder find themselves. "
+        "The runner prints it with every reason, publishes it once on `/run/verdict` "
+        f"([{code('interfaces/msg/RunVerdict')}](#{anchor(code('interfaces/msg/RunVerdict'))}), recorded in the "
+        "bag) and exits with its code. `analyze` checks each bag and reports the same verdicts with the same "
+        "exit codes (the worst bag's); a bag without `/run/verdict` (e.g. from `ros2 bag record`) is judged by "
+        "its checks alone. Exit code "
+        f"{EXIT_USAGE} means bad input or usage: refused before anything ran.",
+        "",
+    ]
+    L += table(["verdict", "exit code", "meaning"], [[code(v), EXIT_CODES[v], MEANING[v]] for v in VERDICTS])
+    L += [
+        "",
+        "Reasons (`RunVerdict.reason_kind`; a reason of level `info` leaves a run nominal):",
+        "",
+    ]
+    L += table(["kind", "level", "found by", "meaning"], [[code(k), lv, who, m] for k, (lv, who, m) in REASONS.items()])
+    L += [
+        "",
+        "Injected faults (`--set NODE.fault.*`, `--kill NODE@T` of an actuator) make a run `degraded`, not "
+        "`invalid`. The run id (`RunVerdict.run_id`) is the id the simulation master gives each run at its "
+        "start (reported on `/sim/status` where the master sends it; 0 when the runner did not learn it); "
+        "`/faults` events that carry another run's id are traffic from outside the run (`invalid`).",
+        "",
+    ]
+    return L
+
+
 def generate() -> str:
     from actuation_core.topics import LOCKSTEP_DEPTH, TOPICS, by_name  # noqa: PLC0415
     from sync_controller.demand import FCC_SPECS, FCCDemand  # noqa: PLC0415
@@ -515,6 +550,7 @@ def generate() -> str:
         "",
         "- [Topics](#topics)",
         "- [Services](#services)",
+        "- [Run verdicts](#run-verdicts)",
         "- [Messages](#messages)",
         "- [Parameters](#parameters)",
         "- [Connect your own FCC](#connect-your-own-fcc)",
@@ -552,6 +588,9 @@ def generate() -> str:
         "`/sim/start` fails, naming every node and topic not connected yet, until the lock-step graph is "
         "complete; `duration` 0 keeps the `sim.duration` parameter.",
         "",
+    ]
+    L += verdict_section()
+    L += [
         "## Messages",
         "",
         "`std_msgs/Header header` is `builtin_interfaces/Time stamp` and `string frame_id`.",

@@ -29,7 +29,7 @@ def distributed(run_dir):
             bag = run_dir / f"{scenario}-{controller}"
             res = run_scenario(RunConfig(scenario=scenario, controller=controller, duration=5.0, record=bag,
                                          out_dir=run_dir, quiet=True))
-            assert res.ok, res.message
+            assert res.verdict == "nominal", res.text()
             cache[key] = bag
         return cache[key]
 

@@ -35,9 +35,14 @@ def killed_run(request, tmp_path_factory):
 
 
 def test_runner_reports_the_lost_node_and_nothing_else_crashed(killed_run):
+    """A --kill of an actuator is a fault that was asked for: the run is degraded (exit 3), not invalid."""
     victim, res, _ = killed_run
-    assert not res.ok
-    assert victim in res.message and "exit -9" in res.message
+    assert res.verdict == "degraded", res.text()
+    lost = [r for r in res.reasons if r.kind == "node_lost"]
+    assert len(lost) == 1 and victim in lost[0].detail and "as asked" in lost[0].detail
+    assert "exit code -9" in lost[0].detail
+    assert not res.kinds("invalid") and not res.kinds("failed")
+    assert res.exit_code == 3
     assert res.exit_codes[victim] == -9
     others = {n: c for n, c in res.exit_codes.items() if n != victim}
     assert all(c == 0 for c in others.values()), others
@@ -76,10 +81,10 @@ def test_surface_stays_near_the_demand_and_the_bag_is_whole(killed_run):
     assert ("sync_controller", "mode_change", victim) in kinds
 
 
-def _run(tmp, name, **kw):
+def _run(tmp, name, verdict="nominal", **kw):
     bag = tmp / name
     res = run_scenario(RunConfig(duration=5.0, record=bag, out_dir=tmp, quiet=True, **kw))
-    assert res.ok, res.message
+    assert res.verdict == verdict, res.text()
     return bag
 
 
@@ -90,7 +95,7 @@ def clean_fuzzy(tmp_path_factory):
 
 def test_ten_percent_drop_on_an_actuator_state_degrades_within_bounds(tmp_path, clean_fuzzy):
     """Measured: peak |e_f| 981 -> 1031 N, largest e_f difference 124 N, surface within 0.006 mm."""
-    bag = _run(tmp_path, "drop", scenario="square", controller="integrated_fuzzy",
+    bag = _run(tmp_path, "drop", "degraded", scenario="square", controller="integrated_fuzzy",
                extra={"sync_controller": {"fault.input.topic": "/eha/state", "fault.input.kind": "drop",
                                           "fault.input.probability": 0.1, "fault.input.seed": 7}})
     a, b = load_trace(clean_fuzzy), load_trace(bag)
@@ -111,7 +116,7 @@ def test_plant_faults_are_injected_and_recorded(tmp_path):
 
     faults = {"ha_plant": {"fault.kind": "valve_jam", "fault.time": 2.0},
               "eha_plant": {"fault.kind": "torque_loss", "fault.time": 3.0, "fault.factor": 0.5}}
-    bag = _run(tmp_path, "plant", scenario="step", extra=faults)
+    bag = _run(tmp_path, "plant", "degraded", scenario="step", extra=faults)
     events = {(e.source, e.kind): stamp(e) for e in read(bag, "/faults")}
     assert events[("ha_plant", "valve_jam")] == pytest.approx(2.0)
     assert events[("eha_plant", "torque_loss")] == pytest.approx(3.0)
@@ -183,8 +188,9 @@ def test_analysis_report_has_the_fault_timeline(killed_run, tmp_path):
 
     victim, _, bag = killed_run
     out = tmp_path / "report"
-    assert analyze([str(bag), "--output-dir", str(out), "--no-plots"]) == 0
+    assert analyze([str(bag), "--output-dir", str(out), "--no-plots"]) == 3  # degraded
     doc = json.loads((out / "comparison.json").read_text())
+    assert doc["verdict"] == "degraded" and doc["bags"][0]["verdict"]["verdict"] == "degraded"
     events = doc["bags"][0]["faults"]
     assert {(e["source"], e["kind"]) for e in events} == {("surface_plant", "actuator_lost"),
                                                          ("sync_controller", "mode_change")}
@@ -243,8 +249,11 @@ def test_controller_switch_through_the_service_is_bumpless(tmp_path):
 
 
 def test_stop_and_reset_services(tmp_path):
+    """An outside /sim/stop at 1 s of a 5 s run: it completed, but stopped early (degraded, exit 3)."""
     res, bag, calls = _operated_run(tmp_path, ["1.0:/sim/stop:", "1.0:/sim/stop:"], scenario="step")
-    assert res.ok, res.message
+    assert res.verdict == "degraded", res.text()
+    assert "stopped_early" in res.kinds("degraded") and not res.kinds("invalid")
+    assert 1.0 <= res.reached < 1.3 and res.duration == 5.0
     assert calls[0]["success"] and "stopped by request" in calls[0]["message"]
     assert not calls[1]["success"] and calls[1]["message"] == "not running"
     tr = load_trace(bag)

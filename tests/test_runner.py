@@ -54,11 +54,12 @@ def test_runner_names_a_node_that_refuses_to_start(tmp_path):
 
 
 def test_runner_stops_everything_when_a_node_dies(tmp_path):
+    """sync_controller killed: the run cannot go on (failed, exit 1), and nothing is left running."""
     res = run_scenario(RunConfig(scenario="step", duration=5.0, out_dir=tmp_path, quiet=True,
-                                 kill=[("ha_plant", 0.5)]))
-    assert not res.ok
-    assert "ha_plant" in res.message and "-9" in res.message
-    assert res.exit_codes["ha_plant"] == -9
+                                 kill=[("sync_controller", 0.5)]))
+    assert res.verdict == "failed" and res.exit_code == 1, res.text()
+    assert "sync_controller" in res.message and "-9" in res.message and "node_failed" in res.kinds("failed")
+    assert res.exit_codes["sync_controller"] == -9
     assert all(code is not None for code in res.exit_codes.values()), "no process left running"
 
 

@@ -76,6 +76,9 @@ TOPICS: tuple[Topic, ...] = (
           depth=1, sequenced=False),
     Topic("/fcc/demand", "interfaces/msg/Demand", "external FCC", "any, sampled once per control period",
           "position demand X_r from a flight-control computer", durability="volatile", depth=10),
+    Topic("/run/verdict", "interfaces/msg/RunVerdict", "runner", "once, when the run is over",
+          "the run's verdict (nominal, degraded, invalid, failed) with every reason; recorded in the bag",
+          depth=1, sequenced=False),
 )
 
 #: who must be connected to what before a run can start: (topic, "pub" or "sub", node)

@@ -9,8 +9,14 @@ message's header.stamp as its time, and computes the metrics of
 :func:`actuation_core.metrics.run_metrics`. The first bag is the baseline (e.g. PID): every
 other bag gets the reduction ``100 (1 - |m|/|m_base|)`` per metric.
 
+Before it reports, it checks each bag (:func:`bag_verdict`): seq gaps and repeats per topic,
+duplicate stamps, non-finite values, the recorded duration against the run's, the verdict the
+runner recorded on /run/verdict, and every /faults event. The report and the JSON carry each bag's
+verdict (nominal, degraded, invalid, failed) with its reasons at the top; the exit code is that of
+the worst bag: 0 nominal, 3 degraded, 4 invalid, 1 failed (2: bad input, nothing analysed).
+
 Writes to DIR (default: ``<first bag>_analysis`` beside the first bag; it must not exist unless
---overwrite): ``comparison.md`` (Table 6/7 style and the full metrics), ``comparison.json``,
+--overwrite): ``comparison.md`` (verdicts, Table 6/7 style and the full metrics), ``comparison.json``,
 ``<label>.png`` per bag (positions, force fighting, load pressures vs time) and ``overlay.png``.
 """
 from __future__ import annotations
@@ -38,23 +44,38 @@ _EXPECTED_TYPES = {
     "/eha/state": ("position", "load_pressure", "force"),
     "/controller/state": ("demand", "reference_position"),
 }
+#: read where the bag has them, for the integrity checks: seq of every sequenced topic, the commands
+_CHECKED = {"/actuators/command": ("ha_current", "eha_voltage")}
 FAULTS = "/faults"
+SIM_STATUS = "/sim/status"
+RUN_VERDICT = "/run/verdict"
 #: half-width of the window around a fault event in which the force fighting is reported [s]
 FAULT_WINDOW = 0.1
 
 
+def _checked_topics() -> dict[str, list[str]]:
+    from actuation_core.topics import TOPICS
+
+    out = {t.name: ["seq"] for t in TOPICS if t.sequenced}
+    for topic, extra in _CHECKED.items():
+        out.setdefault(topic, []).extend(extra)
+    return out
+
+
 def load_series(path: str | os.PathLike[str], *, progress: bool | None = None, fast: bool = True) -> dict[str, Any]:
-    """Arrays of the four needed topics of a bag, times from header.stamp [s], and its fault events.
+    """Arrays of the four needed topics of a bag, times from header.stamp [s], its fault events, and what
+    the integrity checks need (seq of every sequenced topic, the commands, /sim/status, /run/verdict).
 
     Read in one pass with :func:`bags.traces.read_columns`; ``fast=False`` deserialises every message.
 
     Returns ``{"surface": {"t": ..., "position": ..., ...}, "ha": {...}, "eha": {...},
-    "controller": {..., "name": str}, "faults": [event, ...], "path": str, "messages": int}``; the
-    events of ``/faults`` (injected faults, lost nodes, mode changes) are in time order, [] without
-    the topic.
+    "controller": {..., "name": str}, "faults": [event, ...], "columns": {topic: {...}}, "status": [...],
+    "run_verdict": message or None, "path": str, "messages": int}``; the events of ``/faults``
+    (injected faults, lost nodes, mode changes) are in time order, [] without the topic.
     """
     cols = read_columns(path, _EXPECTED_TYPES, f"analyze needs {', '.join(NEEDED)}", progress=progress, fast=fast,
-                        first=["/controller/state"], decode=[FAULTS])
+                        first=["/controller/state"], decode=[FAULTS, SIM_STATUS, RUN_VERDICT],
+                        optional=_checked_topics())
     empty = [t for t in NEEDED if cols[t]["t_ns"].size == 0]
     if empty:
         fail(f"bag {str(path)!r}: no messages on {', '.join(empty)}")
@@ -64,10 +85,131 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None, f
         out[key] = {"t": c["t_ns"] * 1e-9, **{f: c[f] for f in _EXPECTED_TYPES[topic]}}
     out["controller"]["name"] = str(getattr(cols["/controller/state"]["first"], "controller", "") or "")
     faults = cols.get(FAULTS, {"t_ns": [], "messages": []})
-    out["faults"] = [{"t": int(t) * 1e-9, "source": m.source, "kind": m.kind, "target": m.target, "detail": m.detail}
+    out["faults"] = [{"t": int(t) * 1e-9, "source": m.source, "kind": m.kind, "target": m.target, "detail": m.detail,
+                      "severity": getattr(m, "severity", None)}
                      for t, m in zip(faults["t_ns"], faults["messages"])
                      if all(hasattr(m, f) for f in ("source", "kind", "target", "detail"))]
+    out["columns"] = {t: c for t, c in cols.items() if t not in (FAULTS, SIM_STATUS, RUN_VERDICT)}
+    out["status"] = list(cols.get(SIM_STATUS, {}).get("messages", []))
+    verdicts = cols.get(RUN_VERDICT, {}).get("messages", [])
+    out["run_verdict"] = verdicts[-1] if verdicts else None
+    out["run_verdicts"] = len(verdicts)
     return out
+
+
+def _first_t(t_ns: np.ndarray, mask: np.ndarray) -> str:
+    i = int(np.argmax(mask))
+    return f"{t_ns[i] * 1e-9:.3f} s"
+
+
+def bag_verdict(s: dict[str, Any]) -> Any:
+    """The checks of one bag (:func:`load_series`) as an :class:`actuation_core.verdict.Verdict`.
+
+    Seq gaps, repeats and a late first seq per sequenced topic; duplicate stamps; non-finite states,
+    forces and commands; the recorded duration against the run's (from /run/verdict, else /sim/status);
+    the verdict the runner recorded (/run/verdict) with its reasons; every /faults event.
+    """
+    from actuation_core.topics import TOPICS
+    from actuation_core.verdict import DEGRADED, INFO, INVALID, LEVELS, Reason, Verdict, fault_reason
+
+    v = Verdict()
+    src = "analyze"
+    node_topics = {t.name for t in TOPICS if t.publisher in ("surface_plant", "ha_plant", "eha_plant",
+                                                                "sync_controller")}
+    # -- the runner's verdict, if recorded
+    rv = s.get("run_verdict")
+    if rv is None:
+        v.add(INFO, "no_run_verdict", "the bag holds no /run/verdict (not recorded by the runner, e.g. "
+              "`ros2 bag record`): the verdict comes from the bag's checks alone", src)
+    else:
+        name = str(getattr(rv, "verdict_name", "") or "")
+        if name not in ("nominal", "degraded", "invalid", "failed"):
+            v.add(INVALID, "run_verdict", f"/run/verdict holds an unknown verdict {name!r}", src)
+        elif name == "nominal":
+            v.add(INFO, "run_verdict", "the runner recorded the verdict nominal", "runner")
+        else:
+            v.add(name, "run_verdict", f"the runner recorded the verdict {name}", "runner")
+        for level, kind, source, detail in zip(rv.reason_level, rv.reason_kind, rv.reason_source, rv.reason_detail):
+            v.extend([Reason(level if level in LEVELS else INVALID, kind, detail, source)])
+        if s.get("run_verdicts", 1) > 1:
+            v.add(INVALID, "record_out_of_sequence", f"{s['run_verdicts']} /run/verdict messages in one bag: "
+                  f"more than one run was recorded (another run on the domain?)", src)
+    # -- every /faults event, worded as the runner words it (found by both: listed once)
+    for e in s.get("faults", []):
+        v.extend([fault_reason(e["source"], e["kind"], e["target"], e["t"], e["detail"], e.get("severity"))])
+    # -- seq and stamps per topic
+    for topic, c in sorted(s.get("columns", {}).items()):
+        t_ns = c["t_ns"]
+        if t_ns.size == 0:
+            continue
+        own = topic in node_topics
+        found = []
+        if "seq" in c:
+            seq = c["seq"].astype(np.int64)
+            uniq = np.unique(seq)
+            repeated = seq.size - uniq.size
+            gaps = int(uniq[-1] - uniq[0] + 1 - uniq.size)
+            in_order = seq[np.argsort(t_ns, kind="stable")]
+            back = int(np.count_nonzero(np.diff(in_order) < 0))
+            if gaps:
+                found.append(("record_lost", f"{gaps} message(s) missing by seq gaps (seq {int(uniq[0])}.."
+                                             f"{int(uniq[-1])}, {uniq.size} distinct)"))
+            if uniq[0] > 0:
+                found.append(("record_lost", f"{int(uniq[0])} message(s) missing at the start (first seq "
+                                             f"{int(uniq[0])})"))
+            if repeated or back:
+                found.append(("record_out_of_sequence", f"{repeated} repeated seq(s), {back} step(s) back in stamp "
+                                                        f"order: a second publisher or a node beside its stand-in"))
+        dup = np.diff(t_ns) == 0
+        if own and dup.any():
+            found.append(("record_duplicate_stamps", f"{int(dup.sum())} message(s) with the stamp of the one "
+                                                     f"before (first at t = {_first_t(t_ns[1:], dup)})"))
+        for kind, what in found:
+            if own:
+                v.add(INVALID, kind, f"{topic}: {what}", src)
+            else:
+                v.add(INFO, "record_external", f"{topic} (published outside the run): {what}", src)
+    # -- non-finite values
+    for topic, key in zip(NEEDED, ("surface", "ha", "eha", "controller")):
+        for f in _EXPECTED_TYPES[topic]:
+            x = s[key][f]
+            bad = ~np.isfinite(x)
+            if bad.any():
+                v.add(INVALID, "non_finite", f"{topic}.{f}: {int(bad.sum())} of {x.size} samples not finite "
+                      f"(first at t = {_first_t(s[key]['t'] * 1e9, bad)})", src)
+    for topic, fields in _CHECKED.items():
+        c = s.get("columns", {}).get(topic)
+        for f in fields if c is not None else ():
+            if f not in c:
+                continue
+            bad = ~np.isfinite(c[f])
+            if bad.any():
+                v.add(INVALID, "non_finite", f"{topic}.{f}: {int(bad.sum())} of {bad.size} samples not finite "
+                      f"(first at t = {_first_t(c['t_ns'], bad)})", src)
+    # -- the recorded duration against the run's
+    end = float(s["surface"]["t"][-1])
+    duration = reached = None
+    if rv is not None:
+        duration, reached = float(rv.duration), float(rv.reached)
+    elif s.get("status"):
+        last = s["status"][-1]
+        duration = float(last.duration)
+        finished = [m for m in s["status"] if m.state == 2]  # SimStatus.STATE_FINISHED
+        if finished:
+            reached = finished[-1].header.stamp.sec + finished[-1].header.stamp.nanosec * 1e-9
+            if reached + 0.5e-3 < duration:
+                v.add(DEGRADED, "stopped_early", f"the run ended at t = {reached:.3f} s of {duration:g} s "
+                      f"(/sim/status: {finished[-1].message})", src)
+        else:
+            v.add(DEGRADED, "stopped_early", f"/sim/status never reports the run finished (last state "
+                  f"{last.state}: {last.message})", src)
+    if duration is None:
+        v.add(INFO, "no_duration", "neither /run/verdict nor /sim/status is in the bag: the recorded duration "
+              "cannot be checked against the run's", src)
+    elif reached is not None and end + 0.5e-3 < reached:
+        v.add(INVALID, "record_short", f"/surface/state ends at t = {end:.3f} s, the run at t = {reached:.3f} s "
+              f"(of {duration:g} s)", src)
+    return v
 
 
 def fault_timeline(s: dict[str, Any], events: list[dict[str, Any]], window: float = FAULT_WINDOW) -> list[dict]:
@@ -106,8 +248,10 @@ def analyze_bag(path: str | os.PathLike[str], **kw: Any) -> tuple[dict[str, Any]
 
 # ----------------------------------------------------------------------------------- reporting
 def _fmt(v: Any, scale: float = 1.0, digits: int = 4) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+    if v is None:
         return "-"
+    if isinstance(v, float) and not math.isfinite(v):
+        return str(v)  # nan, inf: never shown as if the metric did not apply
     x = v * scale
     if x == 0:
         return "0"
@@ -125,21 +269,44 @@ def _labels(series: list[dict[str, Any]]) -> list[str]:
     return out
 
 
-def markdown(labels: list[str], metrics: list[dict[str, Any]], reds: dict[str, dict[str, Any]],
-             paths: list[str], timelines: list[list[dict[str, Any]]] | None = None) -> str:
-    from actuation_core.metrics import LABELS, METRIC_KEYS
+_WARNING = {
+    "nominal": "",
+    "degraded": " -- a bag is degraded: its numbers are those of a run with the faults listed below, not of "
+                "a nominal run.",
+    "invalid": " -- a bag is invalid: its numbers cannot be trusted (see the reasons below).",
+    "failed": " -- a bag is of a run that did not complete: its numbers cover only part of the run.",
+}
 
+
+def markdown(labels: list[str], metrics: list[dict[str, Any]], reds: dict[str, dict[str, Any]],
+             paths: list[str], timelines: list[list[dict[str, Any]]] | None = None,
+             verdicts: list[Any] | None = None) -> str:
+    from actuation_core.metrics import LABELS, METRIC_KEYS
+    from actuation_core.verdict import NOMINAL, combine
+
+    verdicts = verdicts or []
     lines = ["# Force fighting comparison", ""]
+    if verdicts:
+        overall = combine(v.verdict for v in verdicts)
+        lines.append(f"**Verdict: {overall}**" + _WARNING[overall])
+        lines.append("")
+        for lab, v in zip(labels, verdicts):
+            lines.append(f"- `{lab}`: **{v.verdict}**")
+            for r in v.sorted_reasons():
+                detail = r.detail.splitlines()[0] if r.detail else ""
+                lines.append(f"  - {r.level}: {r.kind}: {detail} [{r.source}]")
+        lines.append("")
     lines.append("Bags: " + ", ".join(f"`{lab}` = {p}" for lab, p in zip(labels, paths)) + ".")
     lines.append("")
     onset = [m.get("load_onset") for m in metrics]
+    names = [v.verdict for v in verdicts] if verdicts else ["-"] * len(labels)
     lines.append("## Force fighting before and under the load (Tables 6/7 of the paper)")
     lines.append("")
-    lines.append("| Control strategy | Without load: peak \\|e_f\\| (N) | With load: e_f extremum (N) | "
+    lines.append("| Control strategy | verdict | Without load: peak \\|e_f\\| (N) | With load: e_f extremum (N) | "
                  "RMS e_f under load (N) | load onset (s) |")
-    lines.append("|---|---:|---:|---:|---:|")
-    for lab, m, o in zip(labels, metrics, onset):
-        lines.append(f"| {lab} | {_fmt(m['ef_peak_before_load'])} | {_fmt(m['ef_extremum_under_load'])} | "
+    lines.append("|---|---|---:|---:|---:|---:|")
+    for lab, m, o, vn in zip(labels, metrics, onset, names):
+        lines.append(f"| {lab} | {vn} | {_fmt(m['ef_peak_before_load'])} | {_fmt(m['ef_extremum_under_load'])} | "
                      f"{_fmt(m['ef_rms_under_load'])} | {_fmt(o)} |")
     lines.append("")
     lines.append("## All metrics")
@@ -252,6 +419,7 @@ def _safe(name: str) -> str:
 
 def _run(argv: list[str] | None = None) -> int:
     from actuation_core.metrics import reductions
+    from actuation_core.verdict import EXIT_CODES, NOMINAL, combine
 
     ap = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0],
                                  epilog="The first bag is the baseline of the reductions.")
@@ -279,22 +447,28 @@ def _run(argv: list[str] | None = None) -> int:
     if any(out_dir.resolve() == d.resolve() for d in dirs):
         fail(f"output directory {str(out_dir)!r} is one of the input bags")
     series = [load_series(d, progress=args.progress) for d in dirs]
+    verdicts = [bag_verdict(s) for s in series]
     metrics = [series_metrics(s, load_threshold=args.load_threshold, band=args.band) for s in series]
     timelines = [fault_timeline(s, s["faults"]) for s in series]
     labels = _labels(series)
     reds = {lab: reductions(metrics[0], m) for lab, m in zip(labels, metrics)}
+    overall = combine(v.verdict for v in verdicts)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         fail(f"cannot create output directory {str(out_dir)!r}: {exc.strerror}")
     doc = {
+        "verdict": overall,
+        "exit_code": EXIT_CODES[overall],
+        "verdicts": {lab: v.as_dict() for lab, v in zip(labels, verdicts)},
         "baseline": labels[0],
-        "bags": [{"label": lab, "path": str(d), "controller": s["controller"]["name"], "messages": s["messages"],
-                  "metrics": m, "faults": tl} for lab, d, s, m, tl in zip(labels, dirs, series, metrics, timelines)],
-        "reductions_percent": {lab: reds[lab] for lab in labels[1:]},
+        "bags": [{"label": lab, "verdict": v.as_dict(), "path": str(d), "controller": s["controller"]["name"],
+                  "messages": s["messages"], "metrics": _json_safe(m), "faults": _json_safe(tl)}
+                 for lab, v, d, s, m, tl in zip(labels, verdicts, dirs, series, metrics, timelines)],
+        "reductions_percent": {lab: _json_safe(reds[lab]) for lab in labels[1:]},
     }
     (out_dir / "comparison.json").write_text(json.dumps(doc, indent=2))
-    md = markdown(labels, metrics, reds, [str(d) for d in dirs], timelines)
+    md = markdown(labels, metrics, reds, [str(d) for d in dirs], timelines, verdicts)
     (out_dir / "comparison.md").write_text(md)
     if not args.no_plots:
         for s, lab, tl in zip(series, labels, timelines):
@@ -303,7 +477,25 @@ def _run(argv: list[str] | None = None) -> int:
     print(md)
     print(f"{PROG}: wrote {out_dir}/comparison.md, comparison.json" + ("" if args.no_plots else ", *.png"),
           file=sys.stderr)
-    return 0
+    for lab, v in zip(labels, verdicts):
+        if v.verdict != NOMINAL:
+            worst_reason = v.sorted_reasons()[0]
+            print(f"{PROG}: {lab}: {v.verdict}: {worst_reason.kind}: {worst_reason.detail.splitlines()[0]}"
+                  + (f" (and {len(v.reasons) - 1} more reasons in the report)" if len(v.reasons) > 1 else ""),
+                  file=sys.stderr)
+    print(f"{PROG}: verdict {overall} (exit code {EXIT_CODES[overall]})", file=sys.stderr)
+    return EXIT_CODES[overall]
+
+
+def _json_safe(x: Any) -> Any:
+    """NaN and infinities as the strings "nan", "inf", "-inf" (JSON has no such numbers)."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return str(x)
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    return x
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -314,4 +506,4 @@ def main(argv: list[str] | None = None) -> int:
 if __name__ == "__main__":
     sys.exit(main())
 
-__all__ = ["load_series", "fault_timeline", "series_metrics", "analyze_bag", "main", "BagError"]
+__all__ = ["load_series", "bag_verdict", "fault_timeline", "series_metrics", "analyze_bag", "main", "BagError"]

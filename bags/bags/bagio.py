@@ -172,6 +172,16 @@ class BagWriter:
         tmp.replace(self.path / "metadata.yaml")
         return self.path
 
+    def abort(self) -> None:
+        """Give up: close the file without finishing it (the caller removes what was written)."""
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            self._file.close()
+        except OSError:
+            pass
+
     def __enter__(self) -> "BagWriter":
         return self
 

@@ -33,19 +33,23 @@ def fail(msg: str) -> NoReturn:
 def cli(prog: str, main: Callable[[list[str] | None], int | None], argv: list[str] | None = None) -> int:
     """Run ``main(argv)``; turn :class:`BagError` (and Ctrl-C) into one line on stderr.
 
-    Exit status: 0 ok, 2 bad input or usage, 130 interrupted. No traceback for
-    expected problems.
+    Exit status: 0 ok, 2 bad input or usage, 1 a system error such as a full disk (one line, naming
+    the file), 130 interrupted. No traceback for expected problems.
     """
     try:
         rc = main(argv)
     except BagError as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # e.g. `analyze ... | head`
+        return 0
+    except OSError as err:  # e.g. the disk is full
+        where = f": {err.filename}" if err.filename else ""
+        print(f"{prog}: error: {err.strerror or err}{where}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # e.g. `analyze ... | head`
-        return 0
     return int(rc or 0)
 
 

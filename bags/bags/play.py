@@ -27,6 +27,7 @@ from .common import BagError, check_env, cli, fail, import_msg_type, qos_from_di
 
 PROG = "play"
 SPIN_S = 0.0003  # busy-wait at most this long before a message is due
+STOP_S = 0.1  # longest single sleep: a stop signal is seen within this time
 
 
 def _topic_filter(values: list[str] | None) -> list[str]:
@@ -89,6 +90,16 @@ def _run(argv: list[str] | None = None) -> int:
         return _play(a, reader, path, topics, conns, classes, start_ns)
     finally:
         reader.close()
+
+
+def _sleep(seconds: float, stop: list[bool]) -> None:
+    """Sleep ``seconds`` in slices of at most STOP_S, returning early once ``stop[0]`` is set."""
+    end = time.perf_counter() + seconds
+    while not stop[0]:
+        left = end - time.perf_counter()
+        if left <= 0:
+            return
+        time.sleep(min(left, STOP_S))
 
 
 def _chain(first: Any, rest: Any) -> Any:
@@ -169,8 +180,7 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
                     fail(f"fewer than {a.wait_subscribers} subscriber(s) on {', '.join(lack)} after "
                          f"{a.wait_timeout:g} s")
                 time.sleep(0.02)
-        if a.delay:
-            time.sleep(a.delay)
+        _sleep(a.delay, stop)
         first_ns = start_ns + int(round(a.start_offset * 1e9))
         rate = a.rate
         n_sel = sum(conns[t].msgcount for t in topics)
@@ -179,8 +189,13 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
         preload = None
         if n_sel <= a.preload_max:
             pubs_of = {t: pubs[t] for t in topics}
-            preload = [(pubs_of[c.topic], ts, raw) for c, ts, raw in iter_raw(reader, topics) if ts >= first_ns]
-        pass_no = 0
+            preload = []
+            for c, ts, raw in iter_raw(reader, topics):
+                if stop[0]:
+                    break
+                if ts >= first_ns:
+                    preload.append((pubs_of[c.topic], ts, raw))
+        pass_no = n_pass = 0
         while not stop[0]:
             pass_no += 1
             t_first = None
@@ -197,10 +212,11 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
                 ahead = target - time.perf_counter()
                 if ahead > 0:
                     # sleep, then spin the last SPIN_S only: a long busy wait on a loaded 2-core box
-                    # would delay the very processes that receive
+                    # would delay the very processes that receive; a long sleep goes in slices of at
+                    # most STOP_S so that SIGINT/SIGTERM stop the player at any time
                     if ahead > SPIN_S:
-                        time.sleep(ahead - SPIN_S)
-                    while time.perf_counter() < target:
+                        _sleep(ahead - SPIN_S, stop)
+                    while time.perf_counter() < target and not stop[0]:
                         pass
                 if stop[0]:
                     break
@@ -217,11 +233,12 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
             if not a.loop or stop[0] or n_pass == 0:
                 break
             # the next pass starts one bag "step" after the last message of this one
-            time.sleep(min(1.0, max(0.0, (last_ns - (t_first or last_ns)) / 1e9 / rate / max(n_pass, 1))))
+            _sleep(min(1.0, max(0.0, (last_ns - (t_first or last_ns)) / 1e9 / rate / max(n_pass, 1))), stop)
         if n_pass == 0 and pass_no == 1:
             fail(f"nothing to play: --start-offset {a.start_offset:g} s is past the end of bag {str(path)!r}")
         # give reliable readers a moment to fetch the last samples before the writers go away
-        time.sleep(0.3)
+        if not stop[0]:
+            time.sleep(0.3)
     finally:
         signal.signal(signal.SIGINT, signal.SIG_DFL)
         rclpy.try_shutdown()

@@ -23,11 +23,14 @@ executor : ``drain`` (default) or ``single``
     SingleThreadedExecutor, which takes one message per subscription and wait).
 summary : bool (default true) -- print per-topic counts and seq gaps at the end
 
-Readiness: it publishes on ``/recorder/status`` (std_msgs/String, JSON, transient_local, on every
-change, checked every 50 ms) how many publishers each of its subscriptions has matched. DDS
-matching can lag the graph by seconds on a loaded machine; a runner should start the run only
-when, for every topic, that count equals ``Node.count_publishers(topic)``
-(see :func:`bags.readiness.recorder_matched`).
+Readiness and completeness: it publishes on ``/recorder/status`` (std_msgs/String, JSON,
+transient_local) how many publishers each of its subscriptions has matched (on every change,
+checked every 50 ms) and, per topic, what it has recorded so far: count, first and last seq,
+messages missing by seq gaps, seqs out of order (at most every ``STATUS_PERIOD`` s while messages
+arrive). DDS matching can lag the graph by seconds on a loaded machine; a runner should start the
+run only when, for every topic, the matched count equals ``Node.count_publishers(topic)``
+(see :class:`bags.readiness.RecorderWatcher`), and judge the record by the per-topic counts: they
+reach the runner over DDS, so the recorder need not share its host.
 
 On SIGINT or SIGTERM the bag is finalised (summary, indexes, metadata.yaml) and the per-topic
 counts and sequence gaps are printed to stderr and written to ``recording_summary.yaml`` in the
@@ -58,8 +61,11 @@ _WALL_JUMP_NS = 60 * 1_000_000_000
 _MAX_GAPS_LISTED = 20
 #: minimum history depth of the recorder's subscriptions
 RECORDER_DEPTH = 1000
-#: std_msgs/String (JSON, transient_local): {"node", "bag", "matched_publishers": {topic: n}, "messages"}
+#: std_msgs/String (JSON, transient_local): {"node", "bag", "matched_publishers": {topic: n}, "messages",
+#: "messages_lost", "topics": {topic: {"count", "first_seq", "last_seq", "missing", "out_of_order"}}}
 STATUS_TOPIC = "/recorder/status"
+#: while messages arrive, the status (with the per-topic counts) goes out at most this often [s]
+STATUS_PERIOD = 0.2
 
 
 @dataclass
@@ -117,6 +123,8 @@ class Recorder:
         self.last_rx = 0
         self.status_pub: Any = None
         self._last_matched: dict[str, int] | None = None
+        self._last_count = 0
+        self._last_status = 0.0
 
     def channel(self, name: str) -> int:
         cid = self.channels.get(name)
@@ -143,14 +151,22 @@ class Recorder:
         if self.status_pub is None:
             return
         matched = {s.topic_name: s.get_publisher_count() for s in subs}
-        if matched == self._last_matched and not force:
+        now = time.monotonic()
+        counted = self.writer.count != self._last_count and now - self._last_status >= STATUS_PERIOD
+        if matched == self._last_matched and not force and not counted:
             return
         self._last_matched = matched
+        self._last_count = self.writer.count
+        self._last_status = now
         from std_msgs.msg import String
 
+        topics = {n: {"count": st.count, "first_seq": st.first_seq, "last_seq": st.last_seq, "missing": st.missing,
+                      "out_of_order": st.out_of_order} for n, st in self.stats.items()}
         self.status_pub.publish(String(data=json.dumps({"node": self.node.get_name(), "bag": str(self.writer.path),
                                                         "matched_publishers": matched,
-                                                        "messages": self.writer.count})))
+                                                        "messages": self.writer.count,
+                                                        "messages_lost": sum(st.missing for st in self.stats.values()),
+                                                        "topics": topics}, separators=(",", ":"))))
 
     def discover(self, pending: list[Any]) -> None:
         """Create the bag channel of every topic that has a publisher now, before its first

@@ -17,6 +17,7 @@ recovered messages).
 from __future__ import annotations
 
 import argparse
+import shutil
 import struct
 import sys
 from dataclasses import dataclass, field
@@ -149,6 +150,23 @@ def recover(bag: str | Path, output: str | Path | None = None, *, quiet: bool = 
         fail(f"output {str(out)!r} already exists; pass another --output (nothing is overwritten)")
     if any(out.resolve() == f.resolve() or out.resolve() == bag.resolve() for f in files):
         fail("output must differ from the input")
+    holder: list[BagWriter] = []
+    try:
+        return _rebuild(bag, files, out, quiet, holder)
+    except BaseException as exc:
+        # nothing half-written stays behind: an empty or partial OUT would block the retry (e.g. after
+        # the disk filled up); OUT did not exist before (checked above), so all of it is ours
+        if holder:
+            holder[0].abort()
+        shutil.rmtree(out, ignore_errors=True)
+        if isinstance(exc, OSError):
+            raise OSError(exc.errno, f"writing {str(out)!r} failed: {exc.strerror or exc}; nothing was left "
+                                     f"behind (free some space or pass another --output, then run recover "
+                                     f"again)") from None
+        raise
+
+
+def _rebuild(bag: Path, files: list[Path], out: Path, quiet: bool, holder: list[BagWriter]) -> dict[str, Any]:
     scans = []
     writer: BagWriter | None = None
     per_topic: dict[str, dict[str, Any]] = {}
@@ -161,6 +179,7 @@ def recover(bag: str | Path, output: str | Path | None = None, *, quiet: bool = 
             continue
         if writer is None:
             writer = BagWriter(out, library="bags.recover (mcap-python)")
+            holder.append(writer)
         chan_map: dict[int, int] = {}
         for cid, (topic, sid, enc, meta) in sc.channels.items():
             if sid not in sc.schemas:

@@ -51,7 +51,8 @@ TRACE_TOPICS: dict[str, list[tuple[str, str]]] = {
 
 def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str]], purpose: str, *,
                  progress: bool | None = None, fast: bool = True,
-                 first: Sequence[str] = (), decode: Sequence[str] = ()) -> dict[str, dict[str, Any]]:
+                 first: Sequence[str] = (), decode: Sequence[str] = (),
+                 optional: Mapping[str, Sequence[str]] | None = None) -> dict[str, dict[str, Any]]:
     """Header stamps and scalar fields of every message on the topics of ``fields``.
 
     Parameters
@@ -73,6 +74,10 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
     decode : sequence of str
         Further topics (e.g. events) whose every message is returned deserialised, in stamp
         order, as ``{"t_ns": ..., "messages": [...]}``; a topic the bag lacks gives no entry.
+    optional : mapping
+        Like ``fields`` (also for topics of ``fields``: further fields), but a topic the bag lacks
+        gives no entry and a field its type lacks is left out, without an error (e.g. ``seq``
+        for the integrity checks).
 
     Returns
     -------
@@ -86,22 +91,31 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
         Not a readable bag; :class:`TraceError` when a topic or field is missing.
     """
     bag, meta = bag_paths(path)
-    topics = list(fields)
     reader = open_reader(bag, checked=True)
     try:
         conns = {c.topic: c for c in reader.connections}
-        missing = [t for t in topics if t not in conns]
+        missing = [t for t in fields if t not in conns]
         if missing:
             raise TraceError(f"bag {str(path)!r} lacks {', '.join(missing)} (needed {purpose}; "
                              f"it has {', '.join(sorted(conns)) or 'no topics'})")
-        for topic in topics:
-            c = conns[topic]
-            fd = reader.typestore.fielddefs.get(c.msgtype)
-            have = {f[0] for f in fd[1]} if fd else set()
-            lack = [f for f in (*fields[topic], "header") if f not in have]
+
+        def type_fields(topic: str) -> set[str]:
+            fd = reader.typestore.fielddefs.get(conns[topic].msgtype)
+            return {f[0] for f in fd[1]} if fd else set()
+
+        for topic in fields:
+            lack = [f for f in (*fields[topic], "header") if f not in type_fields(topic)]
             if lack:
-                raise TraceError(f"bag {str(path)!r}: topic {topic} has type {c.msgtype} without field(s) "
-                                 f"{', '.join(lack)}")
+                raise TraceError(f"bag {str(path)!r}: topic {topic} has type {conns[topic].msgtype} without "
+                                 f"field(s) {', '.join(lack)}")
+        fields = {t: list(f) for t, f in fields.items()}
+        for topic, extra in (optional or {}).items():
+            if topic not in conns or "header" not in type_fields(topic):
+                continue
+            have = type_fields(topic)
+            got = fields.setdefault(topic, [])
+            got += [f for f in extra if f in have and f not in got]
+        topics = list(fields)
         wanted = {t: ["header.stamp.sec", "header.stamp.nanosec", *fields[t]] for t in topics}
         cols = {t: Columns(reader.typestore, conns[t].msgtype, wanted[t]) for t in topics} if fast else {}
         adders = {t: (cols[t].add if t in cols and cols[t].eligible else None) for t in topics}

@@ -99,8 +99,8 @@ def main(argv: list[str] | None = None) -> int:
             except RunError as exc:
                 print(f"demo: {exc}", file=sys.stderr)
                 return 2
-            if not res.ok:
-                print(f"demo: {scenario}/{controller} FAILED: {res.message}", file=sys.stderr)
+            if not res.ok:  # not nominal: the demo's numbers must come from nominal runs only
+                print(f"demo: {scenario}/{controller} {res.verdict.upper()}: {res.message}", file=sys.stderr)
                 failed.append(f"{scenario}/{controller}")
                 continue
             bags[(scenario, controller)] = bag
@@ -118,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     for scenario in a.scenarios:
         group = [bags[(scenario, c)] for c in a.controllers if (scenario, c) in bags]
         if group:
-            code |= analyze([*map(str, group), "--output-dir", str(session / f"report-{scenario}")]) or 0
+            code = max(code, analyze([*map(str, group), "--output-dir", str(session / f"report-{scenario}")]) or 0)
     summary = paper_table(session, a.scenarios, checks)
     (session / "report.md").write_text(summary)
     print(summary)

@@ -1,48 +1,80 @@
-"""``run``: start every node as its own OS process, run one scenario, stop them all.
+"""``run``: start every node as its own OS process, run one scenario, stop them all, and judge the run.
 
 Executables are resolved the way ``ros2 run`` resolves them (the ament index:
 ``<prefix>/lib/<package>/<executable>`` of the package's prefix on
 ``AMENT_PREFIX_PATH``). Every process gets the run's own ``ROS_DOMAIN_ID`` and
-``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, so nothing leaves this machine
-and parallel runs never see each other. The runner waits until the simulation
-master reports every peer connected, starts the run through ``/sim/start``,
-follows ``/sim/status`` (progress once a second), and stops the nodes with
-SIGINT, then SIGTERM, then SIGKILL. Its exit code is non-zero, naming the
-node, when any node failed.
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, so nothing leaves this machine.
+Without ``--domain-id`` the runner takes a domain nobody uses: no DDS participant
+bound on this host, and none seen by DDS discovery before the run starts.
+
+The runner waits until the simulation master reports every peer connected (and the
+recorder has matched every publisher), starts the run through ``/sim/start``,
+follows ``/sim/status`` (progress every 2 s), collects every ``/faults`` event, and
+stops the nodes with SIGINT, then SIGTERM, then SIGKILL. SIGINT, SIGTERM or SIGHUP
+of the runner stop every process it started; if the runner itself is killed, its
+children get SIGTERM from the kernel (``PR_SET_PDEATHSIG``) and the recorder still
+finalises its bag.
+
+The run ends with a verdict (:mod:`actuation_core.verdict`): ``nominal`` (exit 0),
+``degraded`` (3), ``invalid`` (4) or ``failed`` (1), printed with every reason and
+published on ``/run/verdict`` (recorded in the bag). Bad options exit with 2.
 """
 from __future__ import annotations
 
 import argparse
+import ctypes
+import math
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Iterable
 
-from actuation_core.params import default_params_file, yaml_value
+from actuation_core.params import ParameterError, default_params_file, yaml_value
 from actuation_core.ros import loopback_env
-from actuation_core.topics import RECORDED
+from actuation_core.topics import RECORDED, TOPICS, by_name
+from actuation_core.verdict import (DEGRADED, EXIT_CODES, EXIT_USAGE, FAILED, INFO, INVALID, NOMINAL, Reason, Verdict,
+                                    fault_reason)
 from sync_controller.scenarios import SCENARIOS, scenario_overrides
 
-__all__ = ["RunConfig", "RunResult", "run_scenario", "resolve_executable", "loopback_env", "main"]
+__all__ = ["RunConfig", "RunResult", "RunError", "run_scenario", "resolve_executable", "loopback_env",
+           "free_domain_id", "claim_domain", "domain_participants", "check_config", "control_rate_problem", "main"]
 
 PLANT_NODES = (("surface_plant", "surface_plant"), ("ha_plant", "ha_plant"), ("eha_plant", "eha_plant"),
                ("sync_controller", "sync_controller"))
-
+NODE_NAMES = tuple(n for n, _ in PLANT_NODES)
 
 #: processes that may end by themselves before the run does
 MAY_FINISH = ("fcc_emulator",)
 #: nodes the simulation survives: surface_plant stands in for a lost actuator with its damping model
 SURVIVABLE = ("ha_plant", "eha_plant")
+#: the run's verdict topic (interfaces/msg/RunVerdict), published by the runner
+VERDICT_TOPIC = "/run/verdict"
+
+#: domains the runner picks from (Fast DDS ports 7400 + 250 d stay below the ephemeral range)
+DOMAIN_RANGE = (1, 101)
+#: Fast DDS port layout (RTPS defaults): a participant of domain d binds UDP ports in [base, base + 250)
+_PORT_BASE, _DOMAIN_GAIN, _UNICAST_OFFSET, _PARTICIPANT_GAIN = 7400, 250, 10, 2
+
+#: seconds the recorder gets, after the run ended, to confirm it holds the run's last samples
+RECORD_TIMEOUT = 30.0
+
+_PR_SET_PDEATHSIG = 1
 
 
 class RunError(RuntimeError):
-    """A run could not be set up or did not complete."""
+    """Bad input or set-up: nothing ran (exit code 2)."""
+
+
+class _DomainBusy(Exception):
+    """Nodes of another run or tool showed up on the domain before the run started."""
 
 
 def resolve_executable(package: str, executable: str) -> Path:
@@ -60,9 +92,148 @@ def resolve_executable(package: str, executable: str) -> Path:
     return exe
 
 
+# ----------------------------------------------------------------------------------------- domains
+def domain_participants(domain: int) -> int:
+    """DDS participants of ``domain`` on this host (this network namespace), from the UDP ports bound.
+
+    A Fast DDS participant of domain d binds the unicast ports ``7400 + 250 d + 10 + 2 i`` (and
+    ``+ 1``), i = its participant index; with discovery limited to LOCALHOST these are exactly the
+    participants a run on d would talk to. Instant, and it sees non-ROS participants too.
+    """
+    base = _PORT_BASE + _DOMAIN_GAIN * domain
+    ports = set()
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            try:
+                ports.add(int(line.split()[1].rsplit(":", 1)[1], 16))
+            except (IndexError, ValueError):
+                continue
+    first = base + _UNICAST_OFFSET
+    return sum(1 for p in ports if first <= p < base + _DOMAIN_GAIN and (p - first) % _PARTICIPANT_GAIN == 0)
+
+
+def _candidates(rng: random.Random) -> list[int]:
+    ids = list(range(DOMAIN_RANGE[0], DOMAIN_RANGE[1] + 1))
+    rng.shuffle(ids)
+    return ids
+
+
+def claim_domain(candidates: Iterable[int] | None = None, *, node_name: str = "runner", settle: float = 0.3,
+                 say: Callable[[str], None] = lambda _m: None):
+    """Take a domain nobody uses: returns ``(domain, context, node, notes)`` with ``node`` on it.
+
+    A domain is busy when a DDS participant of it is bound on this host. Once the runner's own
+    participant exists (which claims the domain against any later runner), the count is taken again
+    after ``settle`` seconds: a second participant means another runner chose the same domain at the
+    same moment, and this one moves on. ``notes`` says which domains were skipped and why.
+    """
+    import rclpy  # noqa: PLC0415
+
+    _loopback_here()
+    notes: list[str] = []
+    for domain in (candidates if candidates is not None else _candidates(random.SystemRandom())):
+        n = domain_participants(domain)
+        if n:
+            notes.append(f"domain {domain} busy ({n} DDS participant(s) on this host)")
+            continue
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=domain, args=[])
+        node = rclpy.create_node(node_name, context=context)
+        time.sleep(settle)
+        n = domain_participants(domain)
+        others = [name for name, _ in node.get_node_names_and_namespaces() if name != node_name]
+        if n <= 1 and not others:
+            if notes:
+                say("; ".join(notes) + f": took {domain}")
+            return domain, context, node, notes
+        notes.append(f"domain {domain} taken at the same moment ({n} participants"
+                     f"{', nodes ' + ', '.join(others) if others else ''})")
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    raise RunError("no free ROS domain: " + "; ".join(notes[-5:]))
+
+
 def free_domain_id() -> int:
-    """A random ROS domain id in 1..101 (ports stay below the ephemeral range)."""
-    return random.SystemRandom().randint(1, 101)
+    """A ROS domain id with no DDS participant on this host now (for tools and tests that start their own
+    processes; ``run`` itself keeps its claim with :func:`claim_domain`)."""
+    for domain in _candidates(random.SystemRandom()):
+        if domain_participants(domain) == 0:
+            return domain
+    raise RunError("no free ROS domain in 1..101")
+
+
+def _loopback_here() -> None:
+    """The runner's own participant: on loopback, like its children."""
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", loopback_env(0)["FASTRTPS_DEFAULT_PROFILES_FILE"])
+
+
+# ---------------------------------------------------------------------------------------- options
+def control_rate_problem(rate: float) -> str | None:
+    """Why ``rate`` [Hz] cannot be the control rate, or None.
+
+    The exchange step h = 1 / rate is counted in whole nanoseconds of simulated time by the master and
+    must match the controller's period to 1e-12 s; ``exchange.step`` is in (0, 0.1] s and
+    ``control_rate`` at most 100 kHz. So the valid rates are 1e9 / n Hz for a whole n in
+    [10 000, 100 000 000] ns (10 Hz .. 100 kHz): 1000, 2000, 2500, 4000, 5000, 500, ... but not 3000.
+    """
+    lo, hi = 10.0, 100000.0
+    if not math.isfinite(rate) or rate <= 0:
+        return f"must be a positive finite rate; valid rates are 1e9/n Hz for a whole n in [10000, 1e8] ns"
+    if not lo <= rate <= hi:
+        return (f"out of range: the exchange step 1/rate must be in [1e-5, 0.1] s, so the rate in "
+                f"[{lo:g}, {hi:g}] Hz (and 1e9/rate a whole number of ns)")
+    n = round(1e9 / rate)
+    if abs(1.0 / rate - n * 1e-9) > 1e-12:
+        near = sorted({1e9 / n, 1e9 / (n + 1), 1e9 / (n - 1)}, key=lambda r: abs(r - rate))[0]
+        return (f"the exchange step 1/{rate:g} s = {1e9 / rate:.3f} ns is not a whole number of nanoseconds "
+                f"(simulated time is counted in ns, and the controller's period must match the master's step "
+                f"to 1e-12 s): valid rates are 1e9/n Hz for a whole n in [10000, 1e8] ns, e.g. 1000, 2000, "
+                f"2500, 4000, 5000; nearest to {rate:g}: {near:.9g} Hz")
+    return None
+
+
+def check_config(cfg: "RunConfig") -> None:
+    """Refuse, with one line naming the limit, what the nodes would refuse later or never act on."""
+    from surface_plant.node import SIM_SPECS  # noqa: PLC0415
+
+    specs = {s.name: s for s in SIM_SPECS}
+    if cfg.scenario not in SCENARIOS:
+        raise RunError(f"unknown scenario '{cfg.scenario}'; choose one of: {', '.join(SCENARIOS)}")
+    for option, spec, value in (("--duration", specs["sim.duration"], cfg.duration),
+                                ("--nodes", specs["exchange.nodes"], cfg.nodes),
+                                ("--speed", specs["sim.speed"], cfg.speed)):
+        try:
+            spec.check(value, "run")
+        except ParameterError as exc:
+            why = str(exc).split(f"'{spec.name}' = ", 1)[-1]
+            raise RunError(f"{option} {value!r}: {why.split(' (', 1)[0]} ({spec.name})") from None
+    why = control_rate_problem(float(cfg.control_rate))
+    if why:
+        raise RunError(f"--control-rate {cfg.control_rate:g}: {why}")
+    known = set(NODE_NAMES) | {"recorder"}
+    procs = [n for n in (*NODE_NAMES, *(["recorder"] if cfg.record is not None else []),
+                         *(["fcc_emulator"] if cfg.fcc_profile is not None else [])) if n not in cfg.omit]
+    for name, when in cfg.kill:
+        if name not in procs:
+            raise RunError(f"--kill {name}@{when:g}: cannot kill '{name}': not a process of this run; expected "
+                           f"one of {', '.join(procs)}")
+        if not (math.isfinite(when) and 0.0 <= when < cfg.duration):
+            raise RunError(f"--kill {name}@{when:g}: the time must lie inside the run, [0, {cfg.duration:g}) s "
+                           f"of simulated time (--duration {cfg.duration:g})")
+    for name in cfg.extra:
+        if name not in known:
+            raise RunError(f"--set {name}.*: unknown node '{name}'; expected one of {', '.join(sorted(known))}")
+    if cfg.record is not None and Path(cfg.record).exists():
+        raise RunError(f"bag directory {cfg.record} already exists; choose a new one")
+    if cfg.domain_id is not None and not 0 <= cfg.domain_id <= 232:
+        raise RunError(f"--domain-id {cfg.domain_id}: expected 0 .. 232 (DDS domain ids)")
+    if not (cfg.start_timeout > 0 and math.isfinite(cfg.start_timeout)):
+        raise RunError(f"--start-timeout {cfg.start_timeout!r}: expected a positive finite number of seconds")
 
 
 @dataclass
@@ -79,27 +250,57 @@ class RunConfig:
     params_file: Path | None = None
     record: Path | None = None            # bag directory to write, or None
     out_dir: Path = Path("runs")
-    domain_id: int | None = None
+    domain_id: int | None = None          # None: a domain nobody uses (checked)
     start_timeout: float = 60.0
     extra: dict[str, dict[str, Any]] = field(default_factory=dict)  # more overrides per node
     kill: list[tuple[str, float]] = field(default_factory=list)     # fault injection: (node, sim time [s])
     stagger: float = 0.0                  # seconds between process starts (start-order tests)
     reverse: bool = False                 # start the processes in reverse order
     omit: tuple[str, ...] = ()            # do not start these nodes (tests of the start-up timeout)
-    fcc_profile: Path | None = None       # start the example FCC emulator with this profile (demand from topic)
+    fcc_profile: Path | None = None       # start the example FCC emulator with this demand profile (demand from topic)
     fcc_summary: Path | None = None       # where the FCC emulator writes its JSON summary
+    record_timeout: float = RECORD_TIMEOUT
     quiet: bool = False
 
 
 @dataclass
 class RunResult:
-    ok: bool
-    message: str
+    """What a run gave: its verdict with every reason, and where its bag and logs are.
+
+    ``ok`` is True only for a ``nominal`` run; ``completed`` for any verdict but ``failed``.
+    """
+
+    verdict: str
+    reasons: list[Reason] = field(default_factory=list)
+    message: str = ""
     wall_time: float = 0.0
     real_time_factor: float = 0.0
     bag: Path | None = None
     logs: Path | None = None
     exit_codes: dict[str, int] = field(default_factory=dict)
+    domain: int | None = None
+    run_id: int = 0
+    duration: float = 0.0                 # simulated time asked for [s]
+    reached: float = 0.0                  # simulated time reached [s]
+
+    @property
+    def ok(self) -> bool:
+        return self.verdict == NOMINAL
+
+    @property
+    def completed(self) -> bool:
+        return self.verdict != FAILED
+
+    @property
+    def exit_code(self) -> int:
+        return EXIT_CODES[self.verdict]
+
+    def kinds(self, level: str | None = None) -> list[str]:
+        """Kinds of the reasons (of one level)."""
+        return [r.kind for r in self.reasons if level is None or r.level == level]
+
+    def text(self) -> str:
+        return Verdict(list(self.reasons)).text("run: ")
 
 
 def _overrides(cfg: RunConfig) -> dict[str, dict[str, Any]]:
@@ -125,13 +326,27 @@ def _ros_value(v: Any) -> str:
     return str(v)
 
 
+def _die_with_parent(parent: int) -> Callable[[], None]:
+    """preexec_fn of every child: SIGTERM from the kernel when the runner dies, even by SIGKILL."""
+    libc = ctypes.CDLL(None, use_errno=True)
+
+    def setup() -> None:
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent:  # the runner died before prctl took effect
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    return setup
+
+
 class _Proc:
     def __init__(self, name: str, argv: list[str], env: dict[str, str], log: Path):
         self.name = name
         self.log = log
         self._fh = open(log, "wb")
+        # own process group (a terminal's Ctrl-C goes to the runner, which stops the run in order),
+        # and the parent-death signal so that no child outlives a killed runner
         self.p = subprocess.Popen(argv, env=env, stdout=self._fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                  start_new_session=True)
+                                  start_new_session=True, preexec_fn=_die_with_parent(os.getpid()))
 
     def alive(self) -> bool:
         return self.p.poll() is None
@@ -154,13 +369,18 @@ class _Proc:
         self._fh.close()
 
 
-def _stop(procs: list[_Proc], grace: float = 5.0) -> None:
-    """SIGINT, then SIGTERM, then SIGKILL, each after a grace period; reap everything."""
+def _stop(procs: list[_Proc], grace: float = 5.0) -> list[str]:
+    """SIGINT, then SIGTERM, then SIGKILL, each after a grace period; reap everything.
+
+    Returns, per process that needed more than SIGINT, what it took."""
+    escalated: dict[str, str] = {}
     for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 3.0), (signal.SIGKILL, 2.0)):
         alive = [p for p in procs if p.alive()]
         if not alive:
             break
         for p in alive:
+            if sig != signal.SIGINT:
+                escalated[p.name] = signal.Signals(sig).name
             p.signal(sig)
         deadline = time.monotonic() + wait
         while time.monotonic() < deadline and any(p.alive() for p in alive):
@@ -171,146 +391,213 @@ def _stop(procs: list[_Proc], grace: float = 5.0) -> None:
         except subprocess.TimeoutExpired:
             pass
         p.close()
+    return [f"{n} needed {s}" for n, s in escalated.items()]
 
 
+class _Signals:
+    """SIGINT, SIGTERM and SIGHUP of the runner set a flag (main thread only); restored afterwards."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+    def __init__(self) -> None:
+        self.got: str | None = None
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> "_Signals":
+        if threading.current_thread() is threading.main_thread():
+            for s in self.SIGNALS:
+                self._old[s] = signal.signal(s, self._on)
+        return self
+
+    def _on(self, signum: int, frame: Any) -> None:  # noqa: ARG002
+        self.got = self.got or signal.Signals(signum).name
+
+    def __exit__(self, *exc: Any) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+# -------------------------------------------------------------------------------------------- run
 def run_scenario(cfg: RunConfig) -> RunResult:
-    """Run ``cfg`` with every node in its own process; never leaves a process behind."""
-    if cfg.scenario not in SCENARIOS:
-        raise RunError(f"unknown scenario '{cfg.scenario}'; choose one of: {', '.join(SCENARIOS)}")
+    """Run ``cfg`` with every node in its own process; judge it; never leaves a process behind.
+
+    Raises :class:`RunError` (before anything is started) for bad input.
+    """
+    check_config(cfg)
     params = Path(cfg.params_file) if cfg.params_file else default_params_file()
     if not params.is_file():
         raise RunError(f"parameter file {params} does not exist")
-    domain = cfg.domain_id if cfg.domain_id is not None else free_domain_id()
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    logs = Path(cfg.out_dir) / "logs" / f"{cfg.scenario}-{cfg.controller}-{stamp}-d{domain}"
-    logs.mkdir(parents=True, exist_ok=True)
-    env = loopback_env(domain)
-    over = _overrides(cfg)
-    plan = []
-    for node, (pkg, exe) in zip((n for n, _ in PLANT_NODES), PLANT_NODES):
-        argv = [str(resolve_executable(pkg, exe)), "--ros-args", "--params-file", str(params)]
-        if node != "surface_plant":
-            argv += ["-p", "use_sim_time:=true"]
-        for key, value in over.get(node, {}).items():
-            argv += ["-p", f"{key}:={_ros_value(value)}"]
-        plan.append((node, argv))
-    if cfg.record is not None:
-        if Path(cfg.record).exists():
-            raise RunError(f"bag directory {cfg.record} already exists; choose a new one")
-        argv = [str(resolve_executable("bags", "recorder")), "--ros-args", "-p", f"output:={cfg.record}",
-                "-p", "use_sim_time:=true"]
-        plan.insert(0, ("recorder", argv))
-    if cfg.fcc_profile is not None:
-        argv = [str(resolve_executable("sync_controller", "fcc_emulator")), "--ros-args", "-p", "use_sim_time:=true",
-                "-p", f"profile:={Path(cfg.fcc_profile).resolve()}"]
-        if cfg.fcc_summary is not None:
-            argv += ["-p", f"summary:={Path(cfg.fcc_summary).resolve()}"]
-        plan.append(("fcc_emulator", argv))
-
     say = (lambda *_: None) if cfg.quiet else (lambda msg: print(f"run: {msg}", file=sys.stderr, flush=True))
-    say(f"{cfg.scenario} / {cfg.controller}: {len(plan)} processes on ROS_DOMAIN_ID={domain} (loopback only), "
-        f"logs in {logs}")
-    import rclpy  # noqa: PLC0415
-
-    procs: list[_Proc] = []
     t_wall0 = time.monotonic()
-    result = RunResult(ok=False, message="not started", logs=logs, bag=cfg.record)
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", env["FASTRTPS_DEFAULT_PROFILES_FILE"])
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain, args=[])
-    plan = [step for step in plan if step[0] not in cfg.omit]
-    if cfg.reverse:
-        plan.reverse()
-    try:
-        for name, argv in plan:
-            procs.append(_Proc(name, argv, env, logs / f"{name}.log"))
-            if cfg.stagger > 0:
-                time.sleep(cfg.stagger)
-        result = _supervise(cfg, procs, context, say)
-    finally:
-        recorder = [p for p in procs if p.name == "recorder"]
-        _stop([p for p in procs if p.name != "recorder"])
-        _stop(recorder, grace=60.0)
-        rclpy.try_shutdown(context=context)
-    for p in procs:
-        result.exit_codes[p.name] = p.p.returncode
-    bad = [f"{p.name} (exit {p.p.returncode})" for p in procs if p.p.returncode not in (0, None)]
-    if bad and result.ok:
-        result.ok = False
-        result.message = "node(s) failed at shutdown: " + ", ".join(bad)
+    with _Signals() as sigs:
+        tried: list[int] = []
+        while True:
+            run = _Run(cfg, params, say, sigs)
+            try:
+                result = run.execute(tried)
+                break
+            except _DomainBusy as busy:
+                tried.append(run.domain)
+                say(f"ROS_DOMAIN_ID={run.domain} is in use ({busy}); starting again on another domain")
+                if len(tried) >= 3:
+                    raise RunError(f"three domains in a row were taken by others while this run started: "
+                                   f"{', '.join(map(str, tried))}") from None
     result.wall_time = time.monotonic() - t_wall0
+    say(f"finished in {result.wall_time:.1f} s wall on ROS_DOMAIN_ID={result.domain}")
+    for line in result.text().splitlines():
+        say(line[len("run: "):])
     return result
 
 
-def _supervise(cfg: RunConfig, procs: list[_Proc], context, say) -> RunResult:
-    from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
-    from rclpy.node import Node  # noqa: PLC0415
+class _Run:
+    """One attempt of a run on one domain: processes, supervision, verdict."""
 
-    from actuation_core.ros import qos  # noqa: PLC0415
-    from interfaces.msg import SimStatus  # noqa: PLC0415
-    from interfaces.srv import Start  # noqa: PLC0415
+    def __init__(self, cfg: RunConfig, params: Path, say: Callable[[str], None], sigs: _Signals) -> None:
+        self.cfg, self.params, self.say, self.sigs = cfg, params, say, sigs
+        self.domain: int | None = None
+        self.procs: list[_Proc] = []
+        self.verdict = Verdict()
+        self.status: Any = None           # last /sim/status
+        self.run_id = 0
+        self.started = False
+        self.finished: Any = None         # /sim/status that ended the run (FINISHED)
+        self.faults: list[Any] = []
+        self.lost: list[str] = []         # survivable nodes that exited during the run
+        self.kills = sorted(cfg.kill, key=lambda k: k[1])
+        self.killed: dict[str, float] = {}
+        self.silent: dict[str, float] = {}  # actuator -> sim time the controller reported it silent (DDS deadline)
+        self.h_ns = round(1e9 / cfg.control_rate)
 
-    node = Node("runner", context=context)
-    ex = SingleThreadedExecutor(context=context)
-    ex.add_node(node)
-    status: dict[str, Any] = {}
-    node.create_subscription(SimStatus, "/sim/status", lambda m: status.update(msg=m), qos("/sim/status"))
-    client = node.create_client(Start, "/sim/start")
-    watcher = None
-    if cfg.record is not None:
-        from bags.readiness import RecorderWatcher  # noqa: PLC0415
+    # -- set-up ---------------------------------------------------------------------------------
+    def _plan(self) -> list[tuple[str, list[str]]]:
+        cfg = self.cfg
+        over = _overrides(cfg)
+        plan = []
+        for node, (pkg, exe) in zip(NODE_NAMES, PLANT_NODES):
+            argv = [str(resolve_executable(pkg, exe)), "--ros-args", "--params-file", str(self.params)]
+            if node != "surface_plant":
+                argv += ["-p", "use_sim_time:=true"]
+            for key, value in over.get(node, {}).items():
+                argv += ["-p", f"{key}:={_ros_value(value)}"]
+            plan.append((node, argv))
+        if cfg.record is not None:
+            argv = [str(resolve_executable("bags", "recorder")), "--ros-args", "-p", f"output:={cfg.record}",
+                    "-p", "use_sim_time:=true"]
+            for key, value in over.get("recorder", {}).items():
+                argv += ["-p", f"{key}:={_ros_value(value)}"]
+            plan.insert(0, ("recorder", argv))
+        if cfg.fcc_profile is not None:
+            argv = [str(resolve_executable("sync_controller", "fcc_emulator")), "--ros-args", "-p",
+                    "use_sim_time:=true", "-p", f"profile:={Path(cfg.fcc_profile).resolve()}"]
+            if cfg.fcc_summary is not None:
+                argv += ["-p", f"summary:={Path(cfg.fcc_summary).resolve()}"]
+            plan.append(("fcc_emulator", argv))
+        plan = [step for step in plan if step[0] not in cfg.omit]
+        if cfg.reverse:
+            plan.reverse()
+        return plan
 
-        watcher = RecorderWatcher(node)
-    kills = sorted(cfg.kill, key=lambda k: k[1])
-    unknown = [n for n, _ in kills if n not in {p.name for p in procs}]
-    if unknown:
-        raise RunError(f"cannot kill {', '.join(unknown)}: not a node of this run "
-                       f"({', '.join(p.name for p in procs)})")
-    if kills:
-        from rosgraph_msgs.msg import Clock  # noqa: PLC0415
-
-        def on_clock(msg) -> None:
-            t = msg.clock.sec + msg.clock.nanosec * 1e-9
-            while kills and t >= kills[0][1]:
-                name, when = kills.pop(0)
-                victim = next(p for p in procs if p.name == name)
-                say(f"fault injection: SIGKILL {name} at t = {t:.3f} s (asked for {when:g} s)")
-                victim.signal(signal.SIGKILL)
-
-        node.create_subscription(Clock, "/clock", on_clock, qos("/clock"))
-
-    lost: list[str] = []
-
-    def dead() -> _Proc | None:
-        for p in procs:
-            if p.alive() or (p.name in MAY_FINISH and p.p.returncode == 0):
-                continue  # an external client such as the FCC emulator may finish on its own
-            if p.name in SURVIVABLE and started:
-                if p.name not in lost:
-                    lost.append(p.name)
-                    say(f"{p.name} exited with code {p.p.returncode} during the run; the run goes on with "
-                        f"surface_plant's damping-model stand-in")
+    def _logs(self) -> Path:
+        """A log folder of its own, also for runs started in the same second (mkdir is the claim)."""
+        cfg = self.cfg
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+        root = Path(cfg.out_dir) / "logs"
+        root.mkdir(parents=True, exist_ok=True)
+        for i in range(1, 1000):
+            logs = root / (f"{cfg.scenario}-{cfg.controller}-{stamp}-d{self.domain}" + ("" if i == 1 else f"-{i}"))
+            try:
+                logs.mkdir()
+                return logs
+            except FileExistsError:
                 continue
-            return p
-        return None
+        raise RunError(f"cannot create a log folder in {root}")
 
-    def failed(p: _Proc) -> RunResult:
-        return RunResult(ok=False, message=f"node '{p.name}' exited with code {p.p.returncode} before the run "
-                         f"finished; last lines of {p.log}:\n{p.tail()}")
+    def execute(self, tried: list[int]) -> RunResult:
+        import rclpy  # noqa: PLC0415
 
-    try:
+        cfg = self.cfg
+        plan = self._plan()
+        if cfg.domain_id is not None:
+            _loopback_here()
+            self.domain = cfg.domain_id
+            context = rclpy.Context()
+            rclpy.init(context=context, domain_id=self.domain, args=[])
+            node = rclpy.create_node("runner", context=context)
+            n = domain_participants(self.domain) - 1
+            if n > 0:
+                self.say(f"warning: ROS_DOMAIN_ID={self.domain} (--domain-id) already has {n} other DDS "
+                         f"participant(s) on this host")
+        else:
+            pool = [d for d in _candidates(random.SystemRandom()) if d not in tried]
+            self.domain, context, node, _notes = claim_domain(pool, say=self.say)
+        bag_created = False
+        busy: _DomainBusy | None = None
+        try:
+            self.logs = self._logs()
+            env = loopback_env(self.domain)
+            self.say(f"{cfg.scenario} / {cfg.controller}: {len(plan)} processes on ROS_DOMAIN_ID={self.domain} "
+                     f"(loopback only), logs in {self.logs}")
+            for name, argv in plan:
+                if self.sigs.got:
+                    break
+                self.procs.append(_Proc(name, argv, env, self.logs / f"{name}.log"))
+                bag_created = bag_created or name == "recorder"
+                if cfg.stagger > 0:
+                    time.sleep(cfg.stagger)
+            try:
+                self._supervise(node, context)
+            except _DomainBusy as exc:
+                busy = exc
+        finally:
+            self._shutdown(node, context, busy is None)
+        if busy is not None:
+            if bag_created and cfg.record is not None and Path(cfg.record).exists():
+                shutil.rmtree(cfg.record, ignore_errors=True)  # this attempt's bag: created by its recorder
+            raise busy
+        return self._result()
+
+    # -- supervision ----------------------------------------------------------------------------
+    def _supervise(self, node, context) -> None:
+        from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
+
+        from actuation_core.ros import qos  # noqa: PLC0415
+        from interfaces.msg import ControllerStatus, FaultEvent, RunVerdict, SimStatus  # noqa: PLC0415
+        from interfaces.srv import Start  # noqa: PLC0415
+
+        cfg = self.cfg
+        ex = SingleThreadedExecutor(context=context)
+        ex.add_node(node)
+        self.ex, self.node = ex, node
+        node.create_subscription(SimStatus, "/sim/status", self._on_status, qos("/sim/status"))
+        node.create_subscription(FaultEvent, "/faults", self._on_fault, qos("/faults"))
+        node.create_subscription(ControllerStatus, "/controller/status", self._on_controller_status,
+                                 qos("/controller/status"))
+        self.pub_verdict = node.create_publisher(RunVerdict, VERDICT_TOPIC, qos(VERDICT_TOPIC))
+        client = node.create_client(Start, "/sim/start")
+        self.watcher = None
+        if cfg.record is not None:
+            from bags.readiness import RecorderWatcher  # noqa: PLC0415
+
+            self.watcher = RecorderWatcher(node)
+        if self.kills:
+            from rosgraph_msgs.msg import Clock  # noqa: PLC0415
+
+            node.create_subscription(Clock, "/clock", self._on_clock, qos("/clock"))
+
         # 1. wait for every peer, then start
         deadline = time.monotonic() + cfg.start_timeout
         last_reason = "surface_plant's /sim/start service is not available"
-        started = False
-        while not started:
-            if (p := dead()) is not None:
-                return failed(p)
+        expected = {p.name for p in self.procs} | {"runner"}
+        while not self.started:
+            if self._interrupted() or self._dead_node():
+                return
+            if cfg.domain_id is None:
+                self._check_foreign(node, expected)
             if time.monotonic() > deadline:
-                return RunResult(ok=False, message=f"not ready after {cfg.start_timeout:g} s: {last_reason}")
+                self.verdict.add(FAILED, "not_started", f"not ready after {cfg.start_timeout:g} s: {last_reason}")
+                return
             if cfg.record is not None:
-                ready, why = _recorder_ready(node, watcher)
+                ready, why = _recorder_ready(node, self.watcher)
                 if not ready:
                     last_reason = why
                     ex.spin_once(timeout_sec=0.1)
@@ -326,76 +613,344 @@ def _supervise(cfg: RunConfig, procs: list[_Proc], context, say) -> RunResult:
             future = client.call_async(Start.Request(duration=float(cfg.duration)))
             ex.spin_until_future_complete(future, timeout_sec=5.0)
             if future.done() and future.result().success:
-                started = True
+                self.started = True
             else:
                 last_reason = future.result().message if future.done() else "/sim/start did not answer"
                 time.sleep(0.2)
-        say(f"started: {cfg.duration:g} s of simulated time, pacing {cfg.pacing}")
+        self.say(f"started: {cfg.duration:g} s of simulated time, pacing {cfg.pacing}")
         # 2. follow the run
         t_start = time.monotonic()
         last_print = t_start
+        S = SimStatus
         while True:
             ex.spin_once(timeout_sec=0.1)
-            msg = status.get("msg")
-            if msg is not None and msg.state == SimStatus.STATE_FAILED:
-                return RunResult(ok=False, message=f"surface_plant reports failure: {msg.message}")
-            if msg is not None and msg.state == SimStatus.STATE_FINISHED:
-                # let the last states and commands reach the recorder
-                end = time.monotonic() + 0.5
-                while time.monotonic() < end:
-                    ex.spin_once(timeout_sec=0.05)
-                say(f"finished: real-time factor {msg.real_time_factor:.2f} "
-                    f"({time.monotonic() - t_start:.1f} s wall)")
-                if lost:
-                    codes = ", ".join(f"{n} (exit {next(p for p in procs if p.name == n).p.returncode})" for n in lost)
-                    return RunResult(ok=False, real_time_factor=msg.real_time_factor,
-                                     message=f"the run finished, but node(s) failed during it: {codes}; "
-                                             f"surface_plant stood in for them")
-                return RunResult(ok=True, message="finished", real_time_factor=msg.real_time_factor)
-            if (p := dead()) is not None:
-                return failed(p)
+            msg = self.status
+            if msg is not None and msg.state == S.STATE_FAILED:
+                self.verdict.add(FAILED, "sim_failed", f"surface_plant reports failure: {msg.message}",
+                                 "surface_plant")
+                return
+            if msg is not None and msg.state == S.STATE_FINISHED:
+                self.finished = msg
+                self.say(f"finished: {msg.message}, real-time factor {msg.real_time_factor:.2f} "
+                         f"({time.monotonic() - t_start:.1f} s wall)")
+                break
+            if self._interrupted() or self._dead_node():
+                return
             now = time.monotonic()
             if now - last_print >= 2.0 and msg is not None:
                 last_print = now
-                t_sim = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
                 lag = f", lag {msg.lag * 1e3:.0f} ms" if msg.pacing == "realtime" else ""
-                say(f"t = {t_sim:6.2f} / {cfg.duration:g} s, real-time factor {msg.real_time_factor:.2f}{lag}")
-    finally:
-        node.destroy_node()
-        ex.shutdown()
+                self.say(f"t = {_sim_s(msg):6.2f} / {cfg.duration:g} s, real-time factor "
+                         f"{msg.real_time_factor:.2f}{lag}")
+        # 3. the record: wait until the recorder holds the run's last samples
+        if self.watcher is not None:
+            self._confirm_record()
+        else:  # let the last events reach us
+            end = time.monotonic() + 0.3
+            while time.monotonic() < end:
+                ex.spin_once(timeout_sec=0.05)
+
+    def _interrupted(self) -> bool:
+        if self.sigs.got:
+            t = f" at t = {_sim_s(self.status):.3f} s" if self.status is not None and self.started else ""
+            self.verdict.add(FAILED, "interrupted", f"the runner got {self.sigs.got}{t}: every process was stopped")
+            return True
+        return False
+
+    def _dead_node(self) -> bool:
+        """Record nodes that exited; True when the run cannot go on."""
+        for p in self.procs:
+            if p.alive() or (p.name in MAY_FINISH and p.p.returncode == 0) or p.name in self.lost:
+                continue  # an external client such as the FCC emulator may finish on its own
+            asked = p.name in self.killed
+            how = (f"killed by --kill {p.name}@{self.killed[p.name]:g} as asked" if asked
+                   else f"exited with code {p.p.returncode}, not asked for")
+            if p.name in SURVIVABLE and self.started:
+                self.lost.append(p.name)
+                self.say(f"{p.name} {how} during the run; the run goes on with surface_plant's damping-model "
+                         f"stand-in")
+                self.verdict.add(DEGRADED, "node_lost",
+                                 f"{p.name} {how} at t = {_sim_s(self.status):.3f} s: surface_plant stood in for it "
+                                 f"with its damping model (exit code {p.p.returncode})")
+                continue
+            self.verdict.add(FAILED, "node_failed",
+                             f"node '{p.name}' {how} before the run finished (exit code {p.p.returncode}); last lines "
+                             f"of {p.log}:\n{p.tail()}", p.name)
+            return True
+        return False
+
+    def _check_foreign(self, node, expected: set[str]) -> None:
+        """Before the start: nodes that are not this run's (or a second node of one name) mean the domain
+        is shared after all (DDS discovery sees what the port check could not, e.g. another host)."""
+        names = [n for n, _ in node.get_node_names_and_namespaces()]
+        foreign = sorted({n for n in names if n not in expected} | {n for n in names if names.count(n) > 1})
+        if foreign:
+            raise _DomainBusy("nodes not of this run: " + ", ".join(foreign))
+
+    def _on_status(self, msg) -> None:
+        self.status = msg
+        if self.started and not self.run_id:
+            self.run_id = int(getattr(msg, "run_id", 0) or 0)
+
+    def _on_fault(self, msg) -> None:
+        self.faults.append(msg)
+
+    def _on_controller_status(self, msg) -> None:
+        if not self.started or self.finished is not None:
+            return
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        for key, alive in (("ha", msg.ha_alive), ("eha", msg.eha_alive)):
+            if not alive and key not in self.silent:
+                self.silent[key] = t
+
+    def _on_clock(self, msg) -> None:
+        t = msg.clock.sec + msg.clock.nanosec * 1e-9
+        while self.kills and t >= self.kills[0][1]:
+            name, when = self.kills.pop(0)
+            victim = next((p for p in self.procs if p.name == name), None)
+            if victim is None:
+                continue
+            self.say(f"fault injection: SIGKILL {name} at t = {t:.3f} s (asked for {when:g} s)")
+            self.killed[name] = when
+            victim.signal(signal.SIGKILL)
+
+    def _confirm_record(self) -> None:
+        """Wait until the recorder reports the run's last /surface/state sample and nothing more arrives."""
+        k_final = round(_sim_ns(self.finished) / self.h_ns)
+        deadline = time.monotonic() + self.cfg.record_timeout
+        seen, since = None, time.monotonic()
+        warned = False
+        while time.monotonic() < deadline:
+            self.ex.spin_once(timeout_sec=0.05)
+            st = self.watcher.status or {}
+            if st is not seen:
+                seen, since = st, time.monotonic()
+            last = ((st.get("topics") or {}).get("/surface/state") or {}).get("last_seq")
+            if last is not None and last >= k_final and time.monotonic() - since >= 0.5:
+                return
+            rec = next((p for p in self.procs if p.name == "recorder"), None)
+            if rec is None or not rec.alive() or self._interrupted():
+                return
+            if not warned and time.monotonic() - since > 3.0:
+                warned = True
+                self.say(f"waiting for the recorder to confirm the run's last samples (it reports /surface/state "
+                         f"up to seq {last}, the run ended at seq {k_final}; up to {self.cfg.record_timeout:g} s)")
+        self.verdict.add(INVALID, "record_unconfirmed",
+                         f"the recorder did not confirm the run's last samples within {self.cfg.record_timeout:g} s "
+                         f"of the end (its last status: /surface/state up to seq "
+                         f"{((self.watcher.status or {}).get('topics') or {}).get('/surface/state', {}).get('last_seq')}"
+                         f", the run ended at seq {k_final})", "recorder")
+
+    # -- the verdict ----------------------------------------------------------------------------
+    def _judge_run(self) -> None:
+        """Reasons from everything seen during the run (before the verdict is published)."""
+        v = self.verdict
+        for ev in self.faults:
+            rid = int(getattr(ev, "run_id", 0) or 0)
+            t = ev.header.stamp.sec + ev.header.stamp.nanosec * 1e-9
+            if self.run_id and rid and rid != self.run_id:
+                v.add(INVALID, "fault", f"a /faults event of another run (run id {rid:#x}, this run {self.run_id:#x}):"
+                      f" {ev.source}: {ev.kind} {ev.target} at t = {t:.3f} s: traffic from outside the run",
+                      ev.source or "?")
+                continue
+            v.extend([fault_reason(ev.source, ev.kind, ev.target, t, ev.detail, ev.severity)])
+        realtime = self.cfg.pacing == "realtime"
+        for key, t in self.silent.items():
+            name = f"{key}_plant"
+            if name in self.lost:
+                continue  # the loss itself is the reason
+            v.add(DEGRADED if realtime else INFO, "deadline_missed",
+                  f"sync_controller reported no /{key}/state sample within the DDS deadline "
+                  f"({by_name(f'/{key}/state').deadline:g} s wall) around t = {t:.3f} s: the lock-step waited"
+                  + ("; with realtime pacing the run fell behind the wall clock" if realtime
+                     else " (fast pacing: simulated time is not affected)"), "sync_controller")
+        for name, when in self.kills:
+            v.add(INFO, "kill_not_done", f"--kill {name}@{when:g}: the run ended at t = "
+                  f"{_sim_s(self.finished or self.status):.3f} s, before that time")
+        if self.finished is not None:
+            reached = _sim_s(self.finished)
+            if _sim_ns(self.finished) + self.h_ns // 2 < round(self.cfg.duration * 1e9):
+                v.add(DEGRADED, "stopped_early", f"the run ended at t = {reached:.3f} s of {self.cfg.duration:g} s "
+                      f"asked for (surface_plant: {self.finished.message})", "surface_plant")
+        if self.watcher is not None and self.started:
+            self._judge_record()
+
+    def _judge_record(self) -> None:
+        """The record, from the recorder's own counts (over DDS: it need not share this host)."""
+        v = self.verdict
+        st = self.watcher.status or {}
+        topics = st.get("topics")
+        if topics is None:
+            v.add(INVALID, "record_unconfirmed", "the recorder never reported what it recorded", "recorder")
+            return
+        for t in RECORDED:
+            d = topics.get(t.name)
+            if d is None or not t.sequenced:
+                continue
+            own = t.publisher in NODE_NAMES
+            problems = []
+            if d.get("missing"):
+                problems.append(("record_lost", f"{d['missing']} message(s) missing by seq gaps"))
+            if d.get("first_seq"):
+                problems.append(("record_lost", f"{d['first_seq']} message(s) missing at the start (first seq "
+                                                f"{d['first_seq']})"))
+            if d.get("out_of_order"):
+                problems.append(("record_out_of_sequence",
+                                 f"{d['out_of_order']} message(s) with a seq that went back or repeated (a second "
+                                 f"publisher: another run on the domain, or a node that came back beside its "
+                                 f"stand-in)"))
+            if own and not d.get("count"):
+                problems.append(("record_lost", "no message recorded"))
+            for kind, what in problems:
+                if own:
+                    v.add(INVALID, kind, f"{t.name}: {what}; {d.get('count', 0)} recorded", "recorder")
+                else:
+                    v.add(INFO, "record_external", f"{t.name} (published outside the run): {what}", "recorder")
+        if self.finished is not None:
+            k_final = round(_sim_ns(self.finished) / self.h_ns)
+            last = (topics.get("/surface/state") or {}).get("last_seq")
+            if last is None or last < k_final:
+                v.add(INVALID, "record_short", f"the bag's /surface/state ends at seq {last}, the run at seq {k_final} "
+                      f"(t = {_sim_s(self.finished):.3f} s)", "recorder")
+
+    def _publish_verdict(self) -> None:
+        from interfaces.msg import RunVerdict  # noqa: PLC0415
+
+        v = self.verdict
+        m = RunVerdict()
+        src = self.finished or self.status
+        t_ns = _sim_ns(src) if src is not None else 0
+        m.header.stamp.sec, m.header.stamp.nanosec = t_ns // 1_000_000_000, t_ns % 1_000_000_000
+        m.run_id = self.run_id
+        m.verdict = {NOMINAL: m.VERDICT_NOMINAL, DEGRADED: m.VERDICT_DEGRADED, INVALID: m.VERDICT_INVALID,
+                     FAILED: m.VERDICT_FAILED}[v.verdict]
+        m.verdict_name = v.verdict
+        m.exit_code = v.exit_code
+        m.duration = float(self.cfg.duration)
+        m.reached = t_ns * 1e-9
+        rs = v.sorted_reasons()
+        m.reason_level = [r.level for r in rs]
+        m.reason_kind = [r.kind for r in rs]
+        m.reason_source = [r.source for r in rs]
+        m.reason_detail = [r.detail.splitlines()[0] if r.detail else "" for r in rs]
+        self.pub_verdict.publish(m)
+        if self.watcher is None:
+            return
+        rec = next((p for p in self.procs if p.name == "recorder"), None)
+        deadline = time.monotonic() + 5.0
+        while rec is not None and rec.alive() and time.monotonic() < deadline:
+            self.ex.spin_once(timeout_sec=0.05)
+            if (((self.watcher.status or {}).get("topics") or {}).get(VERDICT_TOPIC) or {}).get("count"):
+                return
+        v.add(INFO, "record_unconfirmed", "the recorder did not confirm /run/verdict within 5 s: the bag may lack "
+              "the run's verdict (analyze then judges it by its checks alone)", "recorder")
+
+    def _shutdown(self, node, context, judge: bool) -> None:
+        import rclpy  # noqa: PLC0415
+
+        try:
+            nodes = [p for p in self.procs if p.name != "recorder"]
+            recorder = [p for p in self.procs if p.name == "recorder"]
+            if judge and hasattr(self, "ex"):
+                self._judge_run()
+                notes = _stop(nodes)
+                self._judge_exits(nodes, notes)
+                self._publish_verdict()
+            else:
+                notes = _stop(nodes)
+            rec_notes = _stop(recorder, grace=60.0)
+            if judge:
+                self._judge_exits(recorder, rec_notes)
+        finally:
+            if hasattr(self, "ex"):
+                self.ex.shutdown()
+            node.destroy_node()
+            rclpy.try_shutdown(context=context)
+
+    def _judge_exits(self, procs: list[_Proc], notes: list[str]) -> None:
+        for p in procs:
+            code = p.p.returncode
+            if p.name in self.lost or code == 0 or (code is None and not p.alive()):
+                continue
+            if any(v.kind == "node_failed" and v.source == p.name for v in self.verdict.reasons):
+                continue
+            how = next((n for n in notes if n.startswith(p.name + " ")), "")
+            if p.name == "recorder":
+                self.verdict.add(INVALID, "record_not_finalised",
+                                 f"the recorder exited with code {code}{' (' + how + ')' if how else ''}: the bag "
+                                 f"{self.cfg.record} may not be finalised; last lines:\n{p.tail(5)}", "recorder")
+            elif p.name in self.killed:
+                continue
+            else:
+                self.verdict.add(DEGRADED, "exit_at_shutdown",
+                                 f"{p.name} exited with code {code} when stopped after the run"
+                                 f"{' (' + how + ')' if how else ''}; last lines of {p.log}:\n{p.tail(5)}", p.name)
+
+    def _result(self) -> RunResult:
+        v = self.verdict
+        msg = self.finished or self.status
+        res = RunResult(verdict=v.verdict, reasons=v.sorted_reasons(), logs=self.logs, bag=self.cfg.record,
+                        domain=self.domain, run_id=self.run_id, duration=float(self.cfg.duration),
+                        reached=_sim_s(msg) if msg is not None and self.started else 0.0,
+                        real_time_factor=float(getattr(self.finished, "real_time_factor", 0.0) or 0.0))
+        res.exit_codes = {p.name: p.p.returncode for p in self.procs}
+        worst = res.reasons[0] if res.reasons and v.verdict != NOMINAL else None
+        res.message = ("finished" if worst is None else f"{v.verdict}: {worst.kind}: {worst.detail}")
+        return res
+
+
+def _sim_ns(msg) -> int:
+    return 0 if msg is None else msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def _sim_s(msg) -> float:
+    return _sim_ns(msg) * 1e-9
 
 
 def _recorder_ready(node, watcher) -> tuple[bool, str]:
-    """The recorder has matched every publisher of the run's nodes (seen in the graph is not enough:
-    a late DDS match lost the first samples although the lock-step topics are transient-local)."""
+    """The recorder has matched every publisher of the run's nodes and the runner's verdict publisher (seen in
+    the graph is not enough: a late DDS match lost the first samples although the lock-step topics are
+    transient-local)."""
     try:
         subs = dict(node.get_subscriber_names_and_types_by_node("recorder", "/"))
     except Exception:  # the recorder is not discovered yet
         return False, "recorder not discovered yet"
     if not all(t.name in subs for t in RECORDED):
         return False, "recorder has not subscribed to every topic"
-    nodes = {n for n, _ in PLANT_NODES}
-    own = [t.name for t in RECORDED if t.publisher in nodes]
+    own = [t.name for t in RECORDED if t.publisher in NODE_NAMES]
     unseen = [t for t in own if node.count_publishers(t) == 0]
     if unseen:
         return False, f"publishers of {', '.join(unseen)} not in the graph yet"
-    return watcher.matched(node, own)
+    return watcher.matched(node, own + [VERDICT_TOPIC])
+
+
+# ------------------------------------------------------------------------------------------- main
+def _fail_usage(msg: str) -> int:
+    print(f"run: {msg}", file=sys.stderr)
+    return EXIT_USAGE
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="run", description=__doc__.split("\n\n")[0])
+    """Exit codes: 0 nominal, 3 degraded, 4 invalid, 1 failed (did not complete), 2 bad options."""
+    ap = argparse.ArgumentParser(prog="run", description=__doc__.split("\n\n")[0],
+                                 epilog="Exit codes: 0 nominal, 3 degraded, 4 invalid, 1 failed (the run did not "
+                                        "complete), 2 bad options. The verdict and every reason are printed at "
+                                        "the end and published on /run/verdict (recorded in the bag).")
     ap.add_argument("--scenario", default="square", choices=sorted(SCENARIOS))
     ap.add_argument("--controller", default="pid", choices=("pid", "integrated_fuzzy"))
-    ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds (default 5)")
-    ap.add_argument("--control-rate", type=float, default=1000.0, help="controller rate = exchange rate [Hz]")
-    ap.add_argument("--nodes", type=int, default=10, help="interface nodes per exchange step (default 10)")
+    ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds (default 5; (0, 1e5])")
+    ap.add_argument("--control-rate", type=float, default=1000.0,
+                    help="controller rate = exchange rate [Hz]: 1e9/n for a whole n in [1e4, 1e8] ns (default 1000)")
+    ap.add_argument("--nodes", type=int, default=10, help="interface nodes per exchange step (default 10; 1..100)")
     ap.add_argument("--pacing", default="fast", choices=("fast", "realtime"))
-    ap.add_argument("--speed", type=float, default=1.0, help="realtime pacing: simulated s per wall s")
+    ap.add_argument("--speed", type=float, default=1.0, help="realtime pacing: simulated s per wall s ((0, 100])")
     ap.add_argument("--params", type=Path, help="ROS 2 parameter file (default: Table 5)")
     ap.add_argument("--record", type=Path, help="write a bag to this new directory")
     ap.add_argument("--out-dir", type=Path, default=Path("runs"), help="where logs go (default ./runs)")
-    ap.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: random)")
+    ap.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: one with no DDS participant on this host)")
     ap.add_argument("--start-timeout", type=float, default=60.0, help="seconds to wait for every node")
+    ap.add_argument("--record-timeout", type=float, default=RECORD_TIMEOUT,
+                    help="seconds the recorder gets after the run to confirm its last samples (default 30)")
     ap.add_argument("--fcc-profile", type=Path, help="run the example FCC emulator with this demand profile")
     ap.add_argument("--inputs-from", type=Path, metavar="BAG",
                     help="drive the run with the demand and load recorded in BAG (compare controllers on the "
@@ -404,15 +959,18 @@ def main(argv: list[str] | None = None) -> int:
                     help="set a ROS parameter of one node, e.g. ha_plant.fault.kind=valve_jam or "
                          "sync_controller.fault.input.topic=/eha/state (repeatable)")
     ap.add_argument("--kill", action="append", default=[], metavar="NODE@T",
-                    help="fault injection: SIGKILL node NODE at simulated time T seconds (repeatable)")
+                    help="fault injection: SIGKILL node NODE at simulated time T seconds, 0 <= T < duration "
+                         "(repeatable)")
     a = ap.parse_args(argv)
     extra: dict[str, dict[str, Any]] = {}
+    nodes = NODE_NAMES + ("recorder",)
     for item in a.set:
         target, eq, value = item.partition("=")
         node_name, dot, param = target.partition(".")
-        if not (eq and dot and param and node_name in {n for n, _ in PLANT_NODES} | {"recorder"}):
-            ap.error(f"--set {item!r}: expected NODE.PARAM=VALUE with NODE one of "
-                     f"{', '.join(n for n, _ in PLANT_NODES)}")
+        if not (eq and dot and param):
+            return _fail_usage(f"--set {item!r}: expected NODE.PARAM=VALUE, e.g. ha_plant.fault.kind=valve_jam")
+        if node_name not in nodes:
+            return _fail_usage(f"--set {item!r}: unknown node '{node_name}'; expected one of {', '.join(nodes)}")
         extra.setdefault(node_name, {})[param] = yaml_value(value)
     if a.inputs_from is not None:
         from bags.common import BagError  # noqa: PLC0415
@@ -422,30 +980,26 @@ def main(argv: list[str] | None = None) -> int:
             for node_name, vals in recorded_inputs(a.inputs_from).items():
                 extra.setdefault(node_name, {}).update(vals)
         except (BagError, OSError, ValueError) as exc:
-            print(f"run: --inputs-from {a.inputs_from}: {exc}", file=sys.stderr)
-            return 2
+            return _fail_usage(f"--inputs-from {a.inputs_from}: {exc}")
     kills = []
     for item in a.kill:
         name, _, when = item.partition("@")
         try:
             kills.append((name, float(when)))
         except ValueError:
-            ap.error(f"--kill {item!r}: expected NODE@SECONDS, e.g. eha_plant@2.5")
+            return _fail_usage(f"--kill {item!r}: expected NODE@SECONDS, e.g. eha_plant@2.5")
     cfg = RunConfig(scenario=a.scenario, controller=a.controller, duration=a.duration, control_rate=a.control_rate,
                     nodes=a.nodes, pacing=a.pacing, speed=a.speed, params_file=a.params, record=a.record,
                     out_dir=a.out_dir, domain_id=a.domain_id, start_timeout=a.start_timeout, kill=kills,
-                    fcc_profile=a.fcc_profile, extra=extra)
+                    fcc_profile=a.fcc_profile, extra=extra, record_timeout=a.record_timeout)
     try:
         res = run_scenario(cfg)
     except RunError as exc:
-        print(f"run: {exc}", file=sys.stderr)
-        return 2
-    if not res.ok:
-        print(f"run: FAILED: {res.message}", file=sys.stderr)
-        return 1
-    if res.bag:
+        return _fail_usage(str(exc))
+    if res.bag and Path(res.bag).exists():
         print(f"run: bag written to {res.bag}", file=sys.stderr)
-    return 0
+    print(f"run: {res.verdict} (exit code {res.exit_code})", file=sys.stderr)
+    return res.exit_code
 
 
 if __name__ == "__main__":
