@@ -70,6 +70,8 @@ REASONS: dict[str, tuple[str, str, str]] = {
                       "the run ended before its duration (e.g. an outside /sim/stop): simulated time reached "
                       "against the duration asked for"),
     "sim_failed": (FAILED, "runner", "surface_plant reported STATE_FAILED; its message is the detail"),
+    "unfinished": (FAILED, "analyze", "the bag's last /sim/status says the run was still running or had failed: "
+                                      "the record is of a run that did not complete (e.g. the runner was killed)"),
     "not_started": (FAILED, "runner", "not every node was connected within --start-timeout"),
     "interrupted": (FAILED, "runner", "the runner got SIGINT, SIGTERM or SIGHUP and stopped every process"),
     "deadline_missed": ("info/degraded", "runner",

@@ -97,6 +97,9 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None, f
     return out
 
 
+_STATE = {0: "WAITING", 1: "RUNNING", 2: "FINISHED", 3: "FAILED"}  # SimStatus.STATE_*
+
+
 def _first_t(t_ns: np.ndarray, mask: np.ndarray) -> str:
     i = int(np.argmax(mask))
     return f"{t_ns[i] * 1e-9:.3f} s"
@@ -110,7 +113,7 @@ def bag_verdict(s: dict[str, Any]) -> Any:
     the verdict the runner recorded (/run/verdict) with its reasons; every /faults event.
     """
     from actuation_core.topics import TOPICS
-    from actuation_core.verdict import DEGRADED, INFO, INVALID, LEVELS, Reason, Verdict, fault_reason
+    from actuation_core.verdict import DEGRADED, FAILED, INFO, INVALID, LEVELS, Reason, Verdict, fault_reason
 
     v = Verdict()
     src = "analyze"
@@ -201,8 +204,9 @@ def bag_verdict(s: dict[str, Any]) -> Any:
                 v.add(DEGRADED, "stopped_early", f"the run ended at t = {reached:.3f} s of {duration:g} s "
                       f"(/sim/status: {finished[-1].message})", src)
         else:
-            v.add(DEGRADED, "stopped_early", f"/sim/status never reports the run finished (last state "
-                  f"{last.state}: {last.message})", src)
+            t_last = last.header.stamp.sec + last.header.stamp.nanosec * 1e-9
+            v.add(FAILED, "unfinished", f"the last /sim/status (t = {t_last:.3f} s) reports state "
+                  f"{_STATE.get(last.state, last.state)}, never FINISHED: {last.message}", src)
     if duration is None:
         v.add(INFO, "no_duration", "neither /run/verdict nor /sim/status is in the bag: the recorded duration "
               "cannot be checked against the run's", src)

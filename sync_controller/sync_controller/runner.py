@@ -210,8 +210,8 @@ def check_config(cfg: "RunConfig") -> None:
         try:
             spec.check(value, "run")
         except ParameterError as exc:
-            why = str(exc).split(f"'{spec.name}' = ", 1)[-1]
-            raise RunError(f"{option} {value!r}: {why.split(' (', 1)[0]} ({spec.name})") from None
+            why = str(exc).split(f"'{spec.name}' = ", 1)[-1].replace(f" ({spec.description})", "")
+            raise RunError(f"{option} {value!r}: {why.split(' ', 1)[1].removeprefix('is ')} ({spec.name})") from None
     why = control_rate_problem(float(cfg.control_rate))
     if why:
         raise RunError(f"--control-rate {cfg.control_rate:g}: {why}")

@@ -1,0 +1,462 @@
+"""Run integrity, the runner and bag side (issue 9): verdicts and exit codes of the situations that used to
+end as "finished, exit 0", checked domains, no orphans, validated options, interruptible play, clean recover.
+
+Every run is real processes driven through the documented command line (``run``, ``analyze``, ``play``,
+``recover``), signals and services; nothing asserts on wall-clock speed.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from actuation_core.ros import loopback_env
+from sync_controller.runner import (claim_domain, control_rate_problem, domain_participants, free_domain_id,
+                                    resolve_executable)
+
+HERE = Path(__file__).parent
+#: exit codes documented in README / docs/interface.md (actuation_core.verdict.EXIT_CODES)
+NOMINAL, FAILED, USAGE, DEGRADED, INVALID = 0, 1, 2, 3, 4
+
+
+def run_cli(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
+    exe = resolve_executable("sync_controller", "run")
+    return subprocess.run([str(exe), *map(str, args)], capture_output=True, text=True, timeout=timeout, **kw)
+
+
+def analyze(bag, out) -> tuple[int, dict, str]:
+    exe = resolve_executable("bags", "analyze")
+    p = subprocess.run([str(exe), str(bag), "--output-dir", str(out), "--no-plots"], capture_output=True,
+                       text=True, timeout=300)
+    doc = json.loads((Path(out) / "comparison.json").read_text()) if (Path(out) / "comparison.json").exists() else {}
+    return p.returncode, doc, p.stdout + p.stderr
+
+
+def kinds(doc: dict) -> set[str]:
+    return {r["kind"] for r in doc["bags"][0]["verdict"]["reasons"]}
+
+
+def bag_verdict(bag) -> dict:
+    """The /run/verdict message recorded in ``bag`` (rosbags, definitions from the bag)."""
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([Path(bag)]) as r:
+        conns = [c for c in r.connections if c.topic == "/run/verdict"]
+        msgs = [r.deserialize(raw, c.msgtype) for c, _, raw in r.messages(connections=conns)] if conns else []
+    assert len(msgs) == 1, f"{len(msgs)} /run/verdict messages in {bag}"
+    m = msgs[0]
+    return {"verdict": m.verdict_name, "exit_code": m.exit_code, "kinds": list(m.reason_kind),
+            "duration": m.duration, "reached": m.reached}
+
+
+# ----------------------------------------------------------------------------------- options
+@pytest.mark.parametrize("args, words", [
+    (["--control-rate", "0"], ["--control-rate 0", "positive"]),
+    (["--control-rate", "3000"], ["--control-rate 3000", "333333.333 ns", "whole number of nanoseconds",
+                                  "1e9/n Hz", "2500"]),
+    (["--control-rate", "5"], ["--control-rate 5", "[10, 100000] Hz"]),
+    (["--duration", "nan"], ["--duration nan", "not finite", "(0, 100000] s"]),
+    (["--duration", "inf"], ["--duration inf", "not finite"]),
+    (["--duration", "-1"], ["--duration -1", "out of range", "(0, 100000] s"]),
+    (["--duration", "2", "--kill", "ha_plant@2.5"], ["--kill ha_plant@2.5", "[0, 2) s"]),
+    (["--kill", "ha_plant@-1"], ["--kill ha_plant@-1", "inside the run"]),
+    (["--kill", "nobody@1"], ["nobody", "not a process of this run"]),
+    (["--set", "nobody.fault.kind=valve_jam"], ["unknown node 'nobody'", "surface_plant"]),
+    (["--nodes", "0"], ["--nodes 0", "[1, 100]"]),
+])
+def test_bad_options_are_refused_in_one_line_naming_the_limit(tmp_path, args, words):
+    p = run_cli("--scenario", "step", "--out-dir", tmp_path, *args, timeout=120)
+    assert p.returncode == USAGE, p.stderr
+    lines = [line for line in p.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, p.stderr
+    assert all(w in lines[0] for w in words), lines[0]
+    assert "Traceback" not in p.stderr
+    assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").iterdir()), "nothing was started"
+
+
+def test_the_valid_control_rates_named_in_the_refusal_do_run(tmp_path):
+    """2500 Hz (0.4 ms, a whole number of ns) runs; 3000 Hz (333333.33 ns) is refused before anything starts."""
+    assert control_rate_problem(2500.0) is None and control_rate_problem(1000.0) is None
+    assert control_rate_problem(3000.0) is not None
+    p = run_cli("--scenario", "step", "--duration", "0.2", "--control-rate", "2500", "--out-dir", tmp_path)
+    assert p.returncode == NOMINAL, p.stderr
+    assert "verdict: nominal" in p.stderr
+
+
+# ------------------------------------------------------------------------------ the verdicts
+def test_nominal_run_records_its_verdict_and_analyze_agrees(distributed, tmp_path):
+    """The session's nominal square/PID run (also compared with the monolithic reference in
+    test_distributed.py): /run/verdict says nominal, analyze exits 0 with the verdict at the top."""
+    bag = distributed("square", "pid")
+    v = bag_verdict(bag)
+    assert v["verdict"] == "nominal" and v["exit_code"] == 0 and v["reached"] == pytest.approx(5.0)
+    code, doc, out = analyze(bag, tmp_path / "report")
+    assert code == NOMINAL, out
+    assert doc["verdict"] == "nominal" and list(doc)[0] == "verdict"
+    assert out.lstrip().startswith("# Force fighting comparison") and "**Verdict: nominal**" in out
+    assert "run_verdict" in kinds(doc)
+
+
+def _find_pids(pattern: str) -> list[int]:
+    """PIDs of live processes whose command line contains ``pattern`` (zombies excluded)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if pattern in cmd and state != "Z":
+            pids.append(int(d.name))
+    return pids
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            out += [int(x) for x in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _start_cli(tmp_path, *args) -> tuple[subprocess.Popen, Path]:
+    exe = resolve_executable("sync_controller", "run")
+    log = tmp_path / "runner.log"
+    p = subprocess.Popen([str(exe), *map(str, args)], stdout=subprocess.DEVNULL, stderr=open(log, "wb"))
+    return p, log
+
+
+def _wait_for(log: Path, text: str, proc: subprocess.Popen, timeout: float = 180.0) -> None:
+    end = time.monotonic() + timeout
+    while text not in log.read_text():
+        assert proc.poll() is None, log.read_text()
+        assert time.monotonic() < end, f"no {text!r} in:\n{log.read_text()}"
+        time.sleep(0.1)
+
+
+def test_recorder_paused_12_s_makes_the_run_invalid(tmp_path):
+    """SIGSTOP of the recorder for 12 s mid-run: the lock-step topics overflow its history, the bag misses
+    samples. Before: exit 0, "5596 lost" only in the recorder's own summary. Now: invalid (exit 4), the
+    reasons name the topics and counts, and analyze finds the same gaps in the bag."""
+    bag = tmp_path / "bag"
+    p, log = _start_cli(tmp_path, "--scenario", "step", "--duration", "3", "--record", bag, "--out-dir", tmp_path)
+    try:
+        _wait_for(log, "started:", p)
+        rec = _find_pids(f"output:={bag}")
+        assert len(rec) == 1, rec
+        os.kill(rec[0], signal.SIGSTOP)
+        time.sleep(12.0)
+        os.kill(rec[0], signal.SIGCONT)
+        p.wait(timeout=300)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    err = log.read_text()
+    assert p.returncode == INVALID, err
+    assert "verdict: invalid" in err and "record_lost" in err and "missing by seq gaps" in err
+    v = bag_verdict(bag)
+    assert v["verdict"] == "invalid" and "record_lost" in v["kinds"]
+    code, doc, out = analyze(bag, tmp_path / "report")
+    assert code == INVALID, out
+    assert "record_lost" in kinds(doc) and "**Verdict: invalid**" in out
+
+
+def test_outside_stop_at_1_s_of_3_s_is_degraded(tmp_path):
+    """/sim/stop from an operator process at 1 s of a 3 s run: before, "finished, exit 0"; now degraded
+    (exit 3, "stopped_early"), in the runner, in the bag's /run/verdict and in analyze."""
+    domain = free_domain_id()
+    answers = tmp_path / "operator.json"
+    op = subprocess.Popen([sys.executable, str(HERE / "operator.py"), str(answers), "1.0:/sim/stop:"],
+                          env=loopback_env(domain))
+    bag = tmp_path / "bag"
+    try:
+        p = run_cli("--scenario", "step", "--duration", "3", "--pacing", "realtime", "--domain-id", domain,
+                    "--record", bag, "--out-dir", tmp_path)
+        op.wait(timeout=60)
+    finally:
+        if op.poll() is None:
+            op.kill()
+    assert json.loads(answers.read_text())[0]["success"]
+    assert p.returncode == DEGRADED, p.stderr
+    assert "verdict: degraded" in p.stderr and "stopped_early" in p.stderr
+    v = bag_verdict(bag)
+    assert v["verdict"] == "degraded" and "stopped_early" in v["kinds"] and 1.0 <= v["reached"] < 1.5
+    code, doc, out = analyze(bag, tmp_path / "report")
+    assert code == DEGRADED, out
+    assert "stopped_early" in kinds(doc) and "record_short" not in kinds(doc)
+
+
+def test_killed_actuator_is_degraded_through_the_command_line(tmp_path):
+    """--kill eha_plant@0.5: surface_plant stands in; degraded (exit 3), not invalid and not failed."""
+    bag = tmp_path / "bag"
+    p = run_cli("--scenario", "step", "--duration", "2", "--kill", "eha_plant@0.5", "--record", bag,
+                "--out-dir", tmp_path)
+    assert p.returncode == DEGRADED, p.stderr
+    assert "node_lost" in p.stderr and "killed by --kill eha_plant@0.5 as asked" in p.stderr
+    assert "invalid:" not in p.stderr and "failed:" not in p.stderr
+    code, doc, out = analyze(bag, tmp_path / "report")
+    assert code == DEGRADED, out
+
+
+STIFF = "ha_plant.ha.transmission_stiffness=1e300"
+
+
+@pytest.fixture(scope="module")
+def stiff_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("stiff")
+    bag = tmp / "bag"
+    p = run_cli("--scenario", "step", "--duration", "0.5", "--set", STIFF, "--record", bag, "--out-dir", tmp)
+    return p, bag, tmp
+
+
+def test_non_finite_physics_is_never_reported_as_nominal_by_analyze(stiff_run):
+    """ha.transmission_stiffness 1e300: all states NaN from the first step. Before: analyze printed "-" and
+    exited 0. Now: invalid (exit 4) naming the quantity; NaN shows as nan, never as "-". If the node side
+    refuses the value at start, there is no such bag and the run itself failed (exit 1)."""
+    p, bag, tmp = stiff_run
+    if not (bag / "metadata.yaml").exists() or p.returncode in (FAILED, USAGE):
+        assert p.returncode in (FAILED, USAGE, INVALID) and "transmission_stiffness" in p.stderr, p.stderr
+        return
+    code, doc, out = analyze(bag, tmp / "report")
+    assert code == INVALID, out
+    assert "non_finite" in kinds(doc) and "**Verdict: invalid**" in out
+    assert "/surface/state.position" in out and " nan " in out
+
+
+@pytest.mark.xfail(strict=True, reason="the nodes do not detect non-finite lock-step values yet (issue-9a: "
+                                        "STATE_FAILED or an INVALID /faults event, or a refusal at start)")
+def test_non_finite_physics_run_is_not_nominal(stiff_run):
+    p, _, _ = stiff_run
+    assert p.returncode in (INVALID, FAILED, USAGE), p.stderr
+
+
+# ----------------------------------------------------------------------------------- orphans
+def _run_processes(runner: int) -> list[int]:
+    """The runner's children (each node is its own process, in its own session)."""
+    return _children(runner)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
+def test_signals_to_the_runner_stop_every_process(tmp_path, sig):
+    """SIGINT, SIGTERM or SIGHUP mid-run: the runner stops every process it started, the recorder finalises
+    the bag with the run's verdict (failed: interrupted), exit 1."""
+    bag = tmp_path / "bag"
+    p, log = _start_cli(tmp_path, "--scenario", "step", "--duration", "30", "--record", bag, "--out-dir", tmp_path)
+    try:
+        _wait_for(log, "started:", p)
+        children = _run_processes(p.pid)
+        assert len(children) == 5, children
+        p.send_signal(sig)
+        p.wait(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    err = log.read_text()
+    assert p.returncode == FAILED, err
+    assert f"the runner got {signal.Signals(sig).name}" in err and "interrupted" in err
+    assert not [c for c in children if _alive(c)]
+    assert (bag / "metadata.yaml").exists()
+    v = bag_verdict(bag)
+    assert v["verdict"] == "failed" and "interrupted" in v["kinds"]
+
+
+def test_sigkill_of_the_runner_leaves_no_process_and_a_usable_bag(tmp_path):
+    """SIGKILL of the runner mid-run (before: every node kept running, the bag unfinalised): the kernel's
+    parent-death signal stops every child within 3 s, the recorder finalises the bag (else it is recoverable),
+    and analyze says the run did not complete."""
+    bag = tmp_path / "bag"
+    p, log = _start_cli(tmp_path, "--scenario", "step", "--duration", "30", "--record", bag, "--out-dir", tmp_path)
+    try:
+        _wait_for(log, "started:", p)
+        time.sleep(1.0)
+        children = _run_processes(p.pid)
+        assert len(children) == 5, children
+        p.send_signal(signal.SIGKILL)
+        p.wait(timeout=10)
+        time.sleep(3.0)
+        left = [c for c in children if _alive(c)]
+    finally:
+        if p.poll() is None:
+            p.kill()
+    for c in left:  # do not leave them to the next test
+        os.kill(c, signal.SIGKILL)
+    assert not left, f"processes of the run still alive 3 s after the runner's SIGKILL: {left}"
+    if not (bag / "metadata.yaml").exists():
+        exe = resolve_executable("bags", "recover")
+        r = subprocess.run([str(exe), str(bag)], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        bag = bag.with_name(bag.name + ".recovered")
+    code, doc, out = analyze(bag, tmp_path / "report")
+    assert code == FAILED, out
+    assert "unfinished" in kinds(doc) and "no_run_verdict" in kinds(doc)
+
+
+# ----------------------------------------------------------------------------------- domains
+def test_a_busy_domain_is_skipped(tmp_path):
+    """A participant of another program on domain d: claim_domain sees it (UDP ports bound on this host) and
+    takes the next candidate."""
+    import rclpy
+
+    busy = free_domain_id()
+    sitter = subprocess.Popen([sys.executable, "-c", "import rclpy, time\nrclpy.init()\n"
+                               "n = rclpy.create_node('sitter')\ntime.sleep(120)"], env=loopback_env(busy))
+    try:
+        end = time.monotonic() + 60
+        while domain_participants(busy) == 0:
+            assert sitter.poll() is None and time.monotonic() < end
+            time.sleep(0.1)
+        free = next(d for d in range(1, 102) if d != busy and domain_participants(d) == 0)
+        domain, context, node, notes = claim_domain([busy, free])
+        try:
+            assert domain == free
+            assert notes and f"domain {busy} busy" in notes[0]
+            assert domain_participants(free) == 1  # the runner's own participant now holds it
+        finally:
+            node.destroy_node()
+            rclpy.try_shutdown(context=context)
+    finally:
+        sitter.kill()
+        sitter.wait()
+
+
+def test_eight_runs_in_two_parallel_streams_on_default_domains(tmp_path):
+    """2 streams x 4 runs at once, each on the domain the runner picks: every run nominal, every bag whole
+    and only its own (one /run/verdict, no repeated or missing seq), every run its own log folder."""
+    results: dict[str, list] = {"a": [], "b": []}
+
+    def stream(name: str) -> None:
+        for i in range(4):
+            bag = tmp_path / f"{name}{i}"
+            p = run_cli("--scenario", "step", "--duration", "0.5", "--record", bag, "--out-dir", tmp_path / name)
+            results[name].append((bag, p))
+
+    threads = [threading.Thread(target=stream, args=(n,)) for n in results]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    domains = []
+    for runs in results.values():
+        for bag, p in runs:
+            assert p.returncode == NOMINAL, p.stderr
+            domains.append(int(p.stderr.split("ROS_DOMAIN_ID=")[1].split()[0]))
+            assert bag_verdict(bag)["verdict"] == "nominal"
+            code, doc, out = analyze(bag, bag.with_name(bag.name + "_report"))
+            assert code == NOMINAL, out
+            assert not {"record_lost", "record_out_of_sequence", "record_duplicate_stamps"} & kinds(doc)
+    logs = [d for n in results for d in (tmp_path / n / "logs").iterdir()]
+    assert len(logs) == 8
+    print("domains taken:", domains)
+
+
+def test_forced_shared_domain_ends_invalid(tmp_path):
+    """Two runs given the same --domain-id, started at the same moment: each sees the other's lock-step
+    traffic, which must make both invalid (exit 4), never nominal; and each has its own log folder."""
+    domain = free_domain_id()
+    procs = []
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        procs.append(_start_cli(tmp_path / name, "--scenario", "step", "--duration", "1", "--domain-id", domain,
+                                "--record", tmp_path / name / "bag", "--out-dir", tmp_path / "out"))
+    for p, _ in procs:
+        try:
+            p.wait(timeout=300)
+        finally:
+            if p.poll() is None:
+                p.kill()
+    codes = [p.returncode for p, _ in procs]
+    logs = [log.read_text() for _, log in procs]
+    assert all(c == INVALID for c in codes), "\n\n".join(logs)
+    folders = list((tmp_path / "out" / "logs").iterdir())
+    assert len(folders) == 2 and len({f.name for f in folders}) == 2
+
+
+# --------------------------------------------------------------------------------- play, recover
+def _far_off_bag(path: Path) -> None:
+    """A bag of two /clock messages 600 s apart."""
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+
+    from bags.bagio import BagWriter
+    from bags.msgdefs import full_definition, type_hash
+
+    w = BagWriter(path)
+    cid = w.add_topic("/clock", "rosgraph_msgs/msg/Clock", definition=full_definition("rosgraph_msgs/msg/Clock"),
+                      type_hash=type_hash("rosgraph_msgs/msg/Clock"))
+    for t in (0, 600):
+        m = Clock()
+        m.clock.sec = t
+        w.write(cid, t * 1_000_000_000, serialize_message(m), 0)
+    w.close()
+
+
+def test_play_stops_soon_after_sigint_while_waiting_for_a_far_off_stamp(tmp_path):
+    """Before: play slept toward the next stamp and could not be interrupted (SIGKILL after 11 min)."""
+    bag = tmp_path / "far"
+    _far_off_bag(bag)
+    exe = resolve_executable("bags", "play")
+    p = subprocess.Popen([str(exe), str(bag), "--no-priority"], env=loopback_env(free_domain_id()),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(4.0)  # it has sent the first message and sleeps toward the second, 600 s later
+        assert p.poll() is None
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        p.wait(timeout=30)
+        took = time.monotonic() - t0
+    finally:
+        if p.poll() is None:
+            p.kill()
+    out = p.stderr.read()
+    print(f"play left {took:.2f} s after SIGINT")
+    assert p.returncode == 130, out
+    assert "published 1 messages" in out
+
+
+def _mount_tmpfs(where: Path, size: str) -> bool:
+    where.mkdir()
+    return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
+                          capture_output=True).returncode == 0
+
+
+def test_recover_on_a_full_disk_leaves_nothing_behind(distributed, tmp_path):
+    """recover into a 256 KiB tmpfs (the bag is megabytes): one line, exit 1, no OUT left (before: an empty
+    *.recovered/ that blocked the retry); the retry with room succeeds."""
+    small = tmp_path / "small"
+    if not _mount_tmpfs(small, "256k"):
+        pytest.skip("cannot mount a tmpfs here (needs root)")
+    try:
+        exe = resolve_executable("bags", "recover")
+        out = small / "out"
+        p = subprocess.run([str(exe), str(distributed("square", "pid")), "--output", str(out)], capture_output=True,
+                           text=True, timeout=120)
+        assert p.returncode == 1, p.stderr
+        lines = [line for line in p.stderr.splitlines() if line.strip()]
+        assert len(lines) == 1 and "No space left on device" in lines[0] and "nothing was left behind" in lines[0]
+        assert not out.exists() and not any(small.iterdir())
+    finally:
+        subprocess.run(["umount", str(small)], check=False)
+    retry = tmp_path / "retry"
+    p = subprocess.run([str(exe), str(distributed("square", "pid")), "--output", str(retry)], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert (retry / "metadata.yaml").exists()
