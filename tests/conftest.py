@@ -34,3 +34,4 @@ def distributed(run_dir):
         return cache[key]
 
     return get
+

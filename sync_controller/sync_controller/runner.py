@@ -40,7 +40,8 @@ from typing import Any, Callable, Iterable
 from actuation_core.params import ParameterError, default_params_file, yaml_value
 from actuation_core.ros import loopback_env
 from actuation_core.topics import RECORDED, TOPICS, by_name
-from actuation_core.verdict import (DEGRADED, EXIT_CODES, EXIT_USAGE, FAILED, INFO, INVALID, NOMINAL, Reason, Verdict,
+from actuation_core.verdict import (DEGRADED, EXIT_CODES, EXIT_USAGE, FAILED, INFO, INVALID, LEVELS, NOMINAL, Reason,
+                                    Verdict,
                                     fault_reason)
 from sync_controller.scenarios import SCENARIOS, scenario_overrides
 
@@ -294,6 +295,14 @@ class RunResult:
     @property
     def exit_code(self) -> int:
         return EXIT_CODES[self.verdict]
+
+    def unexpected(self, verdict: str, allow: Iterable[str] = ()) -> list[Reason]:
+        """Reasons that make the run worse than ``verdict``, but for those of the kinds in ``allow``; a test
+        that expects ``verdict`` asserts this is empty (e.g. ``allow=("deadline_missed",)`` for a realtime
+        run on a loaded machine, where a missed DDS deadline makes it degraded as a real-time run)."""
+        rank = LEVELS.index(INFO if verdict == NOMINAL else verdict)
+        allow = set(allow)
+        return [r for r in self.reasons if LEVELS.index(r.level) > rank and r.kind not in allow]
 
     def kinds(self, level: str | None = None) -> list[str]:
         """Kinds of the reasons (of one level)."""
