@@ -388,7 +388,10 @@ def test_analyze_gives_the_metrics_of_metrics_py(tmp_path):
     for k in METRIC_KEYS:
         assert doc["reductions_percent"]["integrated_fuzzy"][k] == pytest.approx(red[k], rel=1e-9, abs=1e-9), k
     md = (out / "comparison.md").read_text()
-    assert "| pid | 8350 |" in md and "integrated_fuzzy" in md and "Reduction against `pid`" in md
+    assert "| pid | nominal | 8350 |" in md and "integrated_fuzzy" in md and "Reduction against `pid`" in md
+    # synthetic bags without /run/verdict: judged by their checks alone, and they pass them
+    assert doc["verdict"] == "nominal" and md.startswith("# Force fighting comparison\n\n**Verdict: nominal**")
+    assert {r["kind"] for r in doc["bags"][0]["verdict"]["reasons"]} == {"no_run_verdict", "no_duration"}
     for png in ("pid.png", "integrated_fuzzy.png", "overlay.png"):
         assert (out / png).stat().st_size > 10_000
     assert "| pid |" in res.stdout  # the table is also printed

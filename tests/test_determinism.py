@@ -5,8 +5,9 @@ from mcap.reader import make_reader
 
 from sync_controller.runner import RunConfig, run_scenario
 
-# content depends on the wall clock (real-time factor, status timer): not part of the simulation
-WALL_CLOCK_TOPICS = {"/sim/status", "/controller/status", "/recorder/status"}
+# content depends on the wall clock (real-time factor, status timer; the verdict's informational reasons such
+# as a DDS deadline missed on a loaded machine): not part of the simulation
+WALL_CLOCK_TOPICS = {"/sim/status", "/controller/status", "/recorder/status", "/run/verdict"}
 
 
 def contents(bag):
@@ -24,7 +25,7 @@ def test_identical_runs_give_identical_bags(tmp_path):
     for i in range(2):
         bag = tmp_path / f"run{i}"
         res = run_scenario(RunConfig(scenario="sine", duration=2.0, record=bag, out_dir=tmp_path, quiet=True))
-        assert res.ok, res.message
+        assert res.ok, res.text()
         bags.append(contents(bag))
     a, b = bags
     assert set(a) == set(b)
