@@ -81,6 +81,18 @@ def test_bad_options_are_refused_in_one_line_naming_the_limit(tmp_path, args, wo
     assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").iterdir()), "nothing was started"
 
 
+def test_a_parameter_the_node_does_not_declare_is_refused(tmp_path):
+    """--set ha_plant.fault.kindd=valve_jam (a typo): ROS ignores an override a node does not declare, so the
+    run would have been nominal without the fault asked for. The runner asks the node (list_parameters) and
+    refuses before the start, exit 2, naming the node's fault.* parameters."""
+    p = run_cli("--scenario", "step", "--duration", "0.2", "--set", "ha_plant.fault.kindd=valve_jam",
+                "--out-dir", tmp_path)
+    assert p.returncode == USAGE, p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert "ha_plant has no parameter 'fault.kindd'" in last and "fault.kind" in last.split("parameters:")[1]
+    assert "started:" not in p.stderr
+
+
 def test_the_valid_control_rates_named_in_the_refusal_do_run(tmp_path):
     """2500 Hz (0.4 ms, a whole number of ns) runs; 3000 Hz (333333.33 ns) is refused before anything starts."""
     assert control_rate_problem(2500.0) is None and control_rate_problem(1000.0) is None

@@ -555,7 +555,7 @@ class _Run:
                     time.sleep(cfg.stagger)
             try:
                 self._supervise(node, context)
-            except _DomainBusy as exc:
+            except (_DomainBusy, RunError) as exc:
                 busy = exc
         finally:
             self._shutdown(node, context, busy is None)
@@ -597,6 +597,7 @@ class _Run:
         deadline = time.monotonic() + cfg.start_timeout
         last_reason = "surface_plant's /sim/start service is not available"
         expected = {p.name for p in self.procs} | {"runner"}
+        checked = not cfg.extra
         while not self.started:
             if self._interrupted() or self._dead_node():
                 return
@@ -619,6 +620,9 @@ class _Run:
             if not client.service_is_ready():
                 ex.spin_once(timeout_sec=0.1)
                 continue
+            if not checked:
+                self._check_set_parameters(node, ex, deadline)
+                checked = True
             future = client.call_async(Start.Request(duration=float(cfg.duration)))
             ex.spin_until_future_complete(future, timeout_sec=5.0)
             if future.done() and future.result().success:
@@ -658,6 +662,37 @@ class _Run:
             end = time.monotonic() + 0.3
             while time.monotonic() < end:
                 ex.spin_once(timeout_sec=0.05)
+
+    def _check_set_parameters(self, node, ex, deadline: float) -> None:
+        """Every ``--set NODE.PARAM`` names a parameter NODE declares (a node ignores an override it does not
+        declare: a typo would silently run without the fault asked for). Asked through each node's own
+        ``list_parameters`` service; raises RunError (exit 2) naming the parameter."""
+        from rcl_interfaces.srv import ListParameters  # noqa: PLC0415
+
+        running = {p.name for p in self.procs}
+        for name, values in self.cfg.extra.items():
+            if name not in running or not values:
+                continue
+            client = node.create_client(ListParameters, f"/{name}/list_parameters")
+            try:
+                while not client.service_is_ready():
+                    if time.monotonic() > deadline or self.sigs.got:
+                        return  # the start timeout or the signal is reported by the caller
+                    ex.spin_once(timeout_sec=0.1)
+                future = client.call_async(ListParameters.Request())
+                ex.spin_until_future_complete(future, timeout_sec=10.0)
+                if not future.done() or future.result() is None:
+                    continue
+                declared = set(future.result().result.names)
+            finally:
+                node.destroy_client(client)
+            unknown = [k for k in values if k not in declared]
+            if unknown:
+                near = sorted({d for d in declared for k in unknown if d.split(".")[0] == k.split(".")[0]})[:12]
+                raise RunError(f"--set {name}.{unknown[0]}: {name} has no parameter '{unknown[0]}' (a node ignores "
+                               f"an override it does not declare)"
+                               + (f"; its {unknown[0].split('.')[0]}.* parameters: {', '.join(near)}" if near else
+                                  f"; see docs/interface.md for its parameters"))
 
     def _interrupted(self) -> bool:
         if self.sigs.got:
