@@ -167,6 +167,7 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
     late_sum = 0.0
     late_1ms = 0
     t_wall0 = time.perf_counter()
+    node = None
     try:
         node = rclpy.create_node("bag_player")
         pubs = {t: node.create_publisher(classes[t], t, _qos_for(t, conns[t], a.qos)) for t in topics}
@@ -241,6 +242,8 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
             time.sleep(0.3)
     finally:
         signal.signal(signal.SIGINT, signal.SIG_DFL)
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
     wall = time.perf_counter() - t_wall0
     if not a.quiet:
