@@ -96,6 +96,9 @@ REASONS: dict[str, tuple[str, str, str]] = {
     "record_external": (INFO, "runner, analyze",
                         "seq irregularities on a topic of an outside publisher (/fcc/demand): an FCC need not "
                         "number its demands, so they are reported, not judged"),
+    "standin_overlap": (INFO, "runner, analyze",
+                        "the lost actuator's state of the takeover step is in the bag twice: its own, published just "
+                        "before it was lost, and the stand-in's (the only repeat tolerated on that topic)"),
     "non_finite": (INVALID, "analyze", "NaN or infinite values in the recorded states, commands or forces"),
     "run_verdict": ("verdict", "analyze",
                     "the verdict the runner recorded in the bag (/run/verdict), at its level"),

@@ -45,7 +45,8 @@ _EXPECTED_TYPES = {
     "/controller/state": ("demand", "reference_position"),
 }
 #: read where the bag has them, for the integrity checks: seq of every sequenced topic, the commands
-_CHECKED = {"/actuators/command": ("ha_current", "eha_voltage")}
+_CHECKED = {"/actuators/command": ("ha_current", "eha_voltage"), "/ha/state": ("mode",), "/eha/state": ("mode",)}
+_MODE_FAILED = 2  # ActuatorState.MODE_FAILED: a state published by surface_plant's stand-in
 FAULTS = "/faults"
 SIM_STATUS = "/sim/status"
 RUN_VERDICT = "/run/verdict"
@@ -95,6 +96,26 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None, f
     out["run_verdict"] = verdicts[-1] if verdicts else None
     out["run_verdicts"] = len(verdicts)
     return out
+
+
+def _standin_overlap(c: dict[str, Any]) -> np.ndarray | None:
+    """For an actuator state topic whose stand-in took over: a mask without the actuator's own sample of the
+    takeover step, when that is the only repeat (the stand-in's first state has the stamp and seq of the
+    actuator's last one); else None."""
+    if "mode" not in c or "seq" not in c:
+        return None
+    failed = np.flatnonzero(c["mode"] == _MODE_FAILED)
+    t_ns, seq = c["t_ns"], c["seq"]
+    if failed.size == 0 or failed[0] == 0:
+        return None
+    i = int(failed[0])
+    if not (t_ns[i - 1] == t_ns[i] and seq[i - 1] == seq[i] and c["mode"][i - 1] != _MODE_FAILED):
+        return None
+    keep = np.ones(t_ns.size, dtype=bool)
+    keep[i - 1] = False
+    if np.count_nonzero(np.diff(t_ns[keep]) == 0) or np.unique(seq[keep]).size != seq[keep].size:
+        return None  # more repeats than the takeover's: judged as they are
+    return keep
 
 
 _STATE = {0: "WAITING", 1: "RUNNING", 2: "FINISHED", 3: "FAILED"}  # SimStatus.STATE_*
@@ -147,6 +168,13 @@ def bag_verdict(s: dict[str, Any]) -> Any:
             continue
         own = topic in node_topics
         found = []
+        keep = _standin_overlap(c)
+        if keep is not None:  # the takeover step's state, from the actuator and from its stand-in
+            i = int(np.flatnonzero(~keep)[0])
+            v.add(INFO, "standin_overlap", f"{topic}: the state of t = {t_ns[i] * 1e-9:.3f} s is in the bag twice, "
+                  f"from the actuator (published just before it was lost) and from surface_plant's stand-in", src)
+            c = {k: (a[keep] if isinstance(a, np.ndarray) and a.shape == keep.shape else a) for k, a in c.items()}
+            t_ns = c["t_ns"]
         if "seq" in c:
             seq = c["seq"].astype(np.int64)
             uniq = np.unique(seq)

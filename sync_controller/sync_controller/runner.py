@@ -833,6 +833,13 @@ class _Run:
                 continue
             own = t.publisher in NODE_NAMES
             problems = []
+            stood_in = t.name in ("/ha/state", "/eha/state") and f"{t.name.split('/')[1]}_plant" in self.lost
+            if stood_in and d.get("out_of_order") == 1:
+                # the stand-in's first state repeats the lost actuator's last one (same step); analyze checks that
+                # this is what the repeat is
+                v.add(INFO, "standin_overlap", f"{t.name}: one seq repeated, at the stand-in's takeover",
+                      "recorder")
+                d = dict(d, out_of_order=0)
             if d.get("missing"):
                 problems.append(("record_lost", f"{d['missing']} message(s) missing by seq gaps"))
             if d.get("first_seq"):
