@@ -86,16 +86,20 @@ REASONS: dict[str, tuple[str, str, str]] = {
                                "run on the domain, a node that came back beside its stand-in) or a replayed bag"),
     "record_duplicate_stamps": (INVALID, "analyze", "two or more messages of one lock-step topic with one stamp"),
     "record_short": (INVALID, "runner, analyze",
-                     "the record ends before the run did (last /surface/state sample against the simulated time "
-                     "the run reached)"),
-    "record_unconfirmed": (INVALID, "runner",
-                           "the recorder did not confirm within the timeout that it holds the run's last samples"),
+                     "the record of a lock-step topic ends before the run did (its last seq against the run's last "
+                     "step; analyze: against the last /surface/state and the time the run reached)"),
+    "record_unconfirmed": ("invalid/info", "runner",
+                           "the recorder never reported what it recorded (invalid), or did not confirm within 5 s "
+                           "that it recorded /run/verdict (info: analyze then judges the bag by its checks alone)"),
     "record_not_finalised": (INVALID, "runner",
                              "the recorder exited with an error or was killed: the bag is not finalised (recover "
                              "it with `recover`)"),
     "record_external": (INFO, "runner, analyze",
                         "seq irregularities on a topic of an outside publisher (/fcc/demand): an FCC need not "
                         "number its demands, so they are reported, not judged"),
+    "standin_gap": (DEGRADED, "runner, analyze",
+                    "the record lacks a lost actuator's last states, right before its stand-in's first (the process "
+                    "died with them unsent): a consequence of the loss, which is itself degraded"),
     "standin_overlap": (INFO, "runner, analyze",
                         "the lost actuator's state of the takeover step is in the bag twice: its own, published just "
                         "before it was lost, and the stand-in's (the only repeat tolerated on that topic)"),

@@ -98,24 +98,26 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None, f
     return out
 
 
-def _standin_overlap(c: dict[str, Any]) -> np.ndarray | None:
-    """For an actuator state topic whose stand-in took over: a mask without the actuator's own sample of the
-    takeover step, when that is the only repeat (the stand-in's first state has the stamp and seq of the
-    actuator's last one); else None."""
+def _takeover(c: dict[str, Any]) -> dict[str, Any] | None:
+    """For an actuator state topic whose stand-in took over (states with MODE_FAILED): where it did, and what
+    the loss itself did to the record there: the actuator's last states that never reached the recorder (a
+    seq gap right before the stand-in's first state) or its state of the takeover step repeated by the
+    stand-in (same stamp and seq). None without a stand-in."""
     if "mode" not in c or "seq" not in c:
         return None
     failed = np.flatnonzero(c["mode"] == _MODE_FAILED)
-    t_ns, seq = c["t_ns"], c["seq"]
     if failed.size == 0 or failed[0] == 0:
         return None
-    i = int(failed[0])
-    if not (t_ns[i - 1] == t_ns[i] and seq[i - 1] == seq[i] and c["mode"][i - 1] != _MODE_FAILED):
-        return None
-    keep = np.ones(t_ns.size, dtype=bool)
-    keep[i - 1] = False
-    if np.count_nonzero(np.diff(t_ns[keep]) == 0) or np.unique(seq[keep]).size != seq[keep].size:
-        return None  # more repeats than the takeover's: judged as they are
-    return keep
+    t_ns, seq, i = c["t_ns"], c["seq"].astype(np.int64), int(failed[0])
+    out: dict[str, Any] = {"t": t_ns[i] * 1e-9, "seq": int(seq[i]), "keep": None, "gap": None}
+    if t_ns[i - 1] == t_ns[i] and seq[i - 1] == seq[i] and c["mode"][i - 1] != _MODE_FAILED:
+        keep = np.ones(t_ns.size, dtype=bool)
+        keep[i - 1] = False
+        out["keep"] = keep
+        i -= 1
+    if i > 0 and seq[i] - seq[i - 1] > 1:
+        out["gap"] = (int(seq[i - 1]) + 1, int(seq[i]) - 1)
+    return out
 
 
 _STATE = {0: "WAITING", 1: "RUNNING", 2: "FINISHED", 3: "FAILED"}  # SimStatus.STATE_*
@@ -162,24 +164,36 @@ def bag_verdict(s: dict[str, Any]) -> Any:
     for e in s.get("faults", []):
         v.extend([fault_reason(e["source"], e["kind"], e["target"], e["t"], e["detail"], e.get("severity"))])
     # -- seq and stamps per topic
-    for topic, c in sorted(s.get("columns", {}).items()):
+    stood_in: set[str] = set()      # "ha", "eha": actuators continued by surface_plant's stand-in
+    last_seq: dict[str, int] = {}
+    for topic, c in sorted(s.get("columns", {}).items(), key=lambda kv: (not kv[0].endswith("/state"), kv[0])):
         t_ns = c["t_ns"]
         if t_ns.size == 0:
             continue
         own = topic in node_topics
         found = []
-        keep = _standin_overlap(c)
-        if keep is not None:  # the takeover step's state, from the actuator and from its stand-in
-            i = int(np.flatnonzero(~keep)[0])
-            v.add(INFO, "standin_overlap", f"{topic}: the state of t = {t_ns[i] * 1e-9:.3f} s is in the bag twice, "
-                  f"from the actuator (published just before it was lost) and from surface_plant's stand-in", src)
-            c = {k: (a[keep] if isinstance(a, np.ndarray) and a.shape == keep.shape else a) for k, a in c.items()}
-            t_ns = c["t_ns"]
+        take = _takeover(c)
+        allowed_gap = 0
+        if take is not None:
+            stood_in.add(topic.split("/")[1])
+            if take["keep"] is not None:  # the takeover step's state, from the actuator and from its stand-in
+                keep = take["keep"]
+                v.add(INFO, "standin_overlap", f"{topic}: the state of t = {take['t']:.3f} s is in the bag twice, "
+                      f"from the actuator (published just before it was lost) and from surface_plant's stand-in", src)
+                c = {k: (a[keep] if isinstance(a, np.ndarray) and a.shape == keep.shape else a) for k, a in c.items()}
+                t_ns = c["t_ns"]
+            if take["gap"] is not None:
+                g0, g1 = take["gap"]
+                allowed_gap = g1 - g0 + 1
+                v.add(DEGRADED, "standin_gap", f"{topic}: the lost actuator's last {allowed_gap} state(s) (seq "
+                      f"{g0}..{g1}) are not in the bag; its stand-in continues from seq {take['seq']} "
+                      f"(t = {take['t']:.3f} s)", src)
         if "seq" in c:
             seq = c["seq"].astype(np.int64)
             uniq = np.unique(seq)
             repeated = seq.size - uniq.size
-            gaps = int(uniq[-1] - uniq[0] + 1 - uniq.size)
+            gaps = int(uniq[-1] - uniq[0] + 1 - uniq.size) - allowed_gap
+            last_seq[topic] = int(uniq[-1])
             in_order = seq[np.argsort(t_ns, kind="stable")]
             back = int(np.count_nonzero(np.diff(in_order) < 0))
             if gaps:
@@ -200,6 +214,14 @@ def bag_verdict(s: dict[str, Any]) -> Any:
                 v.add(INVALID, kind, f"{topic}: {what}", src)
             else:
                 v.add(INFO, "record_external", f"{topic} (published outside the run): {what}", src)
+    # -- every lock-step topic of the nodes reaches the last step of /surface/state (or the one before: force
+    #    maps and the load announce the coming step); a lost actuator's force map ends with it
+    k = last_seq.get("/surface/state")
+    for topic, last in sorted(last_seq.items()):
+        if k is None or topic not in node_topics or topic.split("/")[1] in stood_in and "interface_map" in topic:
+            continue
+        if last < k - 1:
+            v.add(INVALID, "record_short", f"{topic} ends at seq {last}, /surface/state at seq {k}", src)
     # -- non-finite values
     for topic, key in zip(NEEDED, ("surface", "ha", "eha", "controller")):
         for f in _EXPECTED_TYPES[topic]:

@@ -62,7 +62,7 @@ _MAX_GAPS_LISTED = 20
 #: minimum history depth of the recorder's subscriptions
 RECORDER_DEPTH = 1000
 #: std_msgs/String (JSON, transient_local): {"node", "bag", "matched_publishers": {topic: n}, "messages",
-#: "messages_lost", "topics": {topic: {"count", "first_seq", "last_seq", "missing", "out_of_order"}}}
+#: "messages_lost", "topics": {topic: {"count", "first_seq", "last_seq", "missing", "out_of_order", "gaps"}}}
 STATUS_TOPIC = "/recorder/status"
 #: while messages arrive, the status (with the per-topic counts) goes out at most this often [s]
 STATUS_PERIOD = 0.2
@@ -161,7 +161,7 @@ class Recorder:
         from std_msgs.msg import String
 
         topics = {n: {"count": st.count, "first_seq": st.first_seq, "last_seq": st.last_seq, "missing": st.missing,
-                      "out_of_order": st.out_of_order} for n, st in self.stats.items()}
+                      "out_of_order": st.out_of_order, "gaps": st.gaps} for n, st in self.stats.items()}
         self.status_pub.publish(String(data=json.dumps({"node": self.node.get_name(), "bag": str(self.writer.path),
                                                         "matched_publishers": matched,
                                                         "messages": self.writer.count,

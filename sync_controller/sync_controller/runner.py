@@ -758,9 +758,23 @@ class _Run:
             self.killed[name] = when
             victim.signal(signal.SIGKILL)
 
+    def _tails(self) -> dict[str, int]:
+        """The last seq each lock-step topic of the run's nodes must reach in the record: the run's last step
+        k (states, commands, trajectory) or k - 1 (force maps and the load announce the coming step); the
+        force map of a lost actuator ends with it."""
+        k = round(_sim_ns(self.finished) / self.h_ns)
+        return {t.name: k - 1 for t in RECORDED
+                if t.sequenced and t.publisher in NODE_NAMES and t.publisher not in self.lost}
+
+    def _short(self, topics: dict[str, Any]) -> dict[str, Any]:
+        """Topics whose record has not reached its tail yet: {topic: last seq recorded}."""
+        last = {n: (topics.get(n) or {}).get("last_seq") for n in self._tails()}
+        return {n: last[n] for n, want in self._tails().items() if last[n] is None or last[n] < want}
+
     def _confirm_record(self) -> None:
-        """Wait until the recorder reports the run's last /surface/state sample and nothing more arrives."""
-        k_final = round(_sim_ns(self.finished) / self.h_ns)
+        """Wait until the recorder reports every lock-step topic's last sample of the run and nothing more
+        arrives (a reliable sample lost on loopback is repaired at the writer's next heartbeat, seconds later:
+        the nodes stay up meanwhile)."""
         deadline = time.monotonic() + self.cfg.record_timeout
         seen, since = None, time.monotonic()
         warned = False
@@ -769,21 +783,18 @@ class _Run:
             st = self.watcher.status or {}
             if st is not seen:
                 seen, since = st, time.monotonic()
-            last = ((st.get("topics") or {}).get("/surface/state") or {}).get("last_seq")
-            if last is not None and last >= k_final and time.monotonic() - since >= 0.5:
+            short = self._short(st.get("topics") or {})
+            if not short and time.monotonic() - since >= 0.5:
                 return
             rec = next((p for p in self.procs if p.name == "recorder"), None)
             if rec is None or not rec.alive() or self._interrupted():
                 return
             if not warned and time.monotonic() - since > 3.0:
                 warned = True
-                self.say(f"waiting for the recorder to confirm the run's last samples (it reports /surface/state "
-                         f"up to seq {last}, the run ended at seq {k_final}; up to {self.cfg.record_timeout:g} s)")
-        self.verdict.add(INVALID, "record_unconfirmed",
-                         f"the recorder did not confirm the run's last samples within {self.cfg.record_timeout:g} s "
-                         f"of the end (its last status: /surface/state up to seq "
-                         f"{((self.watcher.status or {}).get('topics') or {}).get('/surface/state', {}).get('last_seq')}"
-                         f", the run ended at seq {k_final})", "recorder")
+                self.say(f"waiting for the recorder to confirm the run's last samples (up to "
+                         f"{self.cfg.record_timeout:g} s; still short: "
+                         + ", ".join(f"{n} at seq {s_}" for n, s_ in short.items()) + ")")
+        # what is still missing is judged in _judge_record (record_short)
 
     # -- the verdict ----------------------------------------------------------------------------
     def _judge_run(self) -> None:
@@ -827,19 +838,16 @@ class _Run:
         if topics is None:
             v.add(INVALID, "record_unconfirmed", "the recorder never reported what it recorded", "recorder")
             return
+        takeover = self._takeovers()
         for t in RECORDED:
             d = topics.get(t.name)
             if d is None or not t.sequenced:
                 continue
             own = t.publisher in NODE_NAMES
             problems = []
-            stood_in = t.name in ("/ha/state", "/eha/state") and f"{t.name.split('/')[1]}_plant" in self.lost
-            if stood_in and d.get("out_of_order") == 1:
-                # the stand-in's first state repeats the lost actuator's last one (same step); analyze checks that
-                # this is what the repeat is
-                v.add(INFO, "standin_overlap", f"{t.name}: one seq repeated, at the stand-in's takeover",
-                      "recorder")
-                d = dict(d, out_of_order=0)
+            k_t = takeover.get(t.name)
+            if k_t is not None:
+                d = self._standin_record(t.name, d, k_t)
             if d.get("missing"):
                 problems.append(("record_lost", f"{d['missing']} message(s) missing by seq gaps"))
             if d.get("first_seq"):
@@ -859,10 +867,35 @@ class _Run:
                     v.add(INFO, "record_external", f"{t.name} (published outside the run): {what}", "recorder")
         if self.finished is not None:
             k_final = round(_sim_ns(self.finished) / self.h_ns)
-            last = (topics.get("/surface/state") or {}).get("last_seq")
-            if last is None or last < k_final:
-                v.add(INVALID, "record_short", f"the bag's /surface/state ends at seq {last}, the run at seq {k_final} "
-                      f"(t = {_sim_s(self.finished):.3f} s)", "recorder")
+            for name, last in self._short(topics).items():
+                v.add(INVALID, "record_short", f"{name}: the record ends at seq {last}, the run's last is "
+                      f"{self._tails()[name]} (step {k_final}, t = {_sim_s(self.finished):.3f} s)", "recorder")
+
+    def _takeovers(self) -> dict[str, int]:
+        """State topic of each lost actuator -> the step its stand-in took over (surface_plant's actuator_lost
+        event): the stand-in's first state has that seq."""
+        out = {}
+        for ev in self.faults:
+            if ev.kind == "actuator_lost" and ev.target in self.lost:
+                out.setdefault(f"/{ev.target.split('_')[0]}/state", round(_sim_ns(ev) / self.h_ns))
+        return out
+
+    def _standin_record(self, name: str, d: dict[str, Any], k_t: int) -> dict[str, Any]:
+        """A lost actuator's state topic at the takeover: the actuator's last states that never reached the
+        recorder (it died with them unsent) and the step both the actuator and its stand-in published are
+        consequences of the loss, reported as such; anything else is judged as usual."""
+        d = dict(d)
+        for a, b in d.get("gaps") or []:
+            if b == k_t - 1:
+                self.verdict.add(DEGRADED, "standin_gap", f"{name}: the lost actuator's last {b - a + 1} state(s) "
+                                 f"(seq {a}..{b}) never reached the recorder; its stand-in continues from seq {k_t}",
+                                 "recorder")
+                d["missing"] = max(0, int(d.get("missing") or 0) - (b - a + 1))
+        if d.get("out_of_order") == 1:
+            self.verdict.add(INFO, "standin_overlap", f"{name}: one seq repeated, at the stand-in's takeover (seq "
+                             f"{k_t}): the actuator's own state and the stand-in's", "recorder")
+            d["out_of_order"] = 0
+        return d
 
     def _publish_verdict(self) -> None:
         from interfaces.msg import RunVerdict  # noqa: PLC0415
