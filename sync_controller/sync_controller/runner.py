@@ -759,9 +759,9 @@ class _Run:
             victim.signal(signal.SIGKILL)
 
     def _tails(self) -> dict[str, int]:
-        """The last seq each lock-step topic of the run's nodes must reach in the record: the run's last step
-        k (states, commands, trajectory) or k - 1 (force maps and the load announce the coming step); the
-        force map of a lost actuator ends with it."""
+        """The last seq each lock-step topic of the run's nodes must reach in the record: k - 1 for the run's
+        last step k (states, commands and trajectory end at k, force maps and the load, which announce the
+        coming step, at k - 1: one bound for all, as analyze uses); topics of a lost node end with it."""
         k = round(_sim_ns(self.finished) / self.h_ns)
         return {t.name: k - 1 for t in RECORDED
                 if t.sequenced and t.publisher in NODE_NAMES and t.publisher not in self.lost}
