@@ -43,6 +43,7 @@ from actuation_core.topics import RECORDED, TOPICS, by_name
 from actuation_core.verdict import (DEGRADED, EXIT_CODES, EXIT_USAGE, FAILED, INFO, INVALID, LEVELS, NOMINAL, Reason,
                                     Verdict,
                                     fault_reason)
+from sync_controller.controllers import CONTROLLERS
 from sync_controller.scenarios import SCENARIOS, scenario_overrides
 
 __all__ = ["RunConfig", "RunResult", "RunError", "run_scenario", "resolve_executable", "loopback_env",
@@ -1021,7 +1022,7 @@ def main(argv: list[str] | None = None) -> int:
                                         "complete), 2 bad options. The verdict and every reason are printed at "
                                         "the end and published on /run/verdict (recorded in the bag).")
     ap.add_argument("--scenario", default="square", choices=sorted(SCENARIOS))
-    ap.add_argument("--controller", default="pid", choices=("pid", "integrated_fuzzy"))
+    ap.add_argument("--controller", default="pid", choices=CONTROLLERS)
     ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds (default 5; (0, 1e5])")
     ap.add_argument("--control-rate", type=float, default=1000.0,
                     help="controller rate = exchange rate [Hz]: 1e9/n for a whole n in [1e4, 1e8] ns (default 1000)")
