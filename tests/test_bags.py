@@ -644,3 +644,104 @@ def test_analyze_reads_a_bag_of_another_writer(tmp_path):
 
     for k in METRIC_KEYS:
         assert m_other[k] == pytest.approx(m_ours[k], rel=1e-12, abs=1e-12), k
+
+
+# ------------------------------------------------------------------------------ load_trace gaps
+def _write_trace_bag(path: Path, n: int = 200, drop: dict | None = None, extra: dict | None = None) -> None:
+    """A bag of every trace topic, steps 0..n-1 at 1 ms, value = step index; ``drop``: {topic: steps left out},
+    ``extra``: {topic: [(step, value[, seq])]} further messages (a second publisher's, or a stand-in's repeat)."""
+    from rclpy.serialization import serialize_message
+
+    from bags.bagio import BagWriter
+    from bags.msgdefs import full_definition, type_hash
+    from actuation_core.topics import by_name
+    from bags.traces import TRACE_TOPICS
+    from interfaces.msg import ActuatorCommand, ActuatorState, ControllerState, SurfaceState
+
+    make = {"/surface/state": lambda k, v: SurfaceState(seq=k, position=v, velocity=v, load=v, ha_force=v,
+                                                        eha_force=-v),
+            "/ha/state": lambda k, v: ActuatorState(seq=k, position=v, velocity=v, load_pressure=v),
+            "/eha/state": lambda k, v: ActuatorState(seq=k, position=v, velocity=v, load_pressure=v),
+            "/controller/state": lambda k, v: ControllerState(seq=k, demand=v, reference_position=v),
+            "/actuators/command": lambda k, v: ActuatorCommand(seq=k, ha_current=v, eha_voltage=v)}
+    w = BagWriter(path)
+    ch = {t: w.add_topic(t, by_name(t).type, definition=full_definition(by_name(t).type),
+                         type_hash=type_hash(by_name(t).type)) for t in TRACE_TOPICS}
+    msgs = [(k, t, float(k), k) for k in range(n) for t in TRACE_TOPICS if k not in (drop or {}).get(t, ())]
+    msgs += [(e[0], t, float(e[1]), e[2] if len(e) > 2 else e[0]) for t, kv in (extra or {}).items() for e in kv]
+    for i, (k, t, v, seq) in enumerate(sorted(msgs, key=lambda m: m[0])):
+        m = make[t](seq, v)
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(k * 1_000_000, 10**9)
+        w.write(ch[t], k * 1_000_000, serialize_message(m), k * 1_000_000, i)
+    w.close()
+
+
+def test_load_trace_refuses_lost_samples_and_never_shifts_the_rest(tmp_path):
+    """A bag that lost samples (seq gaps) is refused by default with one line naming the topic and the steps;
+    with gaps='nan' the trace keeps one sample per step, NaN where the bag has none, so it stays aligned with
+    the reference (before: /surface/state's samples were read as they came, a lost one shifted every later
+    value by a step, and a lost actuator state gave no sign at all)."""
+    import warnings
+
+    from bags.traces import TraceGapError, TraceGapWarning, load_trace
+
+    whole = tmp_path / "whole"
+    _write_trace_bag(whole)
+    tr = load_trace(whole)
+    assert tr["t"].size == 200 and np.array_equal(tr["surface_position"], np.arange(200.0))
+    assert np.allclose(tr["t"], np.arange(200) * 1e-3, rtol=0, atol=1e-12)
+
+    lost = tmp_path / "lost"
+    _write_trace_bag(lost, drop={"/surface/state": [0, 1, 50, 51, 52], "/eha/state": [120]})
+    with pytest.raises(TraceGapError) as e:
+        load_trace(lost)
+    msg = str(e.value)
+    assert "\n" not in msg and "/surface/state misses 5 of 200 samples" in msg and "step 50..52" in msg
+    assert "step 0..1" in msg and "/eha/state" in msg
+    assert len(e.value.gaps) == 2 and "step 120" in e.value.gaps[1]
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        tr = load_trace(lost, gaps="nan")
+    assert [x.category for x in w] == [TraceGapWarning, TraceGapWarning]
+    assert tr["t"].size == 200 and np.allclose(tr["t"], np.arange(200) * 1e-3, rtol=0, atol=1e-12)
+    pos = tr["surface_position"]
+    assert np.isnan(pos[[0, 1, 50, 51, 52]]).all()
+    keep = np.setdiff1d(np.arange(200), [0, 1, 50, 51, 52])
+    assert np.array_equal(pos[keep], keep.astype(float))              # nothing shifted
+    assert np.isnan(tr["eha_position"][120]) and np.isnan(tr["eha_position"]).sum() == 1
+    assert np.array_equal(tr["ha_position"], np.arange(200.0))        # a whole topic stays whole
+
+    # a lost command (the controller's topic): refused as well, named
+    cmd = tmp_path / "cmd"
+    _write_trace_bag(cmd, drop={"/actuators/command": [10]})
+    with pytest.raises(TraceGapError, match=r"/actuators/command misses 1 of 200 samples: t = 0.010 s \(step 10\)"):
+        load_trace(cmd)
+    with pytest.raises(ValueError, match="gaps="):
+        load_trace(whole, gaps="ignore")
+
+
+def test_load_trace_refuses_two_different_samples_of_one_step(tmp_path):
+    """A second publisher's sample of a step (another run on the domain) is never taken for the run's; a
+    repeat with the same values (a stand-in taking over the step the lost actuator had published) is one."""
+    from bags.traces import TraceGapError, load_trace
+
+    repeat = tmp_path / "repeat"
+    _write_trace_bag(repeat, extra={"/eha/state": [(100, 100.0)]})
+    assert np.array_equal(load_trace(repeat)["eha_position"], np.arange(200.0))
+    other = tmp_path / "other"
+    _write_trace_bag(other, extra={"/ha/state": [(30, -5.0), (31, -5.0)]})
+    with pytest.raises(TraceGapError, match=r"/ha/state holds two different samples of 2 step\(s\)"):
+        load_trace(other)
+    with pytest.warns(UserWarning):
+        tr = load_trace(other, gaps="nan")
+    assert np.isnan(tr["ha_position"][[30, 31]]).all() and np.isnan(tr["ha_position"]).sum() == 2
+    # a second run's surface samples at the same seqs: the steps are not one run's
+    mixed = tmp_path / "mixed"
+    _write_trace_bag(mixed, extra={"/surface/state": [(5, 99.0)]})
+    with pytest.raises(TraceGapError, match="/surface/state holds two different samples of 1 step"):
+        load_trace(mixed)
+    # another run's sample with its own seq at a stamp of this one: no step grid at all, refused
+    foreign = tmp_path / "foreign"
+    _write_trace_bag(foreign, extra={"/surface/state": [(5, 5.0, 700)]})
+    with pytest.raises(TraceGapError, match=r"/surface/state: 201 \(stamp, seq\) pairs for 200 stamps"):
+        load_trace(foreign)

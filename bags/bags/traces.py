@@ -11,7 +11,9 @@ On top of it:
 - :func:`load_trace` returns the layout of the monolithic reference (the keys of
   :data:`sync_controller.monolithic.TRACE_FIELDS`: plant values at the samples ``t_k``,
   commands and load over ``[t_k, t_k+1)``), so the distributed and monolithic runs
-  compare field by field;
+  compare field by field; a bag with lost samples is refused (:class:`TraceGapError`, one
+  line naming the topic and the gap) or, if asked, read onto the whole step grid with NaN
+  where samples are missing (:class:`TraceGapWarning`), never shifted or filled in silently;
 - :func:`recorded_inputs` turns the recorded demand and load into parameters of a new run;
 - :func:`bags.analyze.load_series` reads what the force-fighting analysis needs.
 """
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import os
 import sys
+import warnings
 from operator import attrgetter
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -29,13 +32,27 @@ from .bagio import bag_paths, fast_scan_supported, iter_raw, open_reader, scan_m
 from .columns import Columns
 from .common import BagError
 
-__all__ = ["TRACE_TOPICS", "read_columns", "load_trace", "recorded_inputs", "TraceError"]
+__all__ = ["TRACE_TOPICS", "read_columns", "load_trace", "recorded_inputs", "seq_gaps", "TraceError", "TraceGapError",
+           "TraceGapWarning"]
 
 PROGRESS_MIN = 200_000  # messages: show a progress bar by default from this size on
 
 
 class TraceError(BagError, ValueError):
     """The bag cannot give the series (missing topic or field, no messages)."""
+
+
+class TraceGapError(TraceError):
+    """The bag misses samples of a trace topic (or holds two different ones of one step): the trace would be
+    misaligned or hold values that are not the run's. ``gaps`` lists one line per topic."""
+
+    def __init__(self, message: str, gaps: list[str]) -> None:
+        super().__init__(message)
+        self.gaps = gaps
+
+
+class TraceGapWarning(UserWarning):
+    """:func:`load_trace` with ``gaps="nan"``: samples of a topic are missing and NaN in the trace."""
 
 
 #: topic -> [(trace key, field of the message)]
@@ -193,25 +210,137 @@ def _at(t_ns: np.ndarray, values: np.ndarray, at_ns: np.ndarray) -> np.ndarray:
     return col
 
 
-def load_trace(bag: Path | str, *, progress: bool | None = None,
-               topics: Iterable[str] = tuple(TRACE_TOPICS)) -> dict[str, np.ndarray]:
-    """Arrays of one run from ``bag``; samples are those of ``/surface/state``.
+def seq_gaps(seq: Any) -> list[tuple[int, int]]:
+    """The missing ranges ``(first, last)`` of a seq column between its smallest and largest value."""
+    u = np.unique(np.asarray(seq, dtype=np.int64))
+    at = np.flatnonzero(np.diff(u) > 1)
+    return [(int(u[i]) + 1, int(u[i + 1]) - 1) for i in at]
 
-    Raises :class:`TraceError` naming a missing topic.
+
+def _runs(idx: np.ndarray) -> list[tuple[int, int]]:
+    """Sorted indices as ``(first, last)`` runs of consecutive values."""
+    if idx.size == 0:
+        return []
+    cut = np.flatnonzero(np.diff(idx) > 1)
+    return [(int(a), int(b)) for a, b in zip(idx[np.r_[0, cut + 1]], idx[np.r_[cut, idx.size - 1]])]
+
+
+def _step_grid(t_ns: np.ndarray, seq: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None, str | None]:
+    """The stamps of every step up to the last /surface/state sample, the step index of each (its seq where
+    the bag has it: from seq 0 on; else from the first sample on), and None; a step the bag lacks is placed
+    by the step size (lock-step samples are ``k h`` apart). Samples that do not lie on one step grid give
+    back the stamps as they are, no step index, and why (the trace cannot be aligned)."""
+    stamps = np.unique(t_ns)
+    if stamps.size < 2:
+        return stamps, None, None
+    if seq is not None:
+        seq = seq.astype(np.int64)
+        pairs = np.unique(np.column_stack([t_ns, seq]), axis=0)
+        if pairs.shape[0] != stamps.size or np.unique(seq).size != stamps.size:
+            return stamps, None, (f"{pairs.shape[0]} (stamp, seq) pairs for {stamps.size} stamps and "
+                                  f"{np.unique(seq).size} seqs: not one run's steps")
+        k = pairs[:, 1]
+        if np.any(np.diff(k) <= 0):
+            return stamps, None, "seq does not grow with the stamp: not one run's steps"
+    else:
+        d = np.diff(stamps)
+        h = int(np.min(d))
+        if np.any(d % h):
+            return stamps, None, f"stamps {h} ns apart and others not a whole number of steps apart"
+        k = np.r_[0, np.cumsum(d // h)]
+    dk = np.diff(k)
+    h = int(np.round(np.median(np.diff(stamps) / dk)))
+    if h <= 0 or np.any(np.diff(stamps) != dk * h):
+        return stamps, None, f"stamps not k * {h} ns for their seq k: not one step grid"
+    # with seqs, the run's steps start at seq 0: a bag that begins later lacks the first ones
+    first = 0 if seq is not None and 0 <= k[0] and stamps[0] - k[0] * h >= 0 else int(k[0])
+    steps = np.arange(first, int(k[-1]) + 1)
+    return stamps[0] + (steps - k[0]) * h, steps, None
+
+
+def load_trace(bag: Path | str, *, progress: bool | None = None,
+               topics: Iterable[str] = tuple(TRACE_TOPICS), gaps: str = "raise") -> dict[str, np.ndarray]:
+    """Arrays of one run from ``bag``, one sample per step of ``/surface/state`` (from seq 0 to its last).
+
+    Parameters
+    ----------
+    bag : path-like
+        Bag directory (or its metadata.yaml or .mcap file).
+    progress : bool or None
+        Progress bar on stderr (see :func:`read_columns`).
+    topics : iterable of str
+        Topics of :data:`TRACE_TOPICS` to read (``/surface/state`` always is).
+    gaps : {"raise", "nan"}
+        What a bag with lost samples gives: a step of the run that ``/surface/state`` lacks (seq gap), a
+        step that another topic lacks, or two different samples of one step on a topic (a second
+        publisher). ``"raise"`` (default): :class:`TraceGapError`, one line naming the topic and the gap.
+        ``"nan"``: the trace still has one sample per step (a missing ``/surface/state`` step included, so
+        arrays stay aligned with the monolithic reference), NaN where the bag has no value (or two), and
+        one :class:`TraceGapWarning` per topic.
+
+    Raises
+    ------
+    TraceError
+        A missing topic, or no message; :class:`TraceGapError` for lost samples (``gaps="raise"``).
     """
+    if gaps not in ("raise", "nan"):
+        raise ValueError(f"gaps={gaps!r}: 'raise' or 'nan'")
     wanted = list(topics)
     if "/surface/state" not in wanted:
         wanted.insert(0, "/surface/state")
     cols = read_columns(bag, {t: [f for _, f in TRACE_TOPICS[t]] for t in wanted}, "for the force-fighting series",
-                        progress=progress)
-    stamps = np.unique(cols["/surface/state"]["t_ns"])
-    if stamps.size == 0:
+                        progress=progress, optional={t: ["seq"] for t in wanted})
+    surf = cols["/surface/state"]
+    if surf["t_ns"].size == 0:
         raise TraceError(f"{bag}: /surface/state holds no message")
-    out: dict[str, np.ndarray] = {"t": stamps * 1e-9}
+    grid, steps, misfit = _step_grid(surf["t_ns"], surf.get("seq"))
+
+    def where(idx: np.ndarray) -> str:
+        parts = []
+        for a, b in _runs(idx)[:3]:
+            span = f"t = {grid[a] * 1e-9:.3f}" + (f"..{grid[b] * 1e-9:.3f} s" if b > a else " s")
+            if steps is not None:
+                span += f" (step {steps[a]}" + (f"..{steps[b]})" if b > a else ")")
+            parts.append(span)
+        more = len(_runs(idx)) - 3
+        return ", ".join(parts) + (f" and {more} more gap(s)" if more > 0 else "")
+
+    problems: list[str] = [f"/surface/state: {misfit}"] if misfit else []
+    out: dict[str, np.ndarray] = {"t": grid * 1e-9}
     for topic in wanted:
         c = cols[topic]
+        t_ns = c["t_ns"]
+        # a step's sample on this topic: one message, or several with one value (e.g. a stand-in repeating the
+        # lost actuator's last state); several different values: not one run's sample
+        i = np.searchsorted(t_ns, grid, side="left")
+        j = np.searchsorted(t_ns, grid, side="right")
+        have = j > i
+        vals = np.column_stack([c[f] for _, f in TRACE_TOPICS[topic]]) if t_ns.size else np.empty((0, 1))
+        mixed = np.zeros(grid.size, dtype=bool)
+        multi = np.flatnonzero(j - i > 1)
+        for g in multi:
+            block = vals[i[g]:j[g]]
+            mixed[g] = not np.all((block == block[0]) | (np.isnan(block) & np.isnan(block[0])))
+        lost = np.flatnonzero(~have)
+        if lost.size:
+            problems.append(f"{topic} misses {lost.size} of {grid.size} samples: {where(lost)}")
+        if mixed.any():
+            problems.append(f"{topic} holds two different samples of {int(mixed.sum())} step(s), a second "
+                            f"publisher: {where(np.flatnonzero(mixed))}")
+        ok = have & ~mixed
         for key, field in TRACE_TOPICS[topic]:
-            out[key] = _at(c["t_ns"], c[field], stamps)
+            col = np.full(grid.size, np.nan)
+            col[ok] = c[field][j[ok] - 1]
+            out[key] = col
+    if problems:
+        if gaps == "raise":
+            head = problems[0] + (f" (and {len(problems) - 1} more: "
+                                  + "; ".join(p.split(" ", 1)[0] for p in problems[1:]) + ")"
+                                  if len(problems) > 1 else "")
+            raise TraceGapError(f"{bag}: {head}; the trace would be misaligned (load_trace(..., gaps='nan') reads "
+                                f"it with NaN there)", problems)
+        for p in problems:
+            warnings.warn(f"{bag}: {p} (NaN in the trace)", TraceGapWarning, stacklevel=2)
     return out
 
 
