@@ -40,6 +40,7 @@ wait until its publishers see the recorder, e.g. ``Publisher.get_subscription_co
 """
 from __future__ import annotations
 
+import faulthandler
 import json
 import signal
 import sys
@@ -341,6 +342,9 @@ def run(argv: list[str] | None = None) -> int:
     # Our own SIGINT/SIGTERM handlers only set a flag: the loop then stops between two messages,
     # so an interrupt never lands in the middle of writing a record.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    # the runner sends SIGUSR1 (actuation_core.ros.STACKS_SIGNAL) to a process that outlived SIGINT's grace,
+    # for its stacks: by default it would end the recorder in the middle of finalising the bag
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     writer: BagWriter | None = None
     rec: Recorder | None = None
     stop = stop_flag()

@@ -382,7 +382,11 @@ class _Proc:
 def _stop(procs: list[_Proc], grace: float = 5.0) -> list[str]:
     """SIGINT, then SIGTERM, then SIGKILL, each after a grace period; reap everything.
 
+    A process still there after SIGINT's grace first gets ``STACKS_SIGNAL`` (it prints the stacks of its
+    threads into its log, even when its Python threads cannot run), then SIGTERM.
     Returns, per process that needed more than SIGINT, what it took."""
+    from actuation_core.ros import STACKS_SIGNAL  # noqa: PLC0415
+
     escalated: dict[str, str] = {}
     for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 3.0), (signal.SIGKILL, 2.0)):
         alive = [p for p in procs if p.alive()]
@@ -391,6 +395,9 @@ def _stop(procs: list[_Proc], grace: float = 5.0) -> list[str]:
         for p in alive:
             if sig != signal.SIGINT:
                 escalated[p.name] = signal.Signals(sig).name
+            if sig == signal.SIGTERM:
+                p.signal(STACKS_SIGNAL)
+                time.sleep(0.2)
             p.signal(sig)
         deadline = time.monotonic() + wait
         while time.monotonic() < deadline and any(p.alive() for p in alive):
@@ -969,7 +976,8 @@ class _Run:
             else:
                 self.verdict.add(DEGRADED, "exit_at_shutdown",
                                  f"{p.name} exited with code {code} when stopped after the run"
-                                 f"{' (' + how + ')' if how else ''}; last lines of {p.log}:\n{p.tail(5)}", p.name)
+                                 f"{' (' + how + ')' if how else ''}; last lines of {p.log} (a hung node's stacks among them):\n"
+                                 f"{p.tail(40)}", p.name)
 
     def _result(self) -> RunResult:
         v = self.verdict
