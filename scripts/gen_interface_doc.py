@@ -173,17 +173,22 @@ def parse_definition(name: str, text: str, source: str) -> Definition:
         consts: list[Field] = []
         fields: list[Field] = []
         started = False
+        last: Field | None = None
         for raw in part.splitlines():
             line = raw.strip()
             if not line or line.startswith("#"):
                 if line.startswith("#") and not started and i == 0:
                     desc.append(line.lstrip("#").strip())
+                elif line.startswith("#") and last is not None and raw[:1].isspace():
+                    last.comment = f"{last.comment} {line.lstrip('#').strip()}".strip()  # indented continuation
+                else:
+                    last = None
                 continue
             started = True
             m = _LINE.match(line)
             if not m:
                 raise GenError(f"{source}: cannot parse line {raw!r}")
-            f = Field(m["type"], m["name"], (m["comment"] or "").strip(), m["value"])
+            f = last = Field(m["type"], m["name"], (m["comment"] or "").strip(), m["value"])
             (consts if f.value is not None else fields).append(f)
         sections.append((consts, fields))
     description = " ".join(d for d in desc if d).strip()

@@ -183,7 +183,7 @@ def test_bad_parameter_is_named_with_its_range(value, words):
     with pytest.raises(ParameterError) as exc:
         HAParams.from_values(values)
     text = str(exc.value)
-    assert "cylinder.area" in text and words in text and "(0, inf] m^2" in text
+    assert "cylinder.area" in text and words in text and "[1e-06, 1] m^2" in text
 
 
 def test_yaml_reads_ros_style_floats(tmp_path):

@@ -10,6 +10,16 @@ Per exchange step ``[t_k, t_k + h]``:
 3. it advances its state to ``t_k + h`` and starts again at 1.
 
 ``ha_plant`` and ``eha_plant`` are this node with their own model.
+
+Run integrity (:mod:`actuation_core.integrity`): the node adopts the run id of a start message
+(``InterfaceTrajectory`` with nodes = 0) it may accept, and then takes only that run's trajectory and
+command for the step it is at (stamp, seq), once, with finite values; anything else is rejected and
+reported (``actuation_core.ros.Guard``). A command stamped ahead of the step is held back, never used:
+commands are sent for the step the actuator is at, so one that arrives early is reported when the
+actuator reaches its step (or the run ends), unless the node was stood in for meanwhile. Once a
+trajectory names this actuator in ``stood_in``, or its own physics gives a non-finite value (reported
+on ``/faults`` as ``non_finite``, which makes the master fail the run), the node stays silent until
+the next run starts.
 """
 from __future__ import annotations
 
@@ -21,10 +31,11 @@ from rclpy.node import Node
 
 from actuation_core.coupling import ActuatorCoupling
 from actuation_core.cylinder import MODES
+from actuation_core.integrity import MAX_NODES, MAX_STEP, finite, non_finite, refuse_start, run_text
 from actuation_core.lti import LinearModel
 from actuation_core.params import Spec
 from actuation_core.plant_fault import VALVE_JAM, PlantFault, fault_specs
-from actuation_core.ros import declare_and_validate, fault_event, float_array, from_stamp, qos, to_stamp
+from actuation_core.ros import Guard, declare_and_validate, float_array, from_stamp, qos, to_stamp
 
 __all__ = ["ActuatorSpec", "ActuatorNode"]
 
@@ -44,6 +55,9 @@ class ActuatorSpec:
 
 class ActuatorNode(Node):
     """One actuator in the lock-step exchange."""
+
+    #: commands stamped ahead of the step that are held back before the excess is rejected at once
+    AHEAD_LIMIT = 1000
 
     def __init__(self, spec: ActuatorSpec):
         super().__init__(f"{spec.name}_plant")
@@ -69,81 +83,198 @@ class ActuatorNode(Node):
         self._x = np.zeros(self.models["active"].A.shape[0])
         self._xd = 0.0                     # surface position at the start of the current step
         self._t_ns: int | None = None      # start of the current step
+        self._k = 0                        # index (seq) of the current step
         self._u = 0.0                      # last applied command
-        self._commands: dict[int, float] = {}
+        self._command: tuple[float, str] | None = None   # command of the current step
+        self._ahead: dict[int, int] = {}   # stamp -> count of commands stamped ahead of the step, held back
         self._trajectory = None
+        self.run_id = 0
+        self._previous_run = 0
+        self._past_runs: set[int] = set()
+        self._silent = ""                  # why this node takes no part in the rest of its run ("": it does)
         self._seq_state = 0
         self._seq_map = 0
         self._pub_state = self.create_publisher(ActuatorState, f"/{spec.name}/state", qos(f"/{spec.name}/state"))
         self._pub_map = self.create_publisher(InterfaceMap, f"/{spec.name}/interface_map",
                                               qos(f"/{spec.name}/interface_map"))
         self._pub_fault = self.create_publisher(FaultEvent, "/faults", qos("/faults"))
+        self.guard = Guard(self, FaultEvent, self._pub_fault, lambda: self._t_ns or 0)
         self.create_subscription(ActuatorCommand, "/actuators/command", self._on_command, qos("/actuators/command"))
         self.create_subscription(InterfaceTrajectory, "/surface/interface_trajectory", self._on_trajectory,
                                  qos("/surface/interface_trajectory"))
         self.get_logger().info(f"{spec.name} model ready: states {', '.join(self.models['active'].states)}")
 
     # -- callbacks --------------------------------------------------------------------------------
+    def _of_run(self, topic: str, msg) -> bool:
+        """True for a message of the run this node takes part in; rejects another run's."""
+        if msg.run_id == self.run_id and self.run_id:
+            return not self._silent
+        if msg.run_id == self._previous_run:
+            return False  # the last messages of the run before this one, still in flight at its end
+        self.guard.reject(topic, "not this run's", f"run id {run_text(msg.run_id)}, stamp "
+                          f"{from_stamp(msg.header.stamp) * 1e-9:.6f} s, seq {msg.seq}; "
+                          + (f"this node is in run {run_text(self.run_id)}" if self.run_id else "no run started yet"))
+        return False
+
     def _on_command(self, msg) -> None:
-        mode = MODES[1] if getattr(msg, f"{self.spec.name}_mode") == self._State.MODE_DAMPING else MODES[0]
-        self._commands[from_stamp(msg.header.stamp)] = (float(getattr(msg, self.spec.command_field)), mode)
+        topic = "/actuators/command"
+        if not self._of_run(topic, msg):
+            return
+        value = getattr(msg, self.spec.command_field)
+        mode_code = getattr(msg, f"{self.spec.name}_mode")
+        if not finite(value, msg.step) or mode_code > self._State.MODE_DAMPING:
+            self.guard.reject(topic, "not finite", f"{self.spec.command_field} {value!r}, step {msg.step!r} s, "
+                              f"{self.spec.name}_mode {mode_code}")
+            return
+        t_ns = from_stamp(msg.header.stamp)
+        if t_ns > self._t_ns:  # never sent for a step this node has not reached: held back, reported there
+            if len(self._ahead) >= self.AHEAD_LIMIT:
+                self.guard.reject(topic, "stamp ahead of the step", f"stamp {t_ns * 1e-9:.6f} s while this actuator "
+                                  f"is at {self._t_ns * 1e-9:.6f} s, and {self.AHEAD_LIMIT} more are held back")
+                return
+            self._ahead[t_ns] = self._ahead.get(t_ns, 0) + 1
+            return
+        if t_ns < self._t_ns or self._command is not None or msg.seq != self._k:
+            reason = "stamp behind the step" if t_ns < self._t_ns else "duplicate" if self._command is not None \
+                else "out of sequence"
+            self.guard.reject(topic, reason, f"stamp {t_ns * 1e-9:.6f} s, seq {msg.seq}; this actuator is at the "
+                              f"step starting at {self._t_ns * 1e-9:.6f} s (seq {self._k})")
+            return
+        self._command = (float(value), MODES[1] if mode_code == self._State.MODE_DAMPING else MODES[0])
         self._try_advance()
 
     def _on_trajectory(self, msg) -> None:
+        topic = "/surface/interface_trajectory"
         if msg.nodes == 0:  # start of a run: initial state at the stamp
-            self._x[:] = 0.0
-            self._xd = 0.0
-            self._u = 0.0
-            self.mode = self._next_mode = "active"
-            self._commands.clear()
-            if self._fault_on:
-                self.models = {mode: self._make_model(mode, None) for mode in MODES}
-                self._couplings.clear()
-            self._fault_on, self._jammed = False, None
-            self._seq_state = self._seq_map = 0
-            self._t_ns = from_stamp(msg.header.stamp)
-            self._gain_sent_for = None
-            self._publish(msg.next_step, msg.next_nodes)
+            why = refuse_start(self.run_id, msg.run_id, self._past_runs)
+            if why is None and (from_stamp(msg.header.stamp) != 0 or msg.seq != 0 or not self._valid_next(msg)):
+                why = (f"a start stamped {from_stamp(msg.header.stamp) * 1e-9:.6f} s, seq {msg.seq}, next step "
+                       f"{msg.next_step!r} s with {msg.next_nodes} nodes (a run starts at t = 0, seq 0)")
+            if why is not None:
+                self.guard.reject(topic, "start refused", why)
+                return
+            self._start(msg)
+            return
+        if not self._of_run(topic, msg):
+            return
+        if self.spec.name in msg.stood_in:
+            self._stood_in(msg)
+            return
+        end_ns = from_stamp(msg.header.stamp)
+        c = self._coupling
+        if not finite(msg.position, msg.step, msg.next_step) or not self._valid_next(msg) \
+                or msg.nodes != c.nodes or abs(msg.step - c.dt) > 1e-12 or len(msg.position) != msg.nodes:
+            self.guard.reject(topic, "not finite or wrong layout", f"stamp {end_ns * 1e-9:.6f} s: step {msg.step!r} s "
+                              f"with {msg.nodes} nodes, {len(msg.position)} positions, next step {msg.next_step!r} s "
+                              f"with {msg.next_nodes} nodes (finite? {finite(msg.position)}); this actuator's step "
+                              f"is {c.dt} s with {c.nodes} nodes")
+            return
+        if end_ns - round(msg.step * 1e9) != self._t_ns or msg.seq != self._k + 1 or self._trajectory is not None:
+            reason = ("duplicate" if self._trajectory is not None else "out of sequence"
+                      if end_ns - round(msg.step * 1e9) == self._t_ns else "stamp not of the step")
+            self.guard.reject(topic, reason, f"the trajectory of the step ending at {end_ns * 1e-9:.6f} s (seq "
+                              f"{msg.seq}) does not follow this actuator's step starting at {self._t_ns * 1e-9:.6f} s "
+                              f"(seq {self._k}): discarded, the actuator waits for its own step's trajectory")
             return
         self._trajectory = msg
         self._try_advance()
 
+    @staticmethod
+    def _valid_next(msg) -> bool:
+        return msg.next_nodes == 0 or (0 < msg.next_step <= MAX_STEP and 0 < msg.next_nodes <= MAX_NODES)
+
+    def _start(self, msg) -> None:
+        """A new run: reset to the initial state, publish it and the map of the first step."""
+        self.guard.new_run(msg.run_id)
+        self._past_runs.add(self.run_id)
+        self._previous_run, self.run_id = self.run_id, msg.run_id
+        self._silent = ""
+        self._x[:] = 0.0
+        self._xd = 0.0
+        self._u = 0.0
+        self.mode = self._next_mode = "active"
+        self._command = None
+        self._ahead.clear()
+        self._trajectory = None
+        if self._fault_on:
+            self.models = {mode: self._make_model(mode, None) for mode in MODES}
+            self._couplings.clear()
+        self._fault_on, self._jammed = False, None
+        self._seq_state = self._seq_map = 0
+        self._k = 0
+        self._t_ns = from_stamp(msg.header.stamp)
+        self._gain_sent_for = None
+        self._publish(msg.next_step, msg.next_nodes)
+
+    def _stood_in(self, msg) -> None:
+        """The surface has taken this actuator over (it was silent past sim.peer_timeout): stay silent."""
+        t = from_stamp(msg.header.stamp) * 1e-9
+        why = (f"surface_plant stands in for {self.get_name()} (its map for t = {self._t_ns * 1e-9:.3f} s came too "
+               f"late); this node resumed at t = {t:.3f} s of the run and stays silent until the next run starts")
+        self.get_logger().error(why)
+        self.guard.fault("stood_in", self.get_name(), why, self._Fault.SEVERITY_DEGRADED, from_stamp(msg.header.stamp))
+        self._go_silent("stood in for")
+
+    def _go_silent(self, why: str) -> None:
+        self._silent = why
+        self._ahead.clear()  # they were the run's commands for the stand-in's steps
+        self._command = self._trajectory = None
+        self.guard.end_of_run()
+
     # -- stepping ---------------------------------------------------------------------------------
     def _try_advance(self) -> None:
         traj = self._trajectory
-        if traj is None or self._t_ns is None or self._t_ns not in self._commands:
-            return
-        end_ns = from_stamp(traj.header.stamp)
-        if end_ns - round(traj.step * 1e9) != self._t_ns:
-            self._fail(f"surface trajectory for the step ending at {end_ns * 1e-9:.6f} s does not follow "
-                       f"this actuator's step starting at {self._t_ns * 1e-9:.6f} s")
+        if traj is None or self._command is None:
             return
         self._trajectory = None
-        u, self._next_mode = self._commands.pop(self._t_ns)
+        u, self._next_mode = self._command
+        self._command = None
         if self._jammed is not None:  # the spool is stuck where it was: the current has no effect
             u = self._jammed
         xd_nodes = np.asarray(traj.position)
         self._x = self._coupling.advance(self._x, self._xd, xd_nodes, u)
         self._xd = float(xd_nodes[-1])
         self._u = u
-        self._t_ns = end_ns
+        self._t_ns = from_stamp(traj.header.stamp)
+        self._k += 1
+        if self._ahead:
+            self._reject_ahead(final=traj.next_nodes == 0)
         self._publish(traj.next_step, traj.next_nodes)
+        if traj.next_nodes == 0:
+            self.guard.end_of_run()
+
+    def _reject_ahead(self, final: bool) -> None:
+        """Commands held back for a step this node has now passed (or the run ended) were none of the run's.
+
+        One held back for the step just reached is judged at the next step: until then a trajectory may
+        still say that this node was stood in for (its commands then went to the stand-in).
+        """
+        due = [t for t in self._ahead if final or t < self._t_ns]
+        for t in sorted(due):
+            for _ in range(self._ahead.pop(t)):
+                self.guard.reject("/actuators/command", "stamp ahead of the step",
+                                  f"stamp {t * 1e-9:.6f} s arrived before this actuator reached that step (the "
+                                  f"controller commands the step an actuator is at): discarded, never applied")
 
     def _publish(self, next_step: float, next_nodes: int) -> None:
         stamp = to_stamp(self._t_ns)
         y = self.models[self.mode].output(self._x, np.array([self._u, self._xd]))
+        if not finite(y, self._x):
+            self._non_finite({"state": self._x, "outputs (force, position, velocity, load pressure)": y})
+            return
         st = self._State()
         st.header.stamp = stamp
         st.header.frame_id = self.spec.name
         st.seq = self._seq_state
+        st.run_id = self.run_id
         st.mode = self._State.MODE_DAMPING if self.mode == "damping" else self._State.MODE_ACTIVE
         st.force, st.position, st.velocity, st.load_pressure = (float(v) for v in y[:4])
         st.command = self._u
         for key, value in self._extra(self._x, self._u).items():
             setattr(st, key, value)
-        self._pub_state.publish(st)
-        self._seq_state += 1
         if next_nodes == 0:  # the run is over
+            self._pub_state.publish(st)
+            self._seq_state += 1
             return
         if not self._fault_on and self._fault.due(self._t_ns):
             self._inject_fault()
@@ -159,15 +290,24 @@ class ActuatorNode(Node):
         imap = c.interface_map(self._x, self._xd)
         if self._jammed is not None:  # the surface solves with the command sent: fold the held one in
             imap = imap.with_command_held(self._jammed)
+        send_gain = c is not self._gain_sent_for  # constant for a given model and step: sent when it changes
+        if not finite(imap.force_start, imap.offset, imap.command_gain, imap.surface_gain if send_gain else 0.0):
+            self._non_finite({"force_start": imap.force_start, "offset": imap.offset,
+                              "command_gain": imap.command_gain, "surface_gain": imap.surface_gain.ravel()},
+                             f"the interface map of the step of {next_step:g} s with {next_nodes} nodes")
+            return
+        self._pub_state.publish(st)
+        self._seq_state += 1
         m = self._Map()
         m.header.stamp = stamp
         m.header.frame_id = self.spec.name
         m.seq = self._seq_map
+        m.run_id = self.run_id
         m.step = next_step
         m.nodes = int(next_nodes)
         m.force_start = imap.force_start
         m.offset = float_array(imap.offset)
-        if c is not self._gain_sent_for:  # constant for a given model and step: send it when it changes
+        if send_gain:
             m.surface_gain = float_array(imap.surface_gain)
             self._gain_sent_for = c
         m.command_gain = float_array(imap.command_gain)
@@ -175,6 +315,18 @@ class ActuatorNode(Node):
         m.state = float_array(self._x)
         self._pub_map.publish(m)
         self._seq_map += 1
+
+    def _non_finite(self, named: dict, what: str = "the model") -> None:
+        """This node's own physics gave a non-finite value: report it (the master fails the run), stay silent."""
+        why = (f"{self.get_name()}: non-finite value in {what} at t = {self._t_ns * 1e-9:.6f} s: {non_finite(named)} "
+               f"(check the {self.spec.name}.* parameters)")
+        self.get_logger().fatal(why)
+        self.guard.fault("non_finite", self.get_name(), why, self._Fault.SEVERITY_INVALID)
+        self._go_silent("non-finite physics")
+
+    def close(self) -> None:
+        """At shutdown: log what the last run rejected or ignored (actuation_core.ros.run calls it)."""
+        self.guard.end_of_run()
 
     def _inject_fault(self) -> None:
         """The plant fault starts with the step beginning now."""
@@ -189,10 +341,4 @@ class ActuatorNode(Node):
             detail = f"{self.spec.faults[kind]} (fault.factor = {self._fault.factor:g})"
         t = self._t_ns * 1e-9
         self.get_logger().warn(f"fault injected at t = {t:.3f} s: {kind}: {detail}")
-        self._pub_fault.publish(fault_event(self._Fault, self._t_ns, self.get_name(), kind, self.get_name(), detail,
-                                            severity=self._Fault.SEVERITY_DEGRADED))
-
-    def _fail(self, why: str) -> None:
-        self.get_logger().fatal(why)
-        self.exit_code = 1
-        self.done = True
+        self.guard.fault(kind, self.get_name(), detail, self._Fault.SEVERITY_DEGRADED)

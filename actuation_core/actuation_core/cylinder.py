@@ -20,16 +20,17 @@ from actuation_core.params import Spec, non_negative, positive
 __all__ = ["CYLINDER_SPECS", "Cylinder", "OUTPUTS", "cylinder_matrices"]
 
 CYLINDER_SPECS: tuple[Spec, ...] = (
-    positive("cylinder.area", "m^2", "piston area A"),
-    positive("cylinder.bulk_modulus", "Pa", "effective bulk modulus E"),
-    positive("cylinder.volume", "m^3", "total cylinder volume V"),
-    positive("cylinder.rod_mass", "kg", "mass of the cylinder rod m"),
-    non_negative("cylinder.viscous_damping", "N*s/m", "viscous resistance in the cylinder B"),
-    non_negative("cylinder.leakage", "m^3/(s*Pa)", "leakage coefficient C_l"),
-    positive("transmission_stiffness", "N/m", "stiffness K of the rod-surface attachment (missing from Table 5)"),
+    Spec("cylinder.area", "m^2", "piston area A", low=1e-6, high=1.0),
+    Spec("cylinder.bulk_modulus", "Pa", "effective bulk modulus E", low=1e6, high=1e10),
+    Spec("cylinder.volume", "m^3", "total cylinder volume V", low=1e-8, high=1.0),
+    Spec("cylinder.rod_mass", "kg", "mass of the cylinder rod m", low=1e-3, high=1e5),
+    non_negative("cylinder.viscous_damping", "N*s/m", "viscous resistance in the cylinder B", high=1e8),
+    non_negative("cylinder.leakage", "m^3/(s*Pa)", "leakage coefficient C_l", high=1e-6),
+    Spec("transmission_stiffness", "N/m", "stiffness K of the rod-surface attachment (missing from Table 5)",
+         low=1e3, high=1e10),
     positive("damping_mode.coefficient", "N*s/m",
              "passive (damping) mode: viscous coefficient of the bypassed cylinder, chambers joined by an orifice",
-             default=5.0e4),
+             default=5.0e4, high=1e8),
 )
 
 #: operating modes of an actuator model

@@ -26,7 +26,11 @@ from typing import Any, Iterable, Mapping
 import yaml
 
 __all__ = ["Spec", "ParameterError", "validate", "load_section", "flatten", "subtree", "default_params_file",
-           "yaml_value"]
+           "yaml_value", "MAX_SIM_TIME"]
+
+#: the longest simulated time a run may have [s] (sim.duration's upper limit): every simulated-time
+#: parameter (fault and load times) lies in [0, MAX_SIM_TIME]
+MAX_SIM_TIME = 1e5
 
 
 class ParameterError(ValueError):

@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from actuation_core.params import Spec, validate
+from actuation_core.params import MAX_SIM_TIME, Spec, validate
 
 __all__ = ["VALVE_JAM", "PlantFault", "fault_specs"]
 
@@ -30,7 +30,7 @@ def fault_specs(faults: Mapping[str, str]) -> tuple[Spec, ...]:
     return (
         Spec("fault.kind", "-", f"plant fault to inject: {help_}", kind=str, choices=("none", *faults),
              default="none"),
-        Spec("fault.time", "s", "simulated time the fault starts", low=0.0, default=1.0),
+        Spec("fault.time", "s", "simulated time the fault starts", low=0.0, high=MAX_SIM_TIME, default=1.0),
         Spec("fault.factor", "-", "fraction of the faulty quantity that remains (0: total loss)", low=0.0, high=1.0,
              default=0.0),
     )

@@ -28,8 +28,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProf
 from actuation_core.params import ParameterError, Spec, default_params_file, validate
 from actuation_core.topics import Topic, by_name
 
-__all__ = ["qos", "declare_and_validate", "float_array", "to_stamp", "from_stamp", "fault_event", "loopback_env",
-           "run", "ParameterError"]
+__all__ = ["qos", "declare_and_validate", "float_array", "to_stamp", "from_stamp", "fault_event", "Guard",
+           "loopback_env", "run", "ParameterError"]
 
 NS_PER_S = 1_000_000_000
 
@@ -101,17 +101,134 @@ def from_stamp(stamp) -> int:
 
 
 def fault_event(msg_type: Any, t_ns: int, source: str, kind: str, target: str, detail: str, *,
-                severity: int) -> Any:
+                severity: int, run_id: int) -> Any:
     """An ``interfaces/msg/FaultEvent`` (``msg_type``) stamped ``t_ns`` of simulated time.
 
     ``severity`` is one of ``msg_type.SEVERITY_INFO``, ``SEVERITY_DEGRADED``, ``SEVERITY_INVALID``: what the
-    event does to the run's verdict.
+    event does to the run's verdict; ``run_id`` the run it belongs to (0: before any run).
     """
     ev = msg_type()
     ev.header.stamp = to_stamp(t_ns)
     ev.source, ev.kind, ev.target, ev.detail = source, kind, target, detail
     ev.severity = severity
+    ev.run_id = run_id
     return ev
+
+
+class Guard:
+    """Run integrity of one node on the ROS side: what it rejects and who else publishes its topics.
+
+    - :meth:`reject` counts a rejected message (:class:`actuation_core.integrity.Rejections`); the first of
+      each ``(topic, reason)`` is logged, naming the publishers the graph shows on the topic, and reported
+      on ``/faults`` as INVALID; more of the same are reported with their count at most once a second.
+    - :meth:`ignore` counts a message that is dropped without harm to the run (a stood-in actuator's late
+      messages): logged once, no event (the stand-in itself is reported).
+    - Once a wall-clock second it looks up the publishers of every topic the node owns
+      (:func:`actuation_core.topics.owned_by`); any other publisher is logged and reported on ``/faults``
+      as INVALID, once per endpoint. No graph query runs per message.
+
+    ``now_ns`` gives the node's simulated time for the events' stamps.
+    """
+
+    GRAPH_PERIOD = 1.0     # s of wall-clock time between two looks at the graph
+    UNKNOWN_GRACE = 5.0    # s an endpoint may stay without a known node before it counts as foreign
+
+    def __init__(self, node: Node, fault_type: Any, publisher: Any, now_ns: Callable[[], int]):
+        from rclpy.clock import Clock, ClockType  # noqa: PLC0415
+
+        from actuation_core.integrity import Rejections  # noqa: PLC0415
+        from actuation_core.topics import owned_by  # noqa: PLC0415
+
+        self.node, self._Fault, self._pub, self._now_ns = node, fault_type, publisher, now_ns
+        self.name = node.get_name()
+        self.run_id = 0
+        self.rejections = Rejections()
+        self.ignored: dict[tuple[str, str], int] = {}
+        self._watched = owned_by(self.name)
+        self._reported: set[tuple[str, str]] = set()
+        self._unknown_since: dict[tuple[str, str], float] = {}
+        node.create_timer(self.GRAPH_PERIOD, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def fault(self, kind: str, target: str, detail: str, severity: int, t_ns: int | None = None) -> None:
+        self._pub.publish(fault_event(self._Fault, self._now_ns() if t_ns is None else t_ns, self.name, kind,
+                                      target, detail, severity=severity, run_id=self.run_id))
+
+    def new_run(self, run_id: int) -> None:
+        """Count from zero for run ``run_id`` (the log keeps what the previous run rejected)."""
+        self.end_of_run()
+        self.run_id = run_id
+
+    def end_of_run(self) -> None:
+        """Log what this run rejected and ignored, if anything; counts start again at the next run."""
+        from actuation_core.integrity import run_text  # noqa: PLC0415
+
+        if self.rejections.counts or self.ignored:
+            parts = [f"rejected {self.rejections.total()}: {self.rejections.summary()}"] if self.rejections.counts \
+                else []
+            parts += [f"ignored {n} on {topic} ({why})" for (topic, why), n in self.ignored.items()]
+            self.node.get_logger().warn(f"run {run_text(self.run_id)}: " + "; ".join(parts))
+        self.rejections.clear()
+        self.ignored.clear()
+
+    def reject(self, topic: str, reason: str, detail: str) -> None:
+        """A message on ``topic`` was rejected for ``reason`` (a short class of reasons, the counting key);
+        ``detail`` says what was wrong with it, with values."""
+        n = self.rejections.add(topic, reason, time.monotonic())
+        if n != 1:
+            return
+        why = (f"rejected a message on {topic} ({reason}): {detail}; publishers on {topic}: "
+               f"{self.publishers_text(topic)}")
+        self.node.get_logger().error(why)
+        self.fault("rejected_message", topic, why, self._Fault.SEVERITY_INVALID)
+
+    def ignore(self, topic: str, why: str) -> None:
+        key = (topic, why)
+        self.ignored[key] = self.ignored.get(key, 0) + 1
+        if self.ignored[key] == 1:
+            self.node.get_logger().warn(f"ignoring messages on {topic}: {why}")
+
+    def publishers_text(self, topic: str) -> str:
+        infos = self.node.get_publishers_info_by_topic(topic)
+        return ", ".join(f"{_node_text(i)} ({_gid_text(i.endpoint_gid)})" for i in infos) or "none in the graph"
+
+    def _tick(self) -> None:
+        for topic, reason, n in self.rejections.pending(time.monotonic()):
+            self.fault("rejected_message", topic, f"{n} messages on {topic} rejected so far in this run ({reason})",
+                       self._Fault.SEVERITY_INVALID)
+        self.check_graph()
+
+    def check_graph(self) -> None:
+        from actuation_core.integrity import foreign_publishers  # noqa: PLC0415
+
+        now = time.monotonic()
+        for topic in self._watched:
+            infos = {_gid_text(i.endpoint_gid): i for i in self.node.get_publishers_info_by_topic(topic.name)}
+            foreign, unknown = foreign_publishers(((i.node_name, g) for g, i in infos.items()), topic.publishers)
+            for g in unknown:
+                if now - self._unknown_since.setdefault((topic.name, g), now) >= self.UNKNOWN_GRACE:
+                    foreign.append(g)
+            for g in foreign:
+                if (topic.name, g) in self._reported:
+                    continue
+                self._reported.add((topic.name, g))
+                why = (f"a foreign publisher on {topic.name}: {_node_text(infos[g])} (endpoint {g}); only "
+                       f"{' and '.join(topic.publishers)} of this run may publish it (another run on this domain, "
+                       f"or a process injecting messages); every message on it is checked for this run's id, "
+                       f"step, sequence and finite values, but the record has its traffic")
+                self.node.get_logger().error(why)
+                self.fault("foreign_publisher", topic.name, why, self._Fault.SEVERITY_INVALID)
+
+
+def _gid_text(gid) -> str:
+    return bytes(gid[:16]).hex()
+
+
+def _node_text(info) -> str:
+    from actuation_core.integrity import UNKNOWN_NODE  # noqa: PLC0415
+
+    if info.node_name == UNKNOWN_NODE:
+        return "a publisher of no known ROS node"
+    return f"node {info.node_namespace.rstrip('/')}/{info.node_name}"
 
 
 def fastdds_profile() -> Path:

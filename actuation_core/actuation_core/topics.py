@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["Topic", "TOPICS", "SERVICES", "LOCKSTEP_EDGES", "by_name", "LOCKSTEP_DEPTH", "RECORDED"]
+__all__ = ["Topic", "TOPICS", "SERVICES", "LOCKSTEP_EDGES", "by_name", "owned_by", "LOCKSTEP_DEPTH", "RECORDED"]
 
 #: history depth of the lock-step topics: one second at 1 kHz, so a briefly
 #: slow subscriber (the recorder) never loses a sample
@@ -35,6 +35,12 @@ class Topic:
     sequenced: bool = True  # carries a seq field incremented by one per message
     deadline: float = 0.0   # offered/requested DDS deadline [s of wall-clock time]; 0: none
     lease: float = 0.0      # DDS liveliness lease (automatic) [s]; 0: none
+    also_by: tuple[str, ...] = ()  # other nodes that may publish on it (surface_plant's stand-in for a lost actuator)
+
+    @property
+    def publishers(self) -> tuple[str, ...]:
+        """Every node that may publish on the topic (one endpoint each); any other publisher is foreign."""
+        return (self.publisher, *self.also_by)
 
     @property
     def type_module(self) -> tuple[str, str]:
@@ -47,9 +53,11 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/clock", "rosgraph_msgs/msg/Clock", "surface_plant", "once per exchange step",
           "simulation time; the time base of every node (use_sim_time)", sequenced=False),
     Topic("/ha/state", "interfaces/msg/ActuatorState", "ha_plant", "once per exchange step",
-          "HA rod position, velocity, load pressure, force, applied current", deadline=0.25, lease=1.0),
+          "HA rod position, velocity, load pressure, force, applied current", deadline=0.25, lease=1.0,
+          also_by=("surface_plant",)),
     Topic("/eha/state", "interfaces/msg/ActuatorState", "eha_plant", "once per exchange step",
-          "EHA rod position, velocity, load pressure, force, applied voltage, motor speed", deadline=0.25, lease=1.0),
+          "EHA rod position, velocity, load pressure, force, applied voltage, motor speed", deadline=0.25, lease=1.0,
+          also_by=("surface_plant",)),
     Topic("/surface/state", "interfaces/msg/SurfaceState", "surface_plant", "once per exchange step",
           "surface position, velocity, acceleration, load, both forces and the force fighting"),
     Topic("/surface/load", "interfaces/msg/Load", "surface_plant", "once per exchange step",
@@ -103,6 +111,11 @@ SERVICES = {
     "/controller/set_mode": ("interfaces/srv/SetMode", "sync_controller",
                              "set the operating mode (active/active, or one actuator passive)"),
 }
+
+
+def owned_by(node: str) -> tuple[Topic, ...]:
+    """The topics ``node`` is the publisher of: it watches them for other publishers (run integrity)."""
+    return tuple(t for t in TOPICS if t.publisher == node)
 
 
 def by_name(name: str) -> Topic:

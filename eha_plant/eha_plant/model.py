@@ -27,15 +27,15 @@ from actuation_core.params import Spec, non_negative, positive, validate
 __all__ = ["SPECS", "FAULTS", "EHAParams", "eha_model", "with_fault"]
 
 SPECS: tuple[Spec, ...] = (
-    positive("motor.inductance", "H", "armature inductance L_e"),
-    positive("motor.resistance", "ohm", "armature resistance R_e"),
-    positive("motor.back_emf_constant", "V*s/rad", "back-EMF constant K_e"),
-    positive("motor.inertia", "kg*m^2", "inertia of rotor, shaft and pump J_m"),
-    non_negative("motor.damping", "N*m*s/rad", "damping between motor and shaft B_m"),
-    positive("motor.torque_constant", "N*m/A", "electromagnetic torque constant K_m"),
+    Spec("motor.inductance", "H", "armature inductance L_e", low=1e-6, high=10.0),
+    Spec("motor.resistance", "ohm", "armature resistance R_e", low=1e-4, high=1e3),
+    positive("motor.back_emf_constant", "V*s/rad", "back-EMF constant K_e", high=100.0),
+    Spec("motor.inertia", "kg*m^2", "inertia of rotor, shaft and pump J_m", low=1e-7, high=10.0),
+    non_negative("motor.damping", "N*m*s/rad", "damping between motor and shaft B_m", high=100.0),
+    positive("motor.torque_constant", "N*m/A", "electromagnetic torque constant K_m", high=100.0),
     Spec("motor.model_inductance", "-", "keep the armature current as a state (the paper neglects L_e)",
          kind=bool, default=False),
-    positive("pump.displacement", "m^3/rev", "pump displacement per revolution V"),
+    Spec("pump.displacement", "m^3/rev", "pump displacement per revolution V", low=1e-9, high=1e-2),
 ) + CYLINDER_SPECS
 
 

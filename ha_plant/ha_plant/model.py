@@ -25,9 +25,9 @@ from actuation_core.params import Spec, non_negative, positive, validate
 __all__ = ["SPECS", "FAULTS", "HAParams", "ha_model", "with_fault"]
 
 SPECS: tuple[Spec, ...] = (
-    positive("servo_valve.opening_gain", "m/A", "spool opening per current K_i"),
-    positive("servo_valve.flow_gain", "m^2/s", "flow per spool opening at null pressure drop K_q"),
-    non_negative("servo_valve.pressure_gain", "m^3/(s*Pa)", "valve flow/pressure gain K_c"),
+    positive("servo_valve.opening_gain", "m/A", "spool opening per current K_i", high=1.0),
+    positive("servo_valve.flow_gain", "m^2/s", "flow per spool opening at null pressure drop K_q", high=1e3),
+    non_negative("servo_valve.pressure_gain", "m^3/(s*Pa)", "valve flow/pressure gain K_c", high=1e-6),
 ) + CYLINDER_SPECS
 
 

@@ -7,6 +7,8 @@ uint8 MODE_FAILED=2      # actuator lost (no model running)
 
 std_msgs/Header header   # stamp: simulation time of this state [s]; frame_id: "ha" or "eha"
 uint64 seq               # +1 per published state, starts at 0; a gap means a lost message
+uint64 run_id            # id of the run this message belongs to (random, new at every /sim/start, drawn by
+                         # surface_plant); nodes reject messages of another run (docs/interface.md: run integrity)
 uint8 mode               # one of MODE_*
 float64 position         # rod position x_h / x_e [m], positive extends towards the surface
 float64 velocity         # rod velocity [m/s]

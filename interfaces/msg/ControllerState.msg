@@ -2,6 +2,7 @@
 
 std_msgs/Header header          # stamp: t_k [s]
 uint64 seq                      # +1 per control step
+uint64 run_id                   # run id of the samples this step was computed from (see ActuatorState)
 string controller               # "pid" or "integrated_fuzzy"
 string mode                     # "active_active", "ha_active", "eha_active"
 float64 demand                  # demand X_r in use [m]

@@ -13,3 +13,4 @@ string kind              # e.g. "node_killed", "message_drop", "sensor_bias", "v
 string target            # node, topic or actuator concerned
 string detail            # human-readable description, with values and units
 uint8 severity           # one of SEVERITY_*
+uint64 run_id            # run the event belongs to (the reporting node's current run; 0: before any run)

@@ -10,6 +10,8 @@
 
 std_msgs/Header header   # stamp: t0, start of the step [s]; frame_id: "ha" or "eha"
 uint64 seq               # +1 per step
+uint64 run_id            # id of the run this message belongs to (random, new at every /sim/start, drawn by
+                         # surface_plant); nodes reject messages of another run (docs/interface.md: run integrity)
 float64 step             # step length [s]
 uint32 nodes             # number of nodes M after t0
 float64 force_start      # F at t0 [N]

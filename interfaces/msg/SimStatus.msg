@@ -7,6 +7,7 @@ uint8 STATE_FAILED=3
 
 std_msgs/Header header   # stamp: simulation time [s]
 uint8 state              # one of STATE_*
+uint64 run_id            # id of the current (or last) run, new at every /sim/start; 0 before the first
 string pacing            # "fast" or "realtime"
 float64 duration         # scenario length [s]
 float64 real_time_factor # simulated seconds per wall-clock second since start

@@ -2,6 +2,8 @@
 
 std_msgs/Header header   # stamp: simulation time of this state [s]
 uint64 seq               # +1 per published state, starts at 0
+uint64 run_id            # id of the run this message belongs to (random, new at every /sim/start, drawn by
+                         # surface_plant); nodes reject messages of another run (docs/interface.md: run integrity)
 float64 position         # linear surface displacement x_d = r_d * theta_d [m]
 float64 velocity         # [m/s]
 float64 acceleration     # [m/s^2]

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from actuation_core.params import Spec, non_negative, validate
+from actuation_core.params import MAX_SIM_TIME, Spec, non_negative, validate
 from actuation_core.tables import check_table, table_value
 
 __all__ = ["LOAD_SPECS", "LoadProfile", "PROFILES"]
@@ -24,11 +24,11 @@ LOAD_SPECS = (
     Spec("load.amplitude", "N", "amplitude of the square/sine wave, value of the constant load",
          low=-1e6, high=1e6, default=15000.0),
     Spec("load.period", "s", "period of the square/sine wave", low=0.0, low_open=True, high=1e3, default=2.0),
-    non_negative("load.start", "s", "time the load starts acting", default=1.0),
-    non_negative("load.stop", "s", "time the load stops acting (0: never)", default=0.0),
+    non_negative("load.start", "s", "time the load starts acting", default=1.0, high=MAX_SIM_TIME),
+    non_negative("load.stop", "s", "time the load stops acting (0: never)", default=0.0, high=MAX_SIM_TIME),
     Spec("load.duty", "-", "fraction of the square-wave period the load is on", low=0.0, high=1.0, default=0.5),
     Spec("load.table.time", "s", "table profile: times from which each value holds (increasing)", kind=list,
-         low=0.0, default=()),
+         low=0.0, high=MAX_SIM_TIME, default=()),
     Spec("load.table.force", "N", "table profile: the load from each time on (e.g. recorded /surface/load)",
          kind=list, low=-1e6, high=1e6, default=()),
 )

@@ -23,9 +23,9 @@ from actuation_core.params import Spec, non_negative, positive, validate
 __all__ = ["SPECS", "SurfaceParams", "surface_model"]
 
 SPECS: tuple[Spec, ...] = (
-    positive("surface.mass", "kg", "equivalent mass of the control surface m_d"),
-    non_negative("surface.damping", "N*s/m", "viscous damping coefficient B_d"),
-    non_negative("surface.aero_stiffness", "N/m", "aero-elastic stiffness K_d"),
+    Spec("surface.mass", "kg", "equivalent mass of the control surface m_d", low=1e-2, high=1e6),
+    non_negative("surface.damping", "N*s/m", "viscous damping coefficient B_d", high=1e8),
+    non_negative("surface.aero_stiffness", "N/m", "aero-elastic stiffness K_d", high=1e10),
 )
 
 

@@ -6,9 +6,19 @@ connected, and closes each exchange step by solving the coupled interface
 from the two actuators' force maps (see :mod:`actuation_core.coupling`).
 Two pacings: ``fast`` (as fast as the exchange allows) and ``realtime``
 (simulated time follows wall-clock time scaled by ``sim.speed``).
+
+Run control (``/sim/start``, ``/sim/stop``, ``/sim/reset``): a start draws a new run id
+(:mod:`actuation_core.integrity`) and begins a run at t = 0 in any state but RUNNING (also after
+FINISHED or FAILED: no reset needed); its duration must be 0 (``sim.duration``) or within
+``sim.duration``'s range. A stop ends the run early (FINISHED, a DEGRADED ``/faults`` event); a reset
+while RUNNING is refused (stop first), otherwise it returns to WAITING. Only the maps and commands of
+the current run, for the current step, once each, with finite values are used; the rest is rejected
+and reported (``actuation_core.ros.Guard``). A non-finite value in the run's own physics (here or
+reported by another node of the run on ``/faults``) stops the run as FAILED.
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 
@@ -17,9 +27,11 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from actuation_core.coupling import InterfaceMap, SurfaceCoupling
-from actuation_core.params import Spec, positive
+from actuation_core.integrity import (MAX_NODES, MAX_STEP, finite, new_master_id, new_run_id, non_finite,
+                                      run_text)
+from actuation_core.params import MAX_SIM_TIME, Spec, positive
 from actuation_core.topics import LOCKSTEP_EDGES
-from actuation_core.ros import declare_and_validate, fault_event, float_array, from_stamp, qos, run, to_stamp
+from actuation_core.ros import Guard, declare_and_validate, float_array, from_stamp, qos, run, to_stamp
 from surface_plant.loads import LOAD_SPECS, LoadProfile
 from eha_plant.model import SPECS as EHA_SPECS, EHAParams, eha_model
 from ha_plant.model import SPECS as HA_SPECS, HAParams, ha_model
@@ -28,20 +40,20 @@ from surface_plant.substitute import Substitute
 
 SIM_SPECS = (
     positive("exchange.step", "s", "exchange step h = control period; the controller's rate must match", default=1e-3,
-             high=0.1),
-    Spec("exchange.nodes", "-", "interface nodes M per exchange step (accuracy ~ (h/M)^2)", kind=int, low=1, high=100,
-         default=10),
-    positive("sim.duration", "s", "simulated time of a run", default=5.0, high=1e5),
+             high=MAX_STEP),
+    Spec("exchange.nodes", "-", "interface nodes M per exchange step (accuracy ~ (h/M)^2)", kind=int, low=1,
+         high=MAX_NODES, default=10),
+    positive("sim.duration", "s", "simulated time of a run", default=5.0, high=MAX_SIM_TIME),
     Spec("sim.pacing", "-", "'fast': as fast as possible; 'realtime': simulated time follows wall time", kind=str,
          choices=("fast", "realtime"), default="fast"),
     positive("sim.speed", "-", "realtime pacing: simulated seconds per wall-clock second", default=1.0, high=100.0),
     Spec("sim.autostart", "-", "start by itself once every peer is connected (else wait for /sim/start)",
          kind=bool, default=False),
     positive("sim.stall_timeout", "s", "wall-clock time without progress after which the run is declared failed",
-             default=10.0),
+             default=10.0, high=3600.0),
     positive("sim.peer_timeout", "s", "wall-clock time an actuator's force map may be late before the surface "
              "takes the actuator over with its damping model (lost node); long enough that a loaded machine's "
-             "scheduling pause is never taken for a lost node", default=1.5),
+             "scheduling pause is never taken for a lost node", default=1.5, high=3600.0),
 )
 
 
@@ -60,6 +72,7 @@ class SurfaceNode(Node):
 
         self._msgs = dict(traj=InterfaceTrajectory, load=Load, status=SimStatus, state=SurfaceState, clock=ClockMsg,
                           astate=ActuatorState, fault=FaultEvent)
+        self._Fault = FaultEvent
         v = declare_and_validate(self, SPECS + LOAD_SPECS + SIM_SPECS)
         # the actuators' own models, to stand in for a lost one (same /** values as the actuators use)
         hp = HAParams.from_values(declare_and_validate(self, HA_SPECS, prefix="ha."))
@@ -74,7 +87,7 @@ class SurfaceNode(Node):
         if abs(self.h_ns * 1e-9 - self.h) > 1e-15:
             self.h = self.h_ns * 1e-9
         self.nodes = v["exchange.nodes"]
-        self.duration = v["sim.duration"]
+        self.duration_param = self.duration = v["sim.duration"]
         self.pacing, self.speed = v["sim.pacing"], v["sim.speed"]
         self.stall_timeout = v["sim.stall_timeout"]
         self.coupling = SurfaceCoupling(self.model, self.h, self.nodes)
@@ -82,6 +95,9 @@ class SurfaceNode(Node):
         self.exit_code = 0
         self.state_code = SimStatus.STATE_WAITING
         self.message = "waiting for peers"
+        self.master_id = new_master_id()
+        self.run_id = self.previous_run = 0
+        self.steps = 0
         self._reset()
 
         self.pub_traj = self.create_publisher(InterfaceTrajectory, "/surface/interface_trajectory",
@@ -91,6 +107,7 @@ class SurfaceNode(Node):
         self.pub_clock = self.create_publisher(ClockMsg, "/clock", qos("/clock"))
         self.pub_status = self.create_publisher(SimStatus, "/sim/status", qos("/sim/status"))
         self.pub_fault = self.create_publisher(FaultEvent, "/faults", qos("/faults"))
+        self.guard = Guard(self, FaultEvent, self.pub_fault, lambda: self.k * self.h_ns)
         self.pub_standin: dict[str, object] = {}
         self._map_subs = {
             "ha": self.create_subscription(MapMsg, "/ha/interface_map", lambda m: self._on_map("ha", m),
@@ -100,6 +117,7 @@ class SurfaceNode(Node):
         }
         self._cmd_sub = self.create_subscription(ActuatorCommand, "/actuators/command", self._on_command,
                                                 qos("/actuators/command"))
+        self.create_subscription(FaultEvent, "/faults", self._on_fault, qos("/faults"))
         self.create_service(Start, "/sim/start", self._on_start)
         self.create_service(Trigger, "/sim/stop", self._on_stop)
         self.create_service(Trigger, "/sim/reset", self._on_reset)
@@ -117,14 +135,17 @@ class SurfaceNode(Node):
         self.k = 0
         self.xs = np.zeros(self.model.A.shape[0])
         self.force_h = self.force_e = 0.0
-        self.maps: dict[str, dict[int, object]] = {"ha": {}, "eha": {}}
-        self.commands: dict[int, tuple[float, float, float]] = {}
-        self.seq = 0
+        self.maps: dict[str, object] = {}        # this step's force map of each actuator
+        self.command: tuple[float, float] | None = None   # this step's command
         self.wall_start = 0.0
         self.last_progress = time.monotonic()
         self.substitutes: dict[str, Substitute] = {}
+        self.stood_in: list[str] = []            # in the order they were taken over, sent in every trajectory
         self.gains: dict[str, np.ndarray] = {}
         self.last_step: dict[str, object] = {}   # what a substitute needs of the last solved step
+
+    def _running(self) -> bool:
+        return self.state_code == self._msgs["status"].STATE_RUNNING
 
     def missing_peers(self) -> list[str]:
         """Lock-step connections not yet seen in the ROS graph, as ``node (role topic)``."""
@@ -137,33 +158,50 @@ class SurfaceNode(Node):
         return missing
 
     def _on_start(self, request, response):
-        if self.state_code == self._msgs["status"].STATE_RUNNING:
+        if self._running():
             response.success, response.message = False, f"already running at t = {self.k * self.h:.3f} s"
+            return response
+        d = request.duration
+        spec = next(s for s in SIM_SPECS if s.name == "sim.duration")
+        if not math.isfinite(d) or d < 0 or d > spec.high:
+            response.success = False
+            response.message = (f"duration {d!r} s refused: expected 0 (run sim.duration = {self.duration_param:g} s) "
+                                f"or a value in {spec.range_text()} (the range of sim.duration)")
+            self.get_logger().warn(f"/sim/start: {response.message}")
             return response
         missing = self.missing_peers()
         if missing:
             response.success, response.message = False, "waiting for: " + ", ".join(missing)
             return response
-        if request.duration > 0:
-            self.duration = float(request.duration)
+        self.duration = float(d) if d > 0 else self.duration_param
         self._start()
-        response.success, response.message = True, f"running {self.duration:g} s of simulated time"
+        response.success = True
+        response.message = f"running {self.duration:g} s of simulated time (run {run_text(self.run_id)})"
         return response
 
     def _on_stop(self, request, response):
         S = self._msgs["status"]
-        if self.state_code != S.STATE_RUNNING:
+        if not self._running():
             response.success, response.message = False, "not running"
             return response
+        self._end_run()
         self.state_code = S.STATE_FINISHED
-        self.message = f"stopped by request at t = {self.k * self.h:.3f} s"
+        self.message = f"stopped by request at t = {self.k * self.h:.3f} s of {self.duration:g} s"
         self.get_logger().info(self.message)
+        self.guard.fault("stopped_early", "surface_plant", f"run {self.message} (/sim/stop): it did not complete",
+                         self._Fault.SEVERITY_DEGRADED)
         self._publish_status()
         response.success, response.message = True, self.message
         return response
 
     def _on_reset(self, request, response):
         S = self._msgs["status"]
+        if self._running():
+            response.success = False
+            response.message = (f"running at t = {self.k * self.h:.3f} s of {self.duration:g} s: call /sim/stop "
+                                f"first (a reset would end the run without saying so)")
+            self.get_logger().warn(f"/sim/reset refused: {response.message}")
+            return response
         self._reset()
         self.state_code = S.STATE_WAITING
         self.message = "reset: waiting for /sim/start"
@@ -173,55 +211,129 @@ class SurfaceNode(Node):
 
     def _start(self) -> None:
         self._reset()
+        self.previous_run, self.run_id = self.run_id, new_run_id(self.master_id, self.run_id)
+        self.guard.new_run(self.run_id)
         self.steps = max(1, round(self.duration / self.h))
         self.state_code = self._msgs["status"].STATE_RUNNING
         self.message = "running"
         self.wall_start = time.monotonic()
-        self.get_logger().info(f"start: {self.steps} steps of {self.h * 1e3:g} ms")
+        self.get_logger().info(f"start of run {run_text(self.run_id)}: {self.steps} steps of {self.h * 1e3:g} ms")
         self._publish_time_and_state(0, np.zeros(self.nodes), next_nodes=self.nodes, start=True)
         self._publish_status()
 
+    def _end_run(self) -> None:
+        self.guard.end_of_run()
+
     # -- exchange ---------------------------------------------------------------------------------
+    def _of_run(self, topic: str, msg) -> bool:
+        """True for a message of the current run while it runs; rejects another run's."""
+        if msg.run_id == self.run_id:
+            return self._running()  # a message of this run after its end changes nothing
+        if msg.run_id == self.previous_run:
+            return False  # the last messages of the run before this one, still in flight at its end
+        self.guard.reject(topic, "not this run's", f"run id {run_text(msg.run_id)}, stamp "
+                          f"{from_stamp(msg.header.stamp) * 1e-9:.6f} s, seq {msg.seq}; this is run "
+                          f"{run_text(self.run_id)}" + ("" if self._running() else " (not running)"))
+        return False
+
+    def _this_step(self, topic: str, msg, t_ns: int) -> bool:
+        """True for the message of the current step (stamp and seq); rejects any other."""
+        if t_ns != self.k * self.h_ns:
+            what = "ahead of" if t_ns > self.k * self.h_ns else "behind"
+            self.guard.reject(topic, f"stamp {what} the step", f"stamp {t_ns * 1e-9:.6f} s, seq {msg.seq}; the "
+                              f"exchange is at the step starting at {self.k * self.h:.6f} s (seq {self.k})")
+            return False
+        if msg.seq != self.k:
+            self.guard.reject(topic, "out of sequence", f"seq {msg.seq} for the step starting at "
+                              f"{t_ns * 1e-9:.6f} s, which is seq {self.k}")
+            return False
+        return True
+
     def _on_map(self, who: str, msg) -> None:
-        if len(msg.surface_gain) not in (0, self.nodes * self.nodes) or (not len(msg.surface_gain)
-                                                                          and who not in self.gains):
-            self._fail(f"{who}_plant sent an interface map with {len(msg.surface_gain)} surface gains; "
-                       f"expected {self.nodes * self.nodes} (or none after its first map)")
+        topic = f"/{who}/interface_map"
+        if not self._of_run(topic, msg):
             return
-        if msg.nodes != self.nodes or abs(msg.step - self.h) > 1e-12:
-            self._fail(f"{who}_plant sent an interface map for M = {msg.nodes}, step {msg.step} s; "
-                       f"the exchange runs M = {self.nodes}, step {self.h} s")
+        if who in self.substitutes:  # its node came back after the stand-in took over: told to stop
+            self.guard.ignore(topic, f"{who}_plant's late maps after surface_plant stood in for it")
             return
-        self.maps[who][from_stamp(msg.header.stamp)] = msg
+        if not finite(msg.force_start, msg.offset, msg.command_gain, msg.surface_gain, msg.state):
+            what = non_finite({"force_start": msg.force_start, "offset": msg.offset,
+                               "command_gain": msg.command_gain, "surface_gain": msg.surface_gain,
+                               "state": msg.state})
+            self.guard.reject(topic, "not finite", f"{what} in the map stamped "
+                              f"{from_stamp(msg.header.stamp) * 1e-9:.6f} s; discarded, the exchange waits for a "
+                              f"finite map of the step")
+            return
+        t_ns = from_stamp(msg.header.stamp)
+        if not self._this_step(topic, msg, t_ns):
+            return
+        gains = len(msg.surface_gain)
+        if msg.nodes != self.nodes or abs(msg.step - self.h) > 1e-12 or len(msg.offset) != self.nodes \
+                or len(msg.command_gain) != self.nodes or gains not in (0, self.nodes * self.nodes) \
+                or (not gains and who not in self.gains):
+            self.guard.reject(topic, "wrong layout", f"M = {msg.nodes}, step {msg.step} s, {len(msg.offset)} "
+                              f"offsets, {len(msg.command_gain)} command gains, {gains} surface gains; the exchange "
+                              f"runs M = {self.nodes}, step {self.h} s ({self.nodes * self.nodes} surface gains in "
+                              f"an actuator's first map)")
+            return
+        if who in self.maps:
+            self.guard.reject(topic, "duplicate", f"a second map for the step starting at {t_ns * 1e-9:.6f} s")
+            return
+        self.maps[who] = msg
         self._try_step()
 
     def _on_command(self, msg) -> None:
+        topic = "/actuators/command"
+        if not self._of_run(topic, msg):
+            return
         t_ns = from_stamp(msg.header.stamp)
-        if self.state_code != self._msgs["status"].STATE_RUNNING or t_ns >= self.steps * self.h_ns:
+        if t_ns >= self.steps * self.h_ns and msg.seq == self.steps:
+            return  # the command for the final state: nothing follows it
+        if not finite(msg.ha_current, msg.eha_voltage, msg.step) or max(msg.ha_mode, msg.eha_mode) > 1:
+            self.guard.reject(topic, "not finite", f"HA current {msg.ha_current!r} A, EHA voltage "
+                              f"{msg.eha_voltage!r} V, step {msg.step!r} s, modes {msg.ha_mode}/{msg.eha_mode}")
+            return
+        if not self._this_step(topic, msg, t_ns):
+            return
+        if self.command is not None:
+            self.guard.reject(topic, "duplicate", f"a second command for the step starting at {t_ns * 1e-9:.6f} s")
             return
         if abs(msg.step - self.h) > 1e-12:
             self._fail(f"sync_controller commands steps of {msg.step} s but exchange.step is {self.h} s: "
                        f"set the controller's control_rate to {1.0 / self.h:g} Hz")
             return
-        self.commands[t_ns] = (msg.ha_current, msg.eha_voltage)
+        self.command = (msg.ha_current, msg.eha_voltage)
         self._try_step()
 
+    def _on_fault(self, ev) -> None:
+        """A node of this run found a non-finite value in its own physics: the run cannot go on."""
+        if ev.kind == "non_finite" and ev.run_id == self.run_id and self._running() and ev.source != self.get_name():
+            self._fail(f"{ev.source}: {ev.detail}")
+
     def _try_step(self) -> None:
-        if self.state_code != self._msgs["status"].STATE_RUNNING:
+        if not self._running() or self.command is None or any(w not in self.maps for w in ("ha", "eha")
+                                                              if w not in self.substitutes):
             return
         t_ns = self.k * self.h_ns
-        if t_ns not in self.commands or any(t_ns not in self.maps[w] for w in ("ha", "eha")
-                                            if w not in self.substitutes):
-            return
-        uh, ue = self.commands.pop(t_ns)
+        uh, ue = self.command
+        self.command = None
         xd0 = float(self.xs[0])
-        msgs = {w: self.maps[w].pop(t_ns) for w in ("ha", "eha") if w not in self.substitutes}
+        msgs, self.maps = self.maps, {}
         mh, me = (self.substitutes[w].interface_map(xd0) if w in self.substitutes else self._as_map(w, msgs[w])
                   for w in ("ha", "eha"))
         uh = 0.0 if "ha" in self.substitutes else uh  # a stand-in is passive: no command
         ue = 0.0 if "eha" in self.substitutes else ue
         load = self.load.step_value(t_ns * 1e-9, self.h)
         sol = self.coupling.solve(self.xs, mh, me, uh, ue, load)
+        if not finite(sol.positions, sol.state, sol.ha_forces, sol.eha_forces):
+            what = non_finite({"surface position": sol.positions, "surface state": sol.state,
+                               "HA force": sol.ha_forces, "EHA force": sol.eha_forces})
+            why = (f"surface_plant: non-finite physics in the step starting at t = {t_ns * 1e-9:.6f} s: {what} "
+                   f"(from the maps of {', '.join(w + ('_plant' if w in msgs else ' stand-in') for w in ('ha', 'eha'))} "
+                   f"and the commands {uh!r} A, {ue!r} V)")
+            self.guard.fault("non_finite", "surface_plant", why, self._Fault.SEVERITY_INVALID, t_ns)
+            self._fail(why)
+            return
         self.xs = sol.state
         self.last_step = {"xd0": xd0, "positions": sol.positions, "maps": msgs, "u": {"ha": uh, "eha": ue}}
         for w, sub in self.substitutes.items():
@@ -239,6 +351,7 @@ class SurfaceNode(Node):
         for w in self.substitutes:
             self._publish_standin_state(w)
         if final:
+            self._end_run()
             self.state_code = self._msgs["status"].STATE_FINISHED
             self.message = f"finished {self.k * self.h:g} s"
             self.get_logger().info(f"{self.message}: real-time factor {self._rtf():.2f}")
@@ -251,15 +364,18 @@ class SurfaceNode(Node):
         tr = self._msgs["traj"]()
         tr.header.stamp = stamp
         tr.seq = self.k
+        tr.run_id = self.run_id
         tr.step = 0.0 if start else self.h
         tr.nodes = 0 if start else self.nodes
         tr.position = float_array(positions if not start else [])
         tr.next_step = self.h
         tr.next_nodes = next_nodes
+        tr.stood_in = self.stood_in
         self.pub_traj.publish(tr)
         st = self._msgs["state"]()
         st.header.stamp = stamp
         st.seq = self.k
+        st.run_id = self.run_id
         w = np.array([self.force_h, self.force_e, load])
         y = self.model.output(self.xs, w)
         st.position, st.velocity, st.acceleration = (float(v) for v in y)
@@ -274,6 +390,7 @@ class SurfaceNode(Node):
             lm = self._msgs["load"]()
             lm.header.stamp = stamp
             lm.seq = self.k
+            lm.run_id = self.run_id
             lm.force = self.load.step_value(t_ns * 1e-9, self.h)
             lm.profile = self.load.profile
             self.pub_load.publish(lm)
@@ -288,12 +405,12 @@ class SurfaceNode(Node):
     # -- lost actuators ---------------------------------------------------------------------------
     def _watch_peers(self) -> None:
         """Take over an actuator whose force map is late by more than sim.peer_timeout (its node is lost)."""
-        if self.state_code != self._msgs["status"].STATE_RUNNING or self.k == 0:
+        if not self._running() or self.k == 0:
             return
         if time.monotonic() - self.last_progress < self.peer_timeout:
             return
         t_ns = self.k * self.h_ns
-        late = [w for w in ("ha", "eha") if w not in self.substitutes and t_ns not in self.maps[w]]
+        late = [w for w in ("ha", "eha") if w not in self.substitutes and w not in self.maps]
         if not late or not self.last_step:
             return
         for w in late:
@@ -304,16 +421,17 @@ class SurfaceNode(Node):
             self.substitutes[w] = Substitute(self.actuator_models[w], self.h, self.nodes, np.asarray(last.state),
                                              mode, self.last_step["xd0"], self.last_step["positions"],
                                              self.last_step["u"][w])
+            self.stood_in.append(w)
             alive = w + "_plant" in self.get_node_names()
             why = (f"{w}_plant sent no force map for t = {t_ns * 1e-9:.3f} s within {self.peer_timeout:g} s "
                    f"(node {'still in the graph but silent' if alive else 'gone from the graph'}): surface_plant "
-                   f"continues it with its damping model and publishes its state with mode FAILED")
+                   f"continues it with its damping model and publishes its state with mode FAILED; {w}_plant is "
+                   f"told to stay silent until the next run (InterfaceTrajectory.stood_in)")
             self.get_logger().error(why)
             self.message = why
-            self.pub_fault.publish(fault_event(self._msgs["fault"], self.k * self.h_ns, "surface_plant",
-                                               "actuator_lost", f"{w}_plant", why,
-                                               severity=self._msgs["fault"].SEVERITY_DEGRADED))
-            self.pub_standin[w] = self.create_publisher(self._msgs["astate"], f"/{w}/state", qos(f"/{w}/state"))
+            self.guard.fault("actuator_lost", f"{w}_plant", why, self._Fault.SEVERITY_DEGRADED)
+            self.pub_standin[w] = self.pub_standin.get(w) or self.create_publisher(
+                self._msgs["astate"], f"/{w}/state", qos(f"/{w}/state"))
             self._publish_standin_state(w)
         self._publish_status()
         self._try_step()
@@ -326,6 +444,7 @@ class SurfaceNode(Node):
         st.header.stamp = to_stamp(self.k * self.h_ns)
         st.header.frame_id = w
         st.seq = self.k
+        st.run_id = self.run_id
         st.mode = st.MODE_FAILED
         st.force, st.position, st.velocity, st.load_pressure = (float(v) for v in y[:4])
         if w == "eha":
@@ -336,7 +455,6 @@ class SurfaceNode(Node):
         else:
             self.force_e = st.force
 
-
     # -- status -----------------------------------------------------------------------------------
     def _rtf(self) -> float:
         wall = time.monotonic() - self.wall_start
@@ -346,6 +464,7 @@ class SurfaceNode(Node):
         s = self._msgs["status"]()
         s.header.stamp = to_stamp(self.k * self.h_ns)
         s.state = self.state_code
+        s.run_id = self.run_id
         s.pacing = self.pacing
         s.duration = float(self.duration)
         running = self.state_code == s.STATE_RUNNING
@@ -361,25 +480,31 @@ class SurfaceNode(Node):
             missing = self.missing_peers()
             self.message = ("waiting for: " + ", ".join(missing)) if missing else "ready: waiting for /sim/start"
             if not missing and self.autostart:
+                self.duration = self.duration_param
                 self._start()
-        elif self.state_code == S.STATE_RUNNING and time.monotonic() - self.last_progress > self.stall_timeout:
+        elif self._running() and time.monotonic() - self.last_progress > self.stall_timeout:
             t_ns = self.k * self.h_ns
-            waiting = [name for name, ok in (("sync_controller command", t_ns in self.commands),
-                                             ("ha_plant map", t_ns in self.maps["ha"]),
-                                             ("eha_plant map", t_ns in self.maps["eha"])) if not ok]
+            waiting = [name for name, ok in (("sync_controller command", self.command is not None),
+                                             ("ha_plant map", "ha" in self.maps or "ha" in self.substitutes),
+                                             ("eha_plant map", "eha" in self.maps or "eha" in self.substitutes))
+                       if not ok]
             self._fail(f"no progress for {self.stall_timeout:g} s at t = {t_ns * 1e-9:.3f} s: "
                        f"waiting for {', '.join(waiting)}")
             return
         self._publish_status()
 
+    def close(self) -> None:
+        """At shutdown: log what the last run rejected or ignored (actuation_core.ros.run calls it)."""
+        self.guard.end_of_run()
+
     def _fail(self, why: str) -> None:
         self.get_logger().fatal(why)
+        if self._running():
+            self._end_run()
         self.state_code = self._msgs["status"].STATE_FAILED
         self.message = why
         self._publish_status()
         self.exit_code = 1
-
-
 
 
 def main(args=None) -> None:

@@ -83,8 +83,8 @@ class Controller(Protocol):
 
 
 LIMIT_SPECS = (
-    positive("limits.servo_current", "A", "saturation of the HA servo-valve current |I_s|", default=0.1),
-    positive("limits.motor_voltage", "V", "saturation of the EHA motor voltage |U_e|", default=540.0),
+    positive("limits.servo_current", "A", "saturation of the HA servo-valve current |I_s|", default=0.1, high=10.0),
+    positive("limits.motor_voltage", "V", "saturation of the EHA motor voltage |U_e|", default=540.0, high=1e4),
 )
 
 

@@ -22,7 +22,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from actuation_core.params import Spec, non_negative, validate
+from actuation_core.params import MAX_SIM_TIME, Spec, non_negative, validate
 
 __all__ = ["INPUT_FAULT_SPECS", "WATCHDOG_SPECS", "Sample", "InputFault", "Watchdog"]
 
@@ -31,13 +31,14 @@ INPUT_FAULT_SPECS = (
          choices=("none", "/ha/state", "/eha/state", "/surface/state"), default="none"),
     Spec("fault.input.kind", "-", "what happens to the samples", kind=str,
          choices=("drop", "delay", "freeze", "bias", "noise"), default="drop"),
-    non_negative("fault.input.start", "s", "simulated time the fault starts", default=0.0),
-    non_negative("fault.input.stop", "s", "simulated time the fault ends (0: never)", default=0.0),
+    non_negative("fault.input.start", "s", "simulated time the fault starts", default=0.0, high=MAX_SIM_TIME),
+    non_negative("fault.input.stop", "s", "simulated time the fault ends (0: never)", default=0.0, high=MAX_SIM_TIME),
     Spec("fault.input.probability", "-", "drop: probability that a sample is lost", low=0.0, high=1.0, default=0.1),
-    non_negative("fault.input.delay", "s", "delay: age of the samples the controller gets", default=0.005),
+    non_negative("fault.input.delay", "s", "delay: age of the samples the controller gets", default=0.005,
+                 high=10.0),
     Spec("fault.input.bias", "m", "bias: offset added to the measured position", low=-0.1, high=0.1, default=0.001),
     non_negative("fault.input.noise", "m", "noise: standard deviation added to the measured position",
-                 default=1e-4),
+                 default=1e-4, high=0.1),
     Spec("fault.input.seed", "-", "seed of the random drops and noise (runs are reproducible)", kind=int, low=0,
          high=2 ** 31, default=1),
 )

@@ -52,7 +52,8 @@ FEEDFORWARD_SPECS: tuple[Spec, ...] = (
          "terms only)", kind=bool, default=True),
     positive("feedforward.pressure_filter.frequency", "Hz",
              "corner of the state-variable filter that gives P, dP/dt, d2P/dt2: well below the ~45 Hz "
-             "surface/oil-column mode, whose damping the pressure terms would otherwise cancel", default=8.0),
+             "surface/oil-column mode, whose damping the pressure terms would otherwise cancel", default=8.0,
+             high=1e4),
     positive("feedforward.pressure_filter.damping", "-", "damping of the pressure state-variable filter",
              default=0.70710678),
     Spec("feedforward.leakage_lead", "-",

@@ -329,9 +329,9 @@ FFTC_SPECS: tuple[Spec, ...] = (
              "K = 1e8 N/m, the same reading as D_f1. The derivative channel sets the stability margin: unstable "
              "above about 0.035 (gain margin 3.5, 11 dB)", default=0.01),
     positive("fftc.ha_filter.frequency", "Hz", "cut-off of the Eq. 13 low-pass filter on I_s3 (Sec. 3.3: 20 Hz)",
-             default=20.0),
+             default=20.0, high=1e4),
     positive("fftc.eha_filter.frequency", "Hz", "cut-off of the Eq. 13 low-pass filter on U_e3 (Sec. 3.3: 79 Hz)",
-             default=79.0),
+             default=79.0, high=1e4),
     positive("fftc.filter.damping", "-", "damping factor of both Eq. 13 filters (0.707: Butterworth, the cut-off "
              "is the -3 dB frequency)", default=0.70710678),
     Spec("fftc.filter.gain", "-", "pass-band gain K_f of the Eq. 13 filters (the paper: 1)", low=0.0, high=10.0,

@@ -11,6 +11,13 @@ Demands come from the built-in scenario profile or, with
 see :class:`sync_controller.demand.FCCDemand`). Operator services:
 ``/controller/select`` and ``/controller/set_mode``. Status (controller,
 mode, FCC state, rejected demands) on ``/controller/status``.
+
+Samples are taken only from the current run (its id adopted from the first samples of a run, seq 0 at
+t = 0, under the rules of :mod:`actuation_core.integrity`), for the step the controller is at (stamp
+and seq), once per topic, with finite values; the rest is rejected and reported
+(``actuation_core.ros.Guard``). Once surface_plant stands in for an actuator (its samples come with
+mode FAILED), that actuator's own late samples are ignored. A non-finite command (the controller's
+own maths) is reported on ``/faults`` as ``non_finite`` and not sent: the master fails the run.
 """
 from __future__ import annotations
 
@@ -21,9 +28,10 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
+from actuation_core.integrity import finite, non_finite, refuse_start, run_text
 from actuation_core.params import Spec, positive
 from actuation_core.topics import by_name
-from actuation_core.ros import declare_and_validate, fault_event, from_stamp, qos, run, to_stamp
+from actuation_core.ros import Guard, declare_and_validate, from_stamp, qos, run, to_stamp
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
 from eha_plant.model import SPECS as EHA_SPECS, EHAParams
 from ha_plant.model import SPECS as HA_SPECS, HAParams
@@ -69,12 +77,18 @@ class ControllerNode(Node):
         self.exit_code = 0
         self.seq = 0
         self.t_now = 0.0
-        self.samples: dict[int, dict[str, object]] = {}
+        self.dt_ns = round(self.dt * 1e9)
+        self.run_id = self.previous_run = 0
+        self.past_runs: set[int] = set()
+        self.slot: dict[str, object] = {}   # the samples of the step being gathered (stamp seq * dt_ns)
+        self.stood_in: set[str] = set()     # actuators whose samples come from surface_plant's stand-in
+        self.halted = False                 # a non-finite command: no part in the rest of the run
         self.pub_cmd = self.create_publisher(ActuatorCommand, "/actuators/command", qos("/actuators/command"))
         self.pub_state = self.create_publisher(ControllerState, "/controller/state", qos("/controller/state"))
         self.pub_status = self.create_publisher(ControllerStatus, "/controller/status", qos("/controller/status"))
         self.pub_fault = self.create_publisher(FaultEvent, "/faults", qos("/faults"))
         self._Fault = FaultEvent
+        self.guard = Guard(self, FaultEvent, self.pub_fault, lambda: round(self.t_now * 1e9))
         self.last_controlled = -1
         self.lost: set[str] = set()
         self.silent: set[str] = set()      # actuators whose DDS deadline or liveliness was missed
@@ -103,30 +117,82 @@ class ControllerNode(Node):
 
     # -- inputs -----------------------------------------------------------------------------------
     def _on_sample(self, key: str, msg) -> None:
+        topic = f"/{key}/state"
         t_ns = from_stamp(msg.header.stamp)
-        if key == "surface" and msg.seq == 0:  # a new run starts: forget the last one
-            self.samples = {k: s for k, s in self.samples.items() if k >= t_ns}
-            self.sup.reset()
-            self.sup.set_mode(self.initial_mode, 0.0, "start")
-            self.seq = 0
-            self.last_controlled = -1
-            self.lost = set()
-            self.input_fault.reset()
-            self.watchdog.reset()
-            self.used = {}
-        if t_ns <= self.last_controlled:  # a stand-in repeating a sample already used
+        if msg.run_id != self.run_id:
+            if msg.run_id == self.previous_run:
+                return  # the last samples of the run before this one, still in flight at its end
+            why = refuse_start(self.run_id, msg.run_id, self.past_runs)
+            if why is None and (t_ns != 0 or msg.seq != 0):
+                why = f"not the first sample of a run (stamp {t_ns * 1e-9:.6f} s, seq {msg.seq})"
+            if why is not None:
+                self.guard.reject(topic, "not this run's", f"run id {run_text(msg.run_id)}: {why}; this node is in "
+                                  + (f"run {run_text(self.run_id)}" if self.run_id else "no run yet"))
+                return
+            self._new_run(msg.run_id)
+        if self.halted:
             return
-        if key != "surface" and msg.mode == self._AState.MODE_FAILED and key not in self.lost:
-            self._actuator_lost(key, t_ns * 1e-9)
+        failed = key != "surface" and msg.mode == self._AState.MODE_FAILED
+        if key in self.stood_in and not failed:
+            self.guard.ignore(topic, f"{key}_plant's late samples after surface_plant stood in for it")
+            return
+        if not (finite(msg.position, msg.velocity, msg.load_pressure, msg.force, msg.command, msg.motor_speed,
+                       msg.motor_current) if key != "surface" else
+                finite(msg.position, msg.velocity, msg.acceleration, msg.load, msg.ha_force, msg.eha_force,
+                       msg.force_fighting)):
+            fields = ("position", "velocity", "load_pressure", "force", "command", "motor_speed", "motor_current") \
+                if key != "surface" else ("position", "velocity", "acceleration", "load", "ha_force", "eha_force",
+                                          "force_fighting")
+            self.guard.reject(topic, "not finite", f"{non_finite({f: getattr(msg, f) for f in fields})} in the sample "
+                              f"stamped {t_ns * 1e-9:.6f} s, seq {msg.seq}: discarded, the step waits for a finite one")
+            return
+        expected = self.seq * self.dt_ns
+        if t_ns != expected or msg.seq != self.seq or key in self.slot:
+            if failed and t_ns < expected:
+                return  # the stand-in's first sample repeats the step already controlled
+            if failed and key in self.slot and t_ns == expected:
+                self._mark_stood_in(key, t_ns)  # the stand-in's version of a sample already here: keep that one
+                return
+            reason = ("duplicate" if key in self.slot and t_ns == expected else "out of sequence" if t_ns == expected
+                      else "stamp ahead of the step" if t_ns > expected else "stamp behind the step")
+            self.guard.reject(topic, reason, f"stamp {t_ns * 1e-9:.6f} s, seq {msg.seq}; the controller gathers the "
+                              f"samples of the step at {expected * 1e-9:.6f} s (seq {self.seq})")
+            return
+        if failed:
+            self._mark_stood_in(key, t_ns)
         self._last_sample_wall = time.monotonic()
-        if key in self.silent and msg.mode != self._AState.MODE_FAILED:
+        if key in self.silent and not failed:
             self.silent.discard(key)
-        slot = self.samples.setdefault(t_ns, {})
-        slot[key] = msg
-        if len(slot) == 3:
-            del self.samples[t_ns]
+        self.slot[key] = msg
+        if len(self.slot) == 3:
+            slot, self.slot = self.slot, {}
             self.last_controlled = t_ns
             self._control(t_ns, slot)
+
+    def _new_run(self, run_id: int) -> None:
+        """The first samples of a new run: forget the last one."""
+        self.guard.new_run(run_id)
+        self.past_runs.add(self.run_id)
+        self.previous_run, self.run_id = self.run_id, run_id
+        self.get_logger().info(f"run {run_text(run_id)} starts")
+        self.slot = {}
+        self.stood_in = set()
+        self.halted = False
+        self.sup.reset()
+        self.sup.set_mode(self.initial_mode, 0.0, "start")
+        self.seq = 0
+        self.t_now = 0.0
+        self.last_controlled = -1
+        self.lost = set()
+        self.input_fault.reset()
+        self.watchdog.reset()
+        self.used = {}
+
+    def _mark_stood_in(self, key: str, t_ns: int) -> None:
+        if key not in self.stood_in:
+            self.stood_in.add(key)
+            if key not in self.lost:
+                self._actuator_lost(key, t_ns * 1e-9)
 
     def _actuator_lost(self, key: str, t: float, why: str | None = None) -> None:
         """An actuator is lost (stand-in state or stale samples): continue with the other one (A/P)."""
@@ -143,9 +209,7 @@ class ControllerNode(Node):
         self._publish_status()
 
     def _fault(self, kind: str, target: str, detail: str, t: float | None = None, *, severity: int) -> None:
-        t_ns = round((self.t_now if t is None else t) * 1e9)
-        self.pub_fault.publish(fault_event(self._Fault, t_ns, "sync_controller", kind, target, detail,
-                                           severity=severity))
+        self.guard.fault(kind, target, detail, severity, round((self.t_now if t is None else t) * 1e9))
 
     def _on_demand(self, msg) -> None:
         fcc = self.sup.fcc
@@ -267,10 +331,16 @@ class ControllerNode(Node):
                         surface_position=sf.position, surface_velocity=sf.velocity)
         d = self.sup.step(m)
         c = d.command
+        if not finite(c.ha_current, c.eha_voltage, c.reference_position, c.reference_velocity,
+                      c.reference_acceleration, c.ha_feedforward, c.ha_feedback, c.ha_force_fighting,
+                      c.eha_feedforward, c.eha_feedback, c.eha_force_fighting, d.measurement.demand):
+            self._non_finite(t_ns, c, d.measurement.demand)
+            return
         stamp = to_stamp(t_ns)
         cmd = self._Cmd()
         cmd.header.stamp = stamp
         cmd.seq = self.seq
+        cmd.run_id = self.run_id
         cmd.step = self.dt
         cmd.ha_current = float(c.ha_current)
         cmd.eha_voltage = float(c.eha_voltage)
@@ -281,6 +351,7 @@ class ControllerNode(Node):
         st = self._CState()
         st.header.stamp = stamp
         st.seq = self.seq
+        st.run_id = self.run_id
         st.controller = self.sup.controller.name
         st.mode = self.sup.mode
         st.demand = d.measurement.demand
@@ -300,6 +371,22 @@ class ControllerNode(Node):
                     self.get_logger().warn(f"FCC demand state {self._last_fcc} -> {fcc_state} at t = {t:.3f} s")
                 self._last_fcc = fcc_state
                 self._publish_status()
+
+    def close(self) -> None:
+        """At shutdown: log what the last run rejected or ignored (actuation_core.ros.run calls it)."""
+        self.guard.end_of_run()
+
+    def _non_finite(self, t_ns: int, c, demand: float) -> None:
+        """The control law gave a non-finite value from finite samples: report it (the master fails the run)."""
+        names = ("ha_current", "eha_voltage", "reference_position", "reference_velocity", "reference_acceleration",
+                 "ha_feedforward", "ha_feedback", "ha_force_fighting", "eha_feedforward", "eha_feedback",
+                 "eha_force_fighting")
+        what = non_finite({"demand": demand, **{n: float(getattr(c, n)) for n in names}})
+        why = (f"sync_controller: non-finite value in the '{self.sup.controller.name}' controller's output at "
+               f"t = {t_ns * 1e-9:.6f} s: {what} (no command sent; check the controller's parameters)")
+        self.get_logger().fatal(why)
+        self.guard.fault("non_finite", "sync_controller", why, self._Fault.SEVERITY_INVALID, t_ns)
+        self.halted = True
 
     def _publish_status(self) -> None:
         s = self._Status()

@@ -38,7 +38,7 @@ TRAJECTORY_SPECS: tuple[Spec, ...] = (
     non_negative("trajectory.frequency", "rad/s",
                  "reference frequency w_i of the trajectory; 0 derives it from the EHA as "
                  "B_me / (trajectory.pole_ratio * J_m) (Sec. 3.1: taken from the EHA's dynamics)",
-                 default=0.0),
+                 default=0.0, high=1e5),
     positive("trajectory.pole_ratio", "-",
              "ratio of the EHA's mechanical pole B_me/J_m to w_i when w_i is derived: a reference model a "
              "decade slower than the actuator keeps the motor lag negligible", default=10.0),
