@@ -21,15 +21,17 @@ __all__ = ["PlantNodes", "Master"]
 
 
 class PlantNodes:
-    """The four plant processes on ``domain``; ``overrides`` per node as ``{node: {param: value}}``."""
+    """The four plant processes on ``domain``; ``overrides`` per node as ``{node: {param: value}}``,
+    ``commands`` per node the command that replaces its executable."""
 
     def __init__(self, domain: int, logs: Path, overrides: dict[str, dict[str, Any]] | None = None,
-                 tag: str = ""):
+                 tag: str = "", commands: dict[str, list[str]] | None = None):
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs = {}
         logs.mkdir(parents=True, exist_ok=True)
-        for node, (pkg, exe) in ((n, pe) for n, pe in zip((n for n, _ in PLANT_NODES), PLANT_NODES)):
-            argv = [str(resolve_executable(pkg, exe)), "--ros-args", "--params-file", str(default_params_file())]
+        for node, (pkg, exe) in zip((n for n, _ in PLANT_NODES), PLANT_NODES):
+            command = (commands or {}).get(node) or [str(resolve_executable(pkg, exe))]  # e.g. a test's wrapper
+            argv = [*command, "--ros-args", "--params-file", str(default_params_file())]
             if node != "surface_plant":
                 argv += ["-p", "use_sim_time:=true"]
             for key, value in (overrides or {}).get(node, {}).items():

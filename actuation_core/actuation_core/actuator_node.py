@@ -285,7 +285,11 @@ class ActuatorNode(Node):
         key = (self.mode, next_step, int(next_nodes))
         c = self._couplings.get(key)
         if c is None:
-            c = self._couplings[key] = ActuatorCoupling(self.models[self.mode], next_step, int(next_nodes))
+            try:
+                c = self._couplings[key] = ActuatorCoupling(self.models[self.mode], next_step, int(next_nodes))
+            except (ValueError, np.linalg.LinAlgError) as exc:
+                self._non_finite({}, f"the discretised model over {next_step:g} s ({exc})")
+                return
         self._coupling = c
         imap = c.interface_map(self._x, self._xd)
         if self._jammed is not None:  # the surface solves with the command sent: fold the held one in
@@ -318,8 +322,8 @@ class ActuatorNode(Node):
 
     def _non_finite(self, named: dict, what: str = "the model") -> None:
         """This node's own physics gave a non-finite value: report it (the master fails the run), stay silent."""
-        why = (f"{self.get_name()}: non-finite value in {what} at t = {self._t_ns * 1e-9:.6f} s: {non_finite(named)} "
-               f"(check the {self.spec.name}.* parameters)")
+        why = (f"{self.get_name()}: non-finite value in {what} at t = {self._t_ns * 1e-9:.6f} s"
+               + (f": {non_finite(named)}" if named else "") + f" (check the {self.spec.name}.* parameters)")
         self.get_logger().fatal(why)
         self.guard.fault("non_finite", self.get_name(), why, self._Fault.SEVERITY_INVALID)
         self._go_silent("non-finite physics")

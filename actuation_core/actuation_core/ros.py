@@ -66,14 +66,22 @@ def declare_and_validate(node: Node, specs: Iterable[Spec], prefix: str = "") ->
     command line; :class:`ParameterError` names the first one missing or out
     of range.
     """
+    from rclpy.exceptions import InvalidParameterValueException  # noqa: PLC0415
+
     values: dict[str, Any] = {}
     specs = tuple(specs)
-    for spec in specs:
-        name = prefix + spec.name
-        default = spec.default if spec.kind is not list else None  # an empty list has no ROS type
-        param = node.declare_parameter(name, default, _descriptor(spec, name))
-        values[spec.name] = None if param.type_ == Parameter.Type.NOT_SET else param.value
     try:
+        for spec in specs:
+            name = prefix + spec.name
+            default = spec.default if spec.kind is not list else None  # an empty list has no ROS type
+            try:
+                param = node.declare_parameter(name, default, _descriptor(spec, name))
+            except InvalidParameterValueException:  # outside the descriptor's range: say it as validate() does
+                override = getattr(node, "_parameter_overrides", {}).get(name)
+                spec.check(None if override is None else override.value, node.get_name())
+                raise ParameterError(f"{node.get_name()}: parameter '{spec.name}' is refused; expected "
+                                     f"{spec.range_text()} ({spec.description})") from None
+            values[spec.name] = None if param.type_ == Parameter.Type.NOT_SET else param.value
         return validate(specs, values, node.get_name())
     except ParameterError as exc:
         if prefix:  # name the parameter as the user writes it

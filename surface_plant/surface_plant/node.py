@@ -308,7 +308,7 @@ class SurfaceNode(Node):
     def _on_fault(self, ev) -> None:
         """A node of this run found a non-finite value in its own physics: the run cannot go on."""
         if ev.kind == "non_finite" and ev.run_id == self.run_id and self._running() and ev.source != self.get_name():
-            self._fail(f"{ev.source}: {ev.detail}")
+            self._fail(ev.detail if ev.detail.startswith(ev.source) else f"{ev.source}: {ev.detail}")
 
     def _try_step(self) -> None:
         if not self._running() or self.command is None or any(w not in self.maps for w in ("ha", "eha")
@@ -324,10 +324,14 @@ class SurfaceNode(Node):
         uh = 0.0 if "ha" in self.substitutes else uh  # a stand-in is passive: no command
         ue = 0.0 if "eha" in self.substitutes else ue
         load = self.load.step_value(t_ns * 1e-9, self.h)
-        sol = self.coupling.solve(self.xs, mh, me, uh, ue, load)
-        if not finite(sol.positions, sol.state, sol.ha_forces, sol.eha_forces):
-            what = non_finite({"surface position": sol.positions, "surface state": sol.state,
-                               "HA force": sol.ha_forces, "EHA force": sol.eha_forces})
+        try:
+            sol = self.coupling.solve(self.xs, mh, me, uh, ue, load)
+            what = None if finite(sol.positions, sol.state, sol.ha_forces, sol.eha_forces) else non_finite(
+                {"surface position": sol.positions, "surface state": sol.state, "HA force": sol.ha_forces,
+                 "EHA force": sol.eha_forces})
+        except np.linalg.LinAlgError as exc:  # a singular interface: no finite solution
+            what = f"the interface equations have no solution ({exc})"
+        if what is not None:
             why = (f"surface_plant: non-finite physics in the step starting at t = {t_ns * 1e-9:.6f} s: {what} "
                    f"(from the maps of {', '.join(w + ('_plant' if w in msgs else ' stand-in') for w in ('ha', 'eha'))} "
                    f"and the commands {uh!r} A, {ue!r} V)")
