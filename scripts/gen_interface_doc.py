@@ -494,6 +494,69 @@ def qos_columns(t) -> tuple[str, str, str, str]:
 
 
 # ------------------------------------------------------------------------------------------ the doc
+def integrity_section() -> list[str]:
+    """Run ids, what each node accepts, what it reports (actuation_core.integrity, the topic table)."""
+    from actuation_core.integrity import FAULT_KINDS, MAX_NODES, MAX_STEP  # noqa: PLC0415
+    from actuation_core.ros import Guard  # noqa: PLC0415
+    from actuation_core.topics import TOPICS  # noqa: PLC0415
+
+    owners = [[code(t.name), " and ".join(t.publishers)] for t in TOPICS if t.publisher.endswith(("_plant", "controller"))]
+    L = [
+        "## Run integrity",
+        "",
+        "Every run has a **run id** (`uint64`), drawn by `surface_plant` at every start: the upper 32 bits identify "
+        "the `surface_plant` process (random at its start), the lower 32 bits the run (random at every start). "
+        "Every lock-step message carries it (`run_id`), and so do `/sim/status`, the answer of `/sim/start` and "
+        "every `/faults` event, so a bag's traffic and events can be told apart by run. A node adopts the id of "
+        "the start of a run (`InterfaceTrajectory` with nodes = 0 for the actuators, the first samples of a run "
+        "-- seq 0 at t = 0 -- for the controller) if it is in no run yet or the start comes from its own master "
+        "(same upper 32 bits); it refuses the start of another master's run (another run on the domain), a second "
+        "start of its current run and a start of a run it was in before.",
+        "",
+        "Within a run each node takes a lock-step message only if it has the run's id, is for the step the node "
+        "is at (stamp and `seq`: the exchange is strictly in step, so no genuine message is ever ahead), comes "
+        "once, has finite values and the run's layout (nodes per step, step length, at most "
+        f"{MAX_NODES} nodes and {MAX_STEP:g} s). Anything else is rejected: counted, the first of each topic and "
+        "reason logged with the publishers the graph shows on the topic, and reported on `/faults` "
+        "(`rejected_message`, INVALID), then with its count at most once a second; each node logs a summary at "
+        "the end of the run. Nothing of it can crash a node, end it or reset a run; discarding keeps the "
+        "physics exact (the exchange waits for the genuine message). An actuator holds back a command stamped "
+        "ahead of its step and rejects it once it has passed that step (or the run ends), unless it learns "
+        "meanwhile that it was stood in for.",
+        "",
+        f"Once every {Guard.GRAPH_PERIOD:g} s (wall clock), and at every start, each node looks up the publishers "
+        "of the topics it publishes; any publisher but these is reported on `/faults` (`foreign_publisher`, "
+        "INVALID), once per endpoint and run:",
+        "",
+    ]
+    L += table(["topic", "may be published by (one endpoint each)"], owners)
+    L += [
+        "",
+        "**What it cannot do.** rclpy on Jazzy gives no publisher identity with a message (its `MessageInfo` has "
+        "no publisher GID, and the `EventsExecutor` the nodes run cannot deliver `MessageInfo` at all), so a "
+        "foreign message that copies this run's id, the step's stamp and `seq`, has finite values and arrives "
+        "before the genuine one is taken. Its publisher is in the graph, and reported, so such a run never "
+        "passes as nominal.",
+        "",
+        "**A node that was stood in for does not come back.** Once `surface_plant` takes over a silent actuator "
+        "(`sim.peer_timeout`), every trajectory names it in `stood_in`; the actuator, when it resumes, stays "
+        "silent until the next run (`stood_in`, DEGRADED); its late messages are ignored by `surface_plant` and "
+        "`sync_controller` (the one state it may have been publishing when it stalled can still reach a bag).",
+        "",
+        "**Non-finite physics.** A node whose own maths gives a non-finite value (state, force map, surface "
+        "solution, command) sends nothing more in the run and reports it (`non_finite`, INVALID, naming the node "
+        "and the quantity); `surface_plant` then stops the run as FAILED with that reason. The parameter ranges "
+        "are finite and physical, so most such values are refused at start (exit code 2).",
+        "",
+        "Events on `/faults` (`FaultEvent.kind`) and the severity each carries (the run's verdict is the worst "
+        "over the run):",
+        "",
+    ]
+    L += table(["kind", "severity", "reported by", "meaning"],
+               [[code(k), sev, who, what] for k, (sev, who, what) in FAULT_KINDS.items()])
+    return L + [""]
+
+
 def generate() -> str:
     from actuation_core.topics import LOCKSTEP_DEPTH, TOPICS, by_name  # noqa: PLC0415
     from sync_controller.demand import FCC_SPECS, FCCDemand  # noqa: PLC0415
@@ -520,6 +583,7 @@ def generate() -> str:
         "",
         "- [Topics](#topics)",
         "- [Services](#services)",
+        "- [Run integrity](#run-integrity)",
         "- [Messages](#messages)",
         "- [Parameters](#parameters)",
         "- [Connect your own FCC](#connect-your-own-fcc)",
@@ -554,9 +618,18 @@ def generate() -> str:
         L += [f"Not yet in `actuation_core.topics.SERVICES` (described by the generator): "
               f"{', '.join(code(n) for n in srv_missing)}.", ""]
     L += [
-        "`/sim/start` fails, naming every node and topic not connected yet, until the lock-step graph is "
-        "complete; `duration` 0 keeps the `sim.duration` parameter.",
+        "`/sim/start` begins a new run at t = 0 with a new run id, in any state but RUNNING (also after FINISHED or "
+        "FAILED: no `/sim/reset` needed), and answers its id. `duration` 0 runs `sim.duration` (the parameter, "
+        "whatever an earlier start asked for); a duration that is not finite or outside `sim.duration`'s range is "
+        "refused with a one-line reason naming that range. Until the lock-step graph is complete it fails, naming "
+        "every node and topic not connected yet. `/sim/stop` ends a running run early (state FINISHED, message "
+        "'stopped by request at ...', a DEGRADED `stopped_early` event on `/faults`). `/sim/reset` while RUNNING "
+        "is refused ('call /sim/stop first': a reset would end the run without saying so); otherwise it returns "
+        "to WAITING.",
         "",
+    ]
+    L += integrity_section()
+    L += [
         "## Messages",
         "",
         "`std_msgs/Header header` is `builtin_interfaces/Time stamp` and `string frame_id`.",

@@ -7,7 +7,8 @@ copies them into what it sends (the most dangerous variant: the run id and stamp
 catch it). ACTION, at simulated times:
 
 - ``nan_map``: at 0.5 s, one ``/ha/interface_map`` with NaN forces, stamped 20 steps ahead;
-- ``ahead_commands``: from 0.5 s, every 10 ms a full-scale ``/actuators/command`` stamped 20 ms ahead;
+- ``ahead_commands``: from 0.5 s, every 10 ms a full-scale ``/actuators/command`` stamped 200 ms ahead (far
+  enough that it still is ahead when it arrives, however much this process lags behind the run);
 - ``start_midrun``: at 1.0 s an ``InterfaceTrajectory`` with nodes = 0 with the run's id, at 1.2 s one
   with another run's id;
 - ``wrong_stamp_traj``: at 1.0 s one ``/surface/interface_trajectory`` stamped 0.5 s ahead.
@@ -73,7 +74,7 @@ def main() -> int:
 
     def ahead_command() -> None:
         c = ActuatorCommand()
-        stamp_run(c, seen["t_ns"] + 20 * STEP_NS, seen["seq"] + 20)
+        stamp_run(c, seen["t_ns"] + 200 * STEP_NS, seen["seq"] + 200)
         c.step, c.ha_current, c.eha_voltage = 1e-3, 0.1, 540.0
         pubs["cmd"].publish(c)
 

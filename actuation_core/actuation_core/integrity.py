@@ -24,7 +24,7 @@ from typing import Container, Iterable, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["MAX_STEP", "MAX_NODES", "new_master_id", "new_run_id", "run_text", "refuse_start", "finite",
+__all__ = ["FAULT_KINDS", "MAX_STEP", "MAX_NODES", "new_master_id", "new_run_id", "run_text", "refuse_start", "finite",
            "non_finite", "Rejections", "foreign_publishers", "UNKNOWN_NODE"]
 
 #: the longest exchange step [s] and the most interface nodes per step a run may have (surface_plant's
@@ -36,6 +36,30 @@ MAX_NODES = 100
 UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
 
 _LOW = (1 << 32) - 1
+
+#: what the nodes report on /faults: kind -> (severity, who reports it, meaning). The severity decides the run's
+#: verdict (the worst over the run); docs/interface.md lists this table.
+FAULT_KINDS: dict[str, tuple[str, str, str]] = {
+    "rejected_message": ("INVALID", "any plant node",
+                         "a message on a lock-step topic was rejected: another run's, not for the receiver's step "
+                         "(stamp or seq), a duplicate, not finite or of the wrong layout; the first of each topic "
+                         "and reason, then its count at most once a second"),
+    "foreign_publisher": ("INVALID", "the topic's publisher",
+                          "another publisher on a topic the node publishes (seen in the ROS graph): another run on "
+                          "the domain, or a process injecting messages; once per endpoint and run"),
+    "non_finite": ("INVALID", "the node whose maths gave it",
+                   "a non-finite value in the node's own physics or control law: the run stops as FAILED"),
+    "actuator_lost": ("DEGRADED", "surface_plant",
+                      "an actuator's force map was later than sim.peer_timeout: the surface stands in for it"),
+    "stood_in": ("DEGRADED", "the actuator",
+                 "the actuator resumed and learned it was stood in for: silent until the next run"),
+    "mode_change": ("DEGRADED or INFO", "sync_controller",
+                    "active/passive switch after a lost actuator (DEGRADED), or an operator's mode change (INFO)"),
+    "stopped_early": ("DEGRADED", "surface_plant", "the run was stopped by /sim/stop before its end"),
+    "sensor_<kind>": ("DEGRADED", "sync_controller", "an injected sensor-path fault (fault.input.*) starts acting"),
+    "<fault.kind>": ("DEGRADED", "ha_plant, eha_plant", "an injected plant fault (valve_jam, supply_loss, "
+                                                        "torque_loss) starts"),
+}
 
 
 def new_master_id() -> int:

@@ -162,9 +162,12 @@ class Guard:
                                       target, detail, severity=severity, run_id=self.run_id))
 
     def new_run(self, run_id: int) -> None:
-        """Count from zero for run ``run_id`` (the log keeps what the previous run rejected)."""
+        """Count from zero for run ``run_id`` (the log keeps what the previous run rejected); foreign publishers
+        still in the graph are reported again, for this run."""
         self.end_of_run()
         self.run_id = run_id
+        self._reported.clear()
+        self.check_graph()
 
     def end_of_run(self) -> None:
         """Log what this run rejected and ignored, if anything; counts start again at the next run."""

@@ -175,7 +175,7 @@ class SurfaceNode(Node):
             return response
         self.duration = float(d) if d > 0 else self.duration_param
         self._start()
-        response.success = True
+        response.success, response.run_id = True, self.run_id
         response.message = f"running {self.duration:g} s of simulated time (run {run_text(self.run_id)})"
         return response
 
