@@ -498,7 +498,7 @@ def integrity_section() -> list[str]:
     """Run ids, what each node accepts, what it reports (actuation_core.integrity, the topic table)."""
     from actuation_core.integrity import FAULT_KINDS, MAX_NODES, MAX_STEP  # noqa: PLC0415
     from actuation_core.ros import Guard  # noqa: PLC0415
-    from actuation_core.topics import TOPICS  # noqa: PLC0415
+    from actuation_core.topics import LOCKSTEP_DEPTH, TOPICS  # noqa: PLC0415
 
     owners = [[code(t.name), " and ".join(t.publishers)] for t in TOPICS if t.publisher.endswith(("_plant", "controller"))]
     L = [
@@ -536,7 +536,9 @@ def integrity_section() -> list[str]:
         "no publisher GID, and the `EventsExecutor` the nodes run cannot deliver `MessageInfo` at all), so a "
         "foreign message that copies this run's id, the step's stamp and `seq`, has finite values and arrives "
         "before the genuine one is taken. Its publisher is in the graph, and reported, so such a run never "
-        "passes as nominal.",
+        "passes as nominal. A node that starts while another run on its domain is within its first "
+        f"{LOCKSTEP_DEPTH} steps gets that run's start from the transient-local history and may join it: runs "
+        "must not share a domain (the runner gives each its own).",
         "",
         "**A node that was stood in for does not come back.** Once `surface_plant` takes over a silent actuator "
         "(`sim.peer_timeout`), every trajectory names it in `stood_in`; the actuator, when it resumes, stays "

@@ -24,7 +24,8 @@ from rosbags.highlevel import AnyReader
 from actuation_core.integrity import (Rejections, finite, foreign_publishers, new_master_id, new_run_id, non_finite,
                                       refuse_start, UNKNOWN_NODE)
 from sync_controller.monolithic import System, simulate
-from sync_controller.runner import RunConfig, free_domain_id, loopback_env, run_scenario
+from sync_controller.runner import RunConfig, free_domain_id, loopback_env, resolve_executable, run_scenario
+from sync_controller.scenarios import scenario_overrides
 
 HERE = Path(__file__).parent
 INVALID, DEGRADED = 2, 1
@@ -225,49 +226,64 @@ def test_hostile_traffic_is_rejected_and_the_run_stays_exact(tmp_path, action):
                for e in events)
 
 
+A_DURATION = 3.0   # s of run A
+
+
 def test_a_second_run_on_the_same_domain_is_rejected_by_run_id(tmp_path):
-    """Run A (runner, recorded) and, from t = 1.5 s of A on, a second set of plant nodes on A's domain that
-    starts its own run B (longer than A: the runner follows /sim/status and would take B's end for A's).
-    Measured before: run A failed ('ha_plant sent an interface map with 0 surface gains') and B's
-    surface_plant exited 1. Now A completes exactly while B runs beside it, each rejecting the other's
-    messages."""
+    """Two sets of plant nodes on one domain, each running its own run (autostart; no runner: today's runner
+    cannot tell two masters apart on one domain, the other engineer's domain check keeps runs apart), and a
+    recorder. Run B starts first and runs on; run A starts beside it. Measured before (the second set started
+    during the first run): run A failed ('ha_plant sent an interface map with 0 surface gains') and B's
+    surface_plant exited 1. Now A completes and equals the reference while B runs beside it, each node
+    rejecting the other run's messages by run id."""
     from nodes import Master, PlantNodes
 
+    from interfaces.msg import SimStatus as S
+
     domain = free_domain_id()
-    other: dict = {}
-
-    def start_b() -> None:
-        watch = Master(domain)
-        try:
-            end = time.monotonic() + 180
-            # past 1.2 s of run A, its start message has left the 1000-deep history of the trajectory topic
-            while time.monotonic() < end and not any(t >= 1_500_000_000 for _, _, t in watch.states):
-                watch.spin(0.05)
-        finally:
-            watch.close()
-        other["nodes"] = PlantNodes(domain, tmp_path / "B", {"surface_plant": {"sim.autostart": True,
-                                                                               "sim.duration": 60.0}}, tag="-B")
-
-    thread = threading.Thread(target=start_b)
-    thread.start()
     bag = tmp_path / "bag"
+    recorder = subprocess.Popen([str(resolve_executable("bags", "recorder")), "--ros-args", "-p", f"output:={bag}",
+                                 "-p", "use_sim_time:=true"], env=loopback_env(domain),
+                                stdout=open(tmp_path / "recorder.log", "wb"), stderr=subprocess.STDOUT)
+    watch = Master(domain)
+    sets: dict[str, PlantNodes] = {}
     try:
-        res = run_scenario(RunConfig(scenario="square", duration=5.0, record=bag, out_dir=tmp_path, quiet=True,
-                                     domain_id=domain))
+        sets["B"] = PlantNodes(domain, tmp_path, {"surface_plant": {"sim.autostart": True, "sim.duration": 600.0,
+                                                                    "sim.stall_timeout": 3600.0}}, tag="-B")
+        running = watch.wait_state((S.STATE_RUNNING,), 180)
+        assert running is not None, "run B did not start"
+        rid_b = running.run_id
+        # a node that starts while another run is in its first 1000 steps gets that run's start from the
+        # transient-local history and joins it (docs/interface.md, run integrity): A starts after 1.5 s of B
+        end = time.monotonic() + 300
+        while time.monotonic() < end and not any(r == rid_b and t >= 1_500_000_000 for r, _, t in watch.states):
+            watch.spin(0.1)
+        a = scenario_overrides("square")
+        a["surface_plant"].update({"sim.autostart": True, "sim.duration": A_DURATION})
+        sets["A"] = PlantNodes(domain, tmp_path, a, tag="-A")
+        end = time.monotonic() + 600
+        done = None
+        while done is None and time.monotonic() < end:
+            watch.spin(0.2)
+            done = next((m for m in watch.statuses if m.run_id not in (0, rid_b)
+                         and m.state in (S.STATE_FINISHED, S.STATE_FAILED)), None)
+        assert done is not None and done.state == S.STATE_FINISHED, done
+        rid = done.run_id
+        watch.spin(1.0)  # the last messages reach the recorder
+        assert watch.status is not None
+        b_still = [m for m in watch.statuses if m.run_id == rid_b][-1]
+        assert b_still.state == S.STATE_RUNNING, b_still.message
     finally:
-        thread.join(timeout=200)
-        b = other.get("nodes")
-        b_log = b.log("surface_plant") if b else ""
-        b_codes = b.stop() if b else None
-    assert res.ok, res.message
-    assert b_codes == {n: 0 for n in b_codes}, (b_codes, b_log[-2000:])
-    assert "start of run" in b_log and "no progress" not in b_log, b_log[-2000:]
-    rid = run_id_of(bag, 5.0)
-    assert_exact(own_trace(bag, rid, 5001), "square", 5.0)
-    other_runs = {m.run_id for m in read(bag, "/surface/state")} - {rid}
-    assert len(other_runs) == 1 and next(iter(other_runs)) >> 32 != rid >> 32, "B's traffic, from another master"
+        watch.close()
+        codes = {name: nodes.stop() for name, nodes in sets.items()}
+        recorder.send_signal(2)
+        recorder.wait(timeout=60)
+    assert codes == {name: {n: 0 for n in c} for name, c in codes.items()}, codes
+    assert rid >> 32 != rid_b >> 32, "two masters"
+    assert_exact(own_trace(bag, rid, round(A_DURATION * 1000) + 1), "square", A_DURATION)
     for node in ("surface_plant", "ha_plant", "eha_plant", "sync_controller"):
-        assert sum(rejected_counts(logs_of(tmp_path) / f"{node}.log", rid).values()) > 100, node
+        log = sets["A"].logs[node]
+        assert sum(rejected_counts(log, rid).values()) > 100, (node, log.read_text()[-1500:])
     events = [e for e in read(bag, "/faults") if e.run_id == rid]
     assert {e.source for e in events if e.kind == "rejected_message" and "not this run's" in e.detail} == \
         {"surface_plant", "ha_plant", "eha_plant", "sync_controller"}

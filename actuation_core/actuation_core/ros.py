@@ -292,6 +292,9 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
         proc.code = getattr(proc.node, "exit_code", 0)
     finally:
         proc.stopping.set()
+        # clean-up that blocks in C with the GIL held starves the exit watchdog (a surface_plant beside a second
+        # run's nodes hung in it until SIGKILL): faulthandler's own C thread dumps the stacks and leaves with 1
+        faulthandler.dump_traceback_later(EXIT_GRACE + 1.0, exit=True)
         if proc.node is not None:
             close = getattr(proc.node, "close", None)
             if close is not None:
