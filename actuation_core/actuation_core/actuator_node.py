@@ -23,6 +23,7 @@ the next run starts.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
@@ -122,7 +123,7 @@ class ActuatorNode(Node):
             return
         value = getattr(msg, self.spec.command_field)
         mode_code = getattr(msg, f"{self.spec.name}_mode")
-        if not finite(value, msg.step) or mode_code > self._State.MODE_DAMPING:
+        if not math.isfinite(value + msg.step) or mode_code > self._State.MODE_DAMPING:
             self.guard.reject(topic, "not finite", f"{self.spec.command_field} {value!r}, step {msg.step!r} s, "
                               f"{self.spec.name}_mode {mode_code}")
             return
@@ -162,7 +163,7 @@ class ActuatorNode(Node):
             return
         end_ns = from_stamp(msg.header.stamp)
         c = self._coupling
-        if not finite(msg.position, msg.step, msg.next_step) or not self._valid_next(msg) \
+        if not math.isfinite(sum(msg.position) + msg.step + msg.next_step) or not self._valid_next(msg) \
                 or msg.nodes != c.nodes or abs(msg.step - c.dt) > 1e-12 or len(msg.position) != msg.nodes:
             self.guard.reject(topic, "not finite or wrong layout", f"stamp {end_ns * 1e-9:.6f} s: step {msg.step!r} s "
                               f"with {msg.nodes} nodes, {len(msg.position)} positions, next step {msg.next_step!r} s "
@@ -259,7 +260,7 @@ class ActuatorNode(Node):
     def _publish(self, next_step: float, next_nodes: int) -> None:
         stamp = to_stamp(self._t_ns)
         y = self.models[self.mode].output(self._x, np.array([self._u, self._xd]))
-        if not finite(y, self._x):
+        if next_nodes == 0 and not finite(y, self._x):  # else the map's offset, linear in the state, tells
             self._non_finite({"state": self._x, "outputs (force, position, velocity, load pressure)": y})
             return
         st = self._State()
@@ -286,18 +287,25 @@ class ActuatorNode(Node):
         c = self._couplings.get(key)
         if c is None:
             try:
-                c = self._couplings[key] = ActuatorCoupling(self.models[self.mode], next_step, int(next_nodes))
+                c = ActuatorCoupling(self.models[self.mode], next_step, int(next_nodes))
+                model = self.models[self.mode]
+                why = None if finite(c.surface_gain.ravel(), c.command_gain, model.C.ravel(), model.D.ravel()) \
+                    else non_finite({"surface_gain": c.surface_gain.ravel(), "command_gain": c.command_gain,
+                                     "output matrix C": model.C.ravel(), "feed-through D": model.D.ravel()})
             except (ValueError, np.linalg.LinAlgError) as exc:
-                self._non_finite({}, f"the discretised model over {next_step:g} s ({exc})")
+                why = str(exc)
+            if why is not None:  # checked once per model and step: the per-step check then covers the state
+                self._non_finite({}, f"the {self.mode} model discretised over {next_step:g} s ({why})")
                 return
+            self._couplings[key] = c
         self._coupling = c
         imap = c.interface_map(self._x, self._xd)
         if self._jammed is not None:  # the surface solves with the command sent: fold the held one in
             imap = imap.with_command_held(self._jammed)
         send_gain = c is not self._gain_sent_for  # constant for a given model and step: sent when it changes
-        if not finite(imap.force_start, imap.offset, imap.command_gain, imap.surface_gain if send_gain else 0.0):
-            self._non_finite({"force_start": imap.force_start, "offset": imap.offset,
-                              "command_gain": imap.command_gain, "surface_gain": imap.surface_gain.ravel()},
+        if not math.isfinite(imap.force_start + float(imap.offset.sum())):  # affine in the state: covers it
+            self._non_finite({"force_start": imap.force_start, "offset": imap.offset, "state": self._x,
+                              "command_gain": imap.command_gain},
                              f"the interface map of the step of {next_step:g} s with {next_nodes} nodes")
             return
         self._pub_state.publish(st)

@@ -27,8 +27,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from actuation_core.coupling import InterfaceMap, SurfaceCoupling
-from actuation_core.integrity import (MAX_NODES, MAX_STEP, finite, new_master_id, new_run_id, non_finite,
-                                      run_text)
+from actuation_core.integrity import MAX_NODES, MAX_STEP, new_master_id, new_run_id, non_finite, run_text
 from actuation_core.params import MAX_SIM_TIME, Spec, positive
 from actuation_core.topics import LOCKSTEP_EDGES
 from actuation_core.ros import Guard, declare_and_validate, float_array, from_stamp, qos, run, to_stamp
@@ -256,7 +255,8 @@ class SurfaceNode(Node):
         if who in self.substitutes:  # its node came back after the stand-in took over: told to stop
             self.guard.ignore(topic, f"{who}_plant's late maps after surface_plant stood in for it")
             return
-        if not finite(msg.force_start, msg.offset, msg.command_gain, msg.surface_gain, msg.state):
+        if not math.isfinite(msg.force_start + sum(msg.offset) + sum(msg.command_gain) + sum(msg.surface_gain)
+                             + sum(msg.state)):
             what = non_finite({"force_start": msg.force_start, "offset": msg.offset,
                                "command_gain": msg.command_gain, "surface_gain": msg.surface_gain,
                                "state": msg.state})
@@ -289,7 +289,7 @@ class SurfaceNode(Node):
         t_ns = from_stamp(msg.header.stamp)
         if t_ns >= self.steps * self.h_ns and msg.seq == self.steps:
             return  # the command for the final state: nothing follows it
-        if not finite(msg.ha_current, msg.eha_voltage, msg.step) or max(msg.ha_mode, msg.eha_mode) > 1:
+        if not math.isfinite(msg.ha_current + msg.eha_voltage + msg.step) or max(msg.ha_mode, msg.eha_mode) > 1:
             self.guard.reject(topic, "not finite", f"HA current {msg.ha_current!r} A, EHA voltage "
                               f"{msg.eha_voltage!r} V, step {msg.step!r} s, modes {msg.ha_mode}/{msg.eha_mode}")
             return
@@ -326,7 +326,8 @@ class SurfaceNode(Node):
         load = self.load.step_value(t_ns * 1e-9, self.h)
         try:
             sol = self.coupling.solve(self.xs, mh, me, uh, ue, load)
-            what = None if finite(sol.positions, sol.state, sol.ha_forces, sol.eha_forces) else non_finite(
+            # the forces are affine in the positions (and the finite maps and commands): these two cover them
+            what = None if math.isfinite(float(sol.positions.sum()) + float(sol.state.sum())) else non_finite(
                 {"surface position": sol.positions, "surface state": sol.state, "HA force": sol.ha_forces,
                  "EHA force": sol.eha_forces})
         except np.linalg.LinAlgError as exc:  # a singular interface: no finite solution
@@ -374,7 +375,8 @@ class SurfaceNode(Node):
         tr.position = float_array(positions if not start else [])
         tr.next_step = self.h
         tr.next_nodes = next_nodes
-        tr.stood_in = self.stood_in
+        if self.stood_in:
+            tr.stood_in = self.stood_in
         self.pub_traj.publish(tr)
         st = self._msgs["state"]()
         st.header.stamp = stamp

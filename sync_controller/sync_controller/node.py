@@ -21,6 +21,7 @@ own maths) is reported on ``/faults`` as ``non_finite`` and not sent: the master
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 
@@ -28,7 +29,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
-from actuation_core.integrity import finite, non_finite, refuse_start, run_text
+from actuation_core.integrity import non_finite, refuse_start, run_text
 from actuation_core.params import Spec, positive
 from actuation_core.topics import by_name
 from actuation_core.ros import Guard, declare_and_validate, from_stamp, qos, run, to_stamp
@@ -136,10 +137,10 @@ class ControllerNode(Node):
         if key in self.stood_in and not failed:
             self.guard.ignore(topic, f"{key}_plant's late samples after surface_plant stood in for it")
             return
-        if not (finite(msg.position, msg.velocity, msg.load_pressure, msg.force, msg.command, msg.motor_speed,
-                       msg.motor_current) if key != "surface" else
-                finite(msg.position, msg.velocity, msg.acceleration, msg.load, msg.ha_force, msg.eha_force,
-                       msg.force_fighting)):
+        if not math.isfinite(msg.position + msg.velocity + msg.load_pressure + msg.force + msg.command
+                             + msg.motor_speed + msg.motor_current if key != "surface" else
+                             msg.position + msg.velocity + msg.acceleration + msg.load + msg.ha_force
+                             + msg.eha_force + msg.force_fighting):
             fields = ("position", "velocity", "load_pressure", "force", "command", "motor_speed", "motor_current") \
                 if key != "surface" else ("position", "velocity", "acceleration", "load", "ha_force", "eha_force",
                                           "force_fighting")
@@ -331,9 +332,9 @@ class ControllerNode(Node):
                         surface_position=sf.position, surface_velocity=sf.velocity)
         d = self.sup.step(m)
         c = d.command
-        if not finite(c.ha_current, c.eha_voltage, c.reference_position, c.reference_velocity,
-                      c.reference_acceleration, c.ha_feedforward, c.ha_feedback, c.ha_force_fighting,
-                      c.eha_feedforward, c.eha_feedback, c.eha_force_fighting, d.measurement.demand):
+        if not math.isfinite(c.ha_current + c.eha_voltage + c.reference_position + c.reference_velocity
+                             + c.reference_acceleration + c.ha_feedforward + c.ha_feedback + c.ha_force_fighting
+                             + c.eha_feedforward + c.eha_feedback + c.eha_force_fighting + d.measurement.demand):
             self._non_finite(t_ns, c, d.measurement.demand)
             return
         stamp = to_stamp(t_ns)
