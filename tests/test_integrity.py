@@ -59,6 +59,7 @@ def test_finite_and_the_name_of_the_culprit():
     assert not finite(np.array([1.0, math.inf]))
     assert non_finite({"force_start": 1.0, "offset": [0.0, 0.0, math.nan]}) == "offset[2] = nan"
     assert non_finite({"x": math.inf}) == "x = inf"
+    assert non_finite({"g": np.array([1.0, math.nan])}) == "g[1] = nan"
 
 
 def test_rejections_are_reported_first_then_with_their_count():
@@ -362,7 +363,7 @@ main()
 
 
 @pytest.mark.parametrize("node, script, overrides, quantity", [
-    ("ha_plant", NAN_HA, {"fault.kind": "supply_loss", "fault.time": 0.3}, "offset"),
+    ("ha_plant", NAN_HA, {"fault.kind": "supply_loss", "fault.time": 0.3}, "model discretised over 0.001 s (surface_gain[0] = nan)"),
     ("sync_controller", NAN_CONTROLLER, {}, "ha_current"),
 ])
 def test_non_finite_physics_fails_the_run_at_once(tmp_path, node, script, overrides, quantity):
@@ -385,6 +386,9 @@ def test_non_finite_physics_fails_the_run_at_once(tmp_path, node, script, overri
         assert end.message.startswith(f"{node}: non-finite value") and quantity in end.message, end.message
         t_end = end.header.stamp.sec + end.header.stamp.nanosec * 1e-9
         assert 0.3 <= t_end <= 0.302, t_end
+        end_wait = time.monotonic() + 20
+        while not any(e.kind == "non_finite" for e in master.faults) and time.monotonic() < end_wait:
+            master.spin(0.1)  # the event is transient-local: it arrives once the controller's writer has matched
         master.spin(0.5)
         bad = [e for e in master.faults if e.kind == "non_finite"]
         assert [(e.source, e.severity, e.run_id) for e in bad] == [(node, INVALID, end.run_id)]

@@ -121,11 +121,11 @@ def non_finite(named: Mapping[str, float | Sequence[float]]) -> str:
     for name, v in named.items():
         if isinstance(v, (int, float)):
             if not math.isfinite(v):
-                return f"{name} = {v!r}"
+                return f"{name} = {float(v)!r}"
             continue
         for i, x in enumerate(v):
             if not math.isfinite(x):
-                return f"{name}[{i}] = {x!r}"
+                return f"{name}[{i}] = {float(x)!r}"
     return "a sum of " + ", ".join(named) + " beyond 1e308"
 
 
