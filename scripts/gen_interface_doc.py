@@ -346,13 +346,14 @@ def _actuator_groups(modname: str) -> list[Group]:
     """ha_plant/eha_plant: ``ActuatorNode(SPEC)`` declares ``SPEC.specs`` with the prefix ``SPEC.name + '.'``."""
     mod = importlib.import_module(modname)
     from actuation_core import actuator_node  # noqa: PLC0415
+    from actuation_core.integrity import RUN_SPECS  # noqa: PLC0415
     from actuation_core.plant_fault import fault_specs  # noqa: PLC0415
 
     tree = ast.parse(Path(inspect.getsourcefile(actuator_node)).read_text())
     calls = [ast.unparse(c) for c in ast.walk(tree) if isinstance(c, ast.Call) and isinstance(c.func, ast.Name)
              and c.func.id == "declare_and_validate"]
     if calls != ["declare_and_validate(self, spec.specs, prefix=f'{spec.name}.')",
-                 "declare_and_validate(self, fault_specs(spec.faults))"]:
+                 "declare_and_validate(self, fault_specs(spec.faults))", "declare_and_validate(self, RUN_SPECS)"]:
         raise GenError(f"actuation_core.actuator_node declares its parameters as {calls}: update "
                        f"_actuator_groups in {Path(__file__).name}")
     spec = mod.SPEC
@@ -360,7 +361,8 @@ def _actuator_groups(modname: str) -> list[Group]:
     label = next((imports.get(n, f"{modname}.{n}") for n, v in vars(mod).items() if v is spec.specs and n != "SPEC"),
                  f"{modname}.SPEC.specs")
     return [Group(label, f"{spec.name}.", tuple(spec.specs)),
-            Group("actuation_core.plant_fault.fault_specs(SPEC.faults)", "", fault_specs(spec.faults))]
+            Group("actuation_core.plant_fault.fault_specs(SPEC.faults)", "", fault_specs(spec.faults)),
+            Group("actuation_core.integrity.RUN_SPECS", "", RUN_SPECS)]
 
 
 def node_parameters() -> dict[str, list[Group]]:

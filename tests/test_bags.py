@@ -332,7 +332,9 @@ def _run_arrays(kind: str):
     return dict(t=t, load=load, ef=ef, xd=xd, xh=xh, xe=xe, ph=ph, pe=pe, ref=ref, demand=np.full_like(t, 0.03))
 
 
-def _write_run_bag(path: Path, kind: str) -> dict:
+def _write_run_bag(path: Path, kind: str, nan_from: float | None = None) -> dict:
+    """A bag of a synthetic run (``_run_arrays``); ``nan_from``: every state NaN from that time on [s] (what
+    ha.transmission_stiffness 1e300 did before the node refused it)."""
     from rclpy.serialization import serialize_message
 
     from bags.bagio import BagWriter
@@ -342,6 +344,9 @@ def _write_run_bag(path: Path, kind: str) -> dict:
     from interfaces.msg import ActuatorState, ControllerState, SurfaceState
 
     a = _run_arrays(kind)
+    if nan_from is not None:
+        for key in ("ef", "xd", "xh", "xe", "ph", "pe"):
+            a[key] = np.where(a["t"] >= nan_from, np.nan, a[key])
     w = BagWriter(path, compression="lz4", chunk_size=64 * 1024)
     ch = {}
     for name in ("/surface/state", "/ha/state", "/eha/state", "/controller/state"):

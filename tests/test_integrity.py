@@ -233,33 +233,31 @@ def test_killed_actuator_is_degraded_through_the_command_line(tmp_path):
 STIFF = "ha_plant.ha.transmission_stiffness=1e300"
 
 
-@pytest.fixture(scope="module")
-def stiff_run(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("stiff")
-    bag = tmp / "bag"
-    p = run_cli("--scenario", "step", "--duration", "0.5", "--set", STIFF, "--record", bag, "--out-dir", tmp)
-    return p, bag, tmp
+def test_non_physical_parameter_is_refused_at_start(tmp_path):
+    """ha.transmission_stiffness 1e300 (before: "finished", exit 0, all states NaN from the first step; analyze
+    printed "-" and exited 0). ha_plant refuses the value (outside its range): the runner says so in one line
+    naming the parameter and the range, exit 2 (bad input), and leaves no bag of a run that never ran."""
+    bag = tmp_path / "bag"
+    p = run_cli("--scenario", "step", "--duration", "0.5", "--set", STIFF, "--record", bag, "--out-dir", tmp_path)
+    assert p.returncode == USAGE, p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert "ha_plant refused its parameters" in last and "ha.transmission_stiffness" in last, p.stderr
+    assert "[1000, 1e+10] N/m" in last and "Traceback" not in p.stderr
+    assert "started:" not in p.stderr and not bag.exists()
 
 
-def test_non_finite_physics_is_never_reported_as_nominal_by_analyze(stiff_run):
-    """ha.transmission_stiffness 1e300: all states NaN from the first step. Before: analyze printed "-" and
-    exited 0. Now: invalid (exit 4) naming the quantity; NaN shows as nan, never as "-". If the node side
-    refuses the value at start, there is no such bag and the run itself failed (exit 1)."""
-    p, bag, tmp = stiff_run
-    if not (bag / "metadata.yaml").exists() or p.returncode in (FAILED, USAGE):
-        assert p.returncode in (FAILED, USAGE, INVALID) and "transmission_stiffness" in p.stderr, p.stderr
-        return
-    code, doc, out = analyze(bag, tmp / "report")
+def test_non_finite_values_in_a_bag_are_never_reported_as_nominal(tmp_path):
+    """A bag whose states turn NaN (what 1e300 gave before the node refused it; also a bag from elsewhere):
+    analyze says invalid (exit 4) naming the quantity, and shows NaN as nan, never as "-"."""
+    from test_bags import _write_run_bag
+
+    bag = tmp_path / "nan_bag"
+    _write_run_bag(bag, "pid", nan_from=0.001)
+    code, doc, out = analyze(bag, tmp_path / "report")
     assert code == INVALID, out
-    assert "non_finite" in kinds(doc) and "**Verdict: invalid**" in out
-    assert "/surface/state.position" in out and " nan " in out
-
-
-@pytest.mark.xfail(strict=True, reason="the nodes do not detect non-finite lock-step values yet (issue-9a: "
-                                        "STATE_FAILED or an INVALID /faults event, or a refusal at start)")
-def test_non_finite_physics_run_is_not_nominal(stiff_run):
-    p, _, _ = stiff_run
-    assert p.returncode in (INVALID, FAILED, USAGE), p.stderr
+    assert doc["verdict"] == "invalid" and "non_finite" in kinds(doc) and "**Verdict: invalid**" in out
+    assert "/surface/state.position: 3000 of 3001 samples not finite (first at t = 0.001 s)" in out
+    assert " nan " in out and "| - |" not in out
 
 
 # ----------------------------------------------------------------------------------- orphans
@@ -407,8 +405,6 @@ def test_forced_shared_domain_is_never_nominal(shared_domain_runs):
     assert len(folders) == 2 and len({f.name for f in folders}) == 2
 
 
-@pytest.mark.xfail(strict=True, reason="the nodes do not reject another run's messages by run id yet (issue-9a): "
-                                        "the second run's actuators exit on them and that run fails")
 def test_forced_shared_domain_ends_invalid(shared_domain_runs):
     """With the node side rejecting the other run's messages, both runs complete and end invalid (exit 4)."""
     runs, _ = shared_domain_runs

@@ -50,6 +50,10 @@ def test_which_starts_a_node_accepts():
     assert "a run starts once" in refuse_start(a, a)       # the start of the running run again
     assert "ran before" in refuse_start(b, a, past={a})    # an old start replayed
     assert "run_id = 0" in refuse_start(a, 0)
+    # a node given its master (run.master_id, as the runner gives every node of a run) takes no other's start,
+    # not even as its first: two runs on one domain each keep their own nodes
+    assert refuse_start(0, a, master=m) is None and refuse_start(a, b, master=m) is None
+    assert "takes runs of master 00001234 only" in refuse_start(0, c, master=m)
 
 
 def test_finite_and_the_name_of_the_culprit():
@@ -331,13 +335,8 @@ def test_a_paused_actuator_is_stood_in_for_and_does_not_come_back(tmp_path):
 
 
 # ---------------------------------------------------------------------------- non-finite physics
-def test_a_non_physical_parameter_is_refused_at_start(tmp_path):
-    """ha.transmission_stiffness: 1e300. Measured before: the run finished (exit 0) with 1000 of 1001 surface
-    samples NaN. Now ha_plant refuses to start, naming the parameter and its range."""
-    res = run_scenario(RunConfig(scenario="square", duration=0.5, out_dir=tmp_path, quiet=True,
-                                 extra={"ha_plant": {"ha.transmission_stiffness": 1e300}}))
-    assert not res.ok and res.exit_codes["ha_plant"] == 2
-    assert "ha.transmission_stiffness" in res.message and "[1000, 1e+10] N/m" in res.message, res.message
+# ha.transmission_stiffness 1e300, refused at start: tests/test_integrity.py
+# (test_non_physical_parameter_is_refused_at_start, through the command line: exit 2 naming the range)
 
 
 NAN_HA = """

@@ -39,6 +39,32 @@ def test_the_same_fault_found_twice_is_listed_once():
     assert len(v.reasons) == 1
 
 
+def test_fault_events_are_one_reason_per_source_kind_and_target_and_other_runs_are_invalid():
+    """A node reports a rejection when it first happens, then its count once a second: one reason each, at the
+    worst severity, saying how many; another run's events (a shared domain) are one invalid reason per run."""
+    from actuation_core.verdict import fault_reasons
+
+    ev = [dict(source="ha_plant", kind="rejected_message", target="/actuators/command", t=0.1 * i, detail=f"n={i}",
+               severity=2, run_id=0xA) for i in range(5)]
+    ev += [dict(source="sync_controller", kind="mode_change", target="ha_plant", t=1.0, detail="op", severity=0,
+                run_id=0xA),
+           dict(source="sync_controller", kind="mode_change", target="ha_plant", t=2.0, detail="lost", severity=1,
+                run_id=0xA),
+           dict(source="surface_plant", kind="foreign_publisher", target="/clock", t=0.0, detail="x", severity=2,
+                run_id=0xB),
+           dict(source="ha_plant", kind="foreign_publisher", target="/ha/state", t=0.0, detail="y", severity=2,
+                run_id=0xB)]
+    rs = fault_reasons(ev, run_id=0xA)
+    assert [(r.level, r.source) for r in rs] == [("invalid", "ha_plant"), ("degraded", "sync_controller"),
+                                                 ("invalid", "/faults")]
+    assert rs[0].detail == "rejected_message (/actuators/command) at t = 0.000 s: n=0 (5 events of this kind, the " \
+                           "last at t = 0.400 s)"
+    assert "2 /faults event(s) of another run (run id 0xb, this run 0xa)" in rs[2].detail
+    assert "surface_plant: foreign_publisher x1" in rs[2].detail
+    # run id unknown (a bag without /run/verdict): every event counts as the run's
+    assert len(fault_reasons(ev)) == 4
+
+
 def test_round_trip_and_bad_level():
     v = Verdict()
     v.add("degraded", "node_lost", "ha_plant killed", "runner")

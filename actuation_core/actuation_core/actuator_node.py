@@ -32,7 +32,7 @@ from rclpy.node import Node
 
 from actuation_core.coupling import ActuatorCoupling
 from actuation_core.cylinder import MODES
-from actuation_core.integrity import MAX_NODES, MAX_STEP, finite, non_finite, refuse_start, run_text
+from actuation_core.integrity import MAX_NODES, MAX_STEP, RUN_SPECS, finite, non_finite, refuse_start, run_text
 from actuation_core.lti import LinearModel
 from actuation_core.params import Spec
 from actuation_core.plant_fault import VALVE_JAM, PlantFault, fault_specs
@@ -69,6 +69,8 @@ class ActuatorNode(Node):
         self.spec = spec
         values = declare_and_validate(self, spec.specs, prefix=f"{spec.name}.")
         values.update(declare_and_validate(self, fault_specs(spec.faults)))
+        values.update(declare_and_validate(self, RUN_SPECS))
+        self._master = values["run.master_id"]
         self._make_model, self._extra = spec.build(values)
         self.models = {mode: self._make_model(mode, None) for mode in MODES}
         self._fault = PlantFault(values["fault.kind"], values["fault.time"], values["fault.factor"])
@@ -147,7 +149,7 @@ class ActuatorNode(Node):
     def _on_trajectory(self, msg) -> None:
         topic = "/surface/interface_trajectory"
         if msg.nodes == 0:  # start of a run: initial state at the stamp
-            why = refuse_start(self.run_id, msg.run_id, self._past_runs)
+            why = refuse_start(self.run_id, msg.run_id, self._past_runs, self._master)
             if why is None and (from_stamp(msg.header.stamp) != 0 or msg.seq != 0 or not self._valid_next(msg)):
                 why = (f"a start stamped {from_stamp(msg.header.stamp) * 1e-9:.6f} s, seq {msg.seq}, next step "
                        f"{msg.next_step!r} s with {msg.next_nodes} nodes (a run starts at t = 0, seq 0)")

@@ -6,7 +6,8 @@ identify the master (random for each ``surface_plant`` process), the lower 32 bi
 every start). A node adopts the run id of the start of a run (``InterfaceTrajectory`` with nodes = 0,
 or the first samples of a run, seq 0 at t = 0) and from then on accepts only that run's messages:
 
-- a node in no run yet accepts any start;
+- a node in no run yet accepts any start (with ``run.master_id`` set, as the runner sets it on every node
+  of a run: only a start of that master);
 - a node in a run accepts the start of a new run only from the same master (a restart), so another run
   on the same domain, or a stray start message, cannot reset it;
 - a start of the run it is already in is refused (a run starts once).
@@ -24,7 +25,9 @@ from typing import Container, Iterable, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["FAULT_KINDS", "MAX_STEP", "MAX_NODES", "new_master_id", "new_run_id", "run_text", "refuse_start", "finite",
+from .params import Spec
+
+__all__ = ["MASTER_SPEC", "RUN_SPECS", "MAX_MASTER", "FAULT_KINDS", "MAX_STEP", "MAX_NODES", "new_master_id", "new_run_id", "run_text", "refuse_start", "finite",
            "non_finite", "Rejections", "foreign_publishers", "UNKNOWN_NODE"]
 
 #: the longest exchange step [s] and the most interface nodes per step a run may have (surface_plant's
@@ -62,6 +65,17 @@ FAULT_KINDS: dict[str, tuple[str, str, str]] = {
 }
 
 
+#: the largest master id (the upper 32 bits of a run id)
+MAX_MASTER = (1 << 32) - 1
+#: the master a node belongs to: every node of a run started by the runner gets the runner's (random) id, so
+#: its nodes take runs only from their own master even when another run shares the domain
+MASTER_SPEC = Spec("run.master_id", "-", "id of the simulation master whose runs this node takes (the upper 32 bits "
+                   "of their run ids; surface_plant: its own id). 0: surface_plant draws a random one, the other "
+                   "nodes take the first start they hear", kind=int, low=0, high=MAX_MASTER, default=0)
+#: the parameters every node of the lock-step declares
+RUN_SPECS = (MASTER_SPEC,)
+
+
 def new_master_id() -> int:
     """A random non-zero 32-bit master id (one per ``surface_plant`` process)."""
     while True:
@@ -83,13 +97,17 @@ def run_text(run_id: int) -> str:
     return f"{run_id:016x}"
 
 
-def refuse_start(current: int, new: int, past: Container[int] = ()) -> str | None:
+def refuse_start(current: int, new: int, past: Container[int] = (), master: int = 0) -> str | None:
     """Why a node in run ``current`` (0: none) must not adopt run ``new``, or ``None`` if it may.
 
     ``past``: the runs the node was in before (a run starts once; an old start replayed is refused).
+    ``master``: the node's ``run.master_id`` (0: none given): a start of another master is refused.
     """
     if new == 0:
         return "a start without a run id (run_id = 0)"
+    if master and new >> 32 != master:
+        return (f"a start of run {run_text(new)} from master {new >> 32:08x}; this node takes runs of master "
+                f"{master:08x} only (run.master_id): another run on this domain")
     if new == current or new in past:
         return f"a second start of run {run_text(new)}, which {'is running' if new == current else 'ran before'} " \
                f"(a run starts once)"

@@ -26,10 +26,10 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, field
-from typing import Any, Iterable
+from typing import Any, Iterable, Mapping
 
 __all__ = ["NOMINAL", "DEGRADED", "INVALID", "FAILED", "VERDICTS", "LEVELS", "EXIT_CODES", "EXIT_USAGE",
-           "Reason", "Verdict", "REASONS", "level_of_severity", "fault_reason", "exit_code", "worst", "combine"]
+           "Reason", "Verdict", "REASONS", "level_of_severity", "fault_reason", "fault_reasons", "exit_code", "worst", "combine"]
 
 INFO = "info"
 NOMINAL, DEGRADED, INVALID, FAILED = "nominal", "degraded", "invalid", "failed"
@@ -65,6 +65,9 @@ REASONS: dict[str, tuple[str, str, str]] = {
                   "says whether it was a --kill that was asked for"),
     "node_failed": (FAILED, "runner", "a node the run cannot do without exited before the run finished"),
     "exit_at_shutdown": (DEGRADED, "runner", "a node exited with a non-zero code after the run finished"),
+    "other_run": (INVALID, "runner",
+                  "a /sim/status of another run id on the run's domain: another simulation master shares it (e.g. "
+                  "two runs given one --domain-id), so its traffic reaches this run's nodes and record"),
     "kill_not_done": (INFO, "runner", "a --kill was asked for at a time the run did not reach"),
     "stopped_early": (DEGRADED, "runner, analyze",
                       "the run ended before its duration (e.g. an outside /sim/stop): simulated time reached "
@@ -72,6 +75,8 @@ REASONS: dict[str, tuple[str, str, str]] = {
     "sim_failed": (FAILED, "runner", "surface_plant reported STATE_FAILED; its message is the detail"),
     "unfinished": (FAILED, "analyze", "the bag's last /sim/status says the run was still running or had failed: "
                                       "the record is of a run that did not complete (e.g. the runner was killed)"),
+    "status_lost": (FAILED, "runner", "no /sim/status of the run for 30 s of wall-clock time: its master is gone "
+                                      "or cut off (the master publishes one every second)"),
     "not_started": (FAILED, "runner", "not every node was connected within --start-timeout"),
     "interrupted": (FAILED, "runner", "the runner got SIGINT, SIGTERM or SIGHUP and stopped every process"),
     "deadline_missed": ("info/degraded", "runner",
@@ -124,6 +129,41 @@ def fault_reason(source: str, kind: str, target: str, t: float, detail: str, sev
     found by both is listed once. ``severity`` None (a bag from before FaultEvent had one): degraded."""
     level = DEGRADED if severity is None else level_of_severity(severity)
     return Reason(level, "fault", f"{kind} ({target}) at t = {t:.3f} s: {detail}", source or "?")
+
+
+def fault_reasons(events: Iterable[Mapping[str, Any]], run_id: int = 0) -> list["Reason"]:
+    """The reasons of a run's ``/faults`` events, one per (source, kind, target) at its worst severity, worded
+    by :func:`fault_reason` from the first such event, with how many there were (a node reports a rejection
+    when it first happens, then its count at most once a second: one line, not one per report).
+
+    ``events``: mappings with ``source, kind, target, t, detail, severity`` and ``run_id`` (0 or absent:
+    unknown). Events of another run id than ``run_id`` (when it is known) are not this run's: one invalid
+    reason per other run, with its event kinds ("traffic from outside the run")."""
+    groups: dict[tuple[str, str, str], list[Mapping[str, Any]]] = {}
+    other: dict[int, list[Mapping[str, Any]]] = {}
+    for e in events:
+        rid = int(e.get("run_id") or 0)
+        if run_id and rid and rid != run_id:
+            other.setdefault(rid, []).append(e)
+        else:
+            groups.setdefault((e["source"], e["kind"], e["target"]), []).append(e)
+    out = []
+    for evs in groups.values():
+        first = evs[0]
+        sev = [e.get("severity") for e in evs]
+        worst_sev = None if all(s is None for s in sev) else max((s for s in sev if s is not None), key=lambda s: (
+            LEVELS.index(level_of_severity(s))))
+        detail = first["detail"] + (f" ({len(evs)} events of this kind, the last at t = {evs[-1]['t']:.3f} s)"
+                                    if len(evs) > 1 else "")
+        out.append(fault_reason(first["source"], first["kind"], first["target"], first["t"], detail, worst_sev))
+    for rid, evs in other.items():
+        kinds: dict[str, int] = {}
+        for e in evs:
+            kinds[f"{e['source']}: {e['kind']}"] = kinds.get(f"{e['source']}: {e['kind']}", 0) + 1
+        out.append(Reason(INVALID, "fault", f"{len(evs)} /faults event(s) of another run (run id {rid:#x}, this run "
+                          f"{run_id:#x}) from t = {evs[0]['t']:.3f} s: " + ", ".join(
+                              f"{k} x{n}" for k, n in kinds.items()) + ": traffic from outside the run", "/faults"))
+    return out
 
 
 def worst(levels: Iterable[str]) -> str:

@@ -87,7 +87,7 @@ def load_series(path: str | os.PathLike[str], *, progress: bool | None = None, f
     out["controller"]["name"] = str(getattr(cols["/controller/state"]["first"], "controller", "") or "")
     faults = cols.get(FAULTS, {"t_ns": [], "messages": []})
     out["faults"] = [{"t": int(t) * 1e-9, "source": m.source, "kind": m.kind, "target": m.target, "detail": m.detail,
-                      "severity": getattr(m, "severity", None)}
+                      "severity": getattr(m, "severity", None), "run_id": int(getattr(m, "run_id", 0) or 0)}
                      for t, m in zip(faults["t_ns"], faults["messages"])
                      if all(hasattr(m, f) for f in ("source", "kind", "target", "detail"))]
     out["columns"] = {t: c for t, c in cols.items() if t not in (FAULTS, SIM_STATUS, RUN_VERDICT)}
@@ -136,7 +136,7 @@ def bag_verdict(s: dict[str, Any]) -> Any:
     the verdict the runner recorded (/run/verdict) with its reasons; every /faults event.
     """
     from actuation_core.topics import TOPICS
-    from actuation_core.verdict import DEGRADED, FAILED, INFO, INVALID, LEVELS, Reason, Verdict, fault_reason
+    from actuation_core.verdict import DEGRADED, FAILED, INFO, INVALID, LEVELS, Reason, Verdict, fault_reasons
 
     v = Verdict()
     src = "analyze"
@@ -161,8 +161,7 @@ def bag_verdict(s: dict[str, Any]) -> Any:
             v.add(INVALID, "record_out_of_sequence", f"{s['run_verdicts']} /run/verdict messages in one bag: "
                   f"more than one run was recorded (another run on the domain?)", src)
     # -- every /faults event, worded as the runner words it (found by both: listed once)
-    for e in s.get("faults", []):
-        v.extend([fault_reason(e["source"], e["kind"], e["target"], e["t"], e["detail"], e.get("severity"))])
+    v.extend(fault_reasons(s.get("faults", []), int(getattr(rv, "run_id", 0) or 0) if rv is not None else 0))
     # -- seq and stamps per topic
     stood_in: set[str] = set()      # "ha", "eha": actuators continued by surface_plant's stand-in
     last_seq: dict[str, int] = {}

@@ -27,7 +27,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from actuation_core.coupling import InterfaceMap, SurfaceCoupling
-from actuation_core.integrity import MAX_NODES, MAX_STEP, new_master_id, new_run_id, non_finite, run_text
+from actuation_core.integrity import MAX_NODES, MAX_STEP, RUN_SPECS, new_master_id, new_run_id, non_finite, run_text
 from actuation_core.params import MAX_SIM_TIME, Spec, positive
 from actuation_core.topics import LOCKSTEP_EDGES
 from actuation_core.ros import Guard, declare_and_validate, float_array, from_stamp, qos, run, to_stamp
@@ -72,7 +72,7 @@ class SurfaceNode(Node):
         self._msgs = dict(traj=InterfaceTrajectory, load=Load, status=SimStatus, state=SurfaceState, clock=ClockMsg,
                           astate=ActuatorState, fault=FaultEvent)
         self._Fault = FaultEvent
-        v = declare_and_validate(self, SPECS + LOAD_SPECS + SIM_SPECS)
+        v = declare_and_validate(self, SPECS + LOAD_SPECS + SIM_SPECS + RUN_SPECS)
         # the actuators' own models, to stand in for a lost one (same /** values as the actuators use)
         hp = HAParams.from_values(declare_and_validate(self, HA_SPECS, prefix="ha."))
         ep = EHAParams.from_values(declare_and_validate(self, EHA_SPECS, prefix="eha."))
@@ -94,7 +94,7 @@ class SurfaceNode(Node):
         self.exit_code = 0
         self.state_code = SimStatus.STATE_WAITING
         self.message = "waiting for peers"
-        self.master_id = new_master_id()
+        self.master_id = v["run.master_id"] or new_master_id()
         self.run_id = self.previous_run = 0
         self.steps = 0
         self._reset()
@@ -157,7 +157,18 @@ class SurfaceNode(Node):
         return missing
 
     def _on_start(self, request, response):
+        master = int(getattr(request, "master_id", 0) or 0)
+        if master and master != self.master_id:
+            response.success = False
+            response.message = (f"a start for master {master:08x}; this is master {self.master_id:08x} (two "
+                                f"simulation masters on this domain: another run's)")
+            return response
         if self._running():
+            if master:  # the caller of this master's run asks again: its first reply was lost
+                response.success, response.run_id = True, self.run_id
+                response.message = (f"already running run {run_text(self.run_id)} (started by an earlier call), at "
+                                    f"t = {self.k * self.h:.3f} s")
+                return response
             response.success, response.message = False, f"already running at t = {self.k * self.h:.3f} s"
             return response
         d = request.duration

@@ -29,7 +29,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
-from actuation_core.integrity import non_finite, refuse_start, run_text
+from actuation_core.integrity import RUN_SPECS, non_finite, refuse_start, run_text
 from actuation_core.params import Spec, positive
 from actuation_core.topics import by_name
 from actuation_core.ros import Guard, declare_and_validate, from_stamp, qos, run, to_stamp
@@ -61,7 +61,7 @@ class ControllerNode(Node):
         self._Cmd, self._CState, self._Status, self._AState = ActuatorCommand, ControllerState, ControllerStatus, \
             ActuatorState
         v = declare_and_validate(self, NODE_SPECS + DEMAND_SPECS + FCC_SPECS + LIMIT_SPECS + PID_SPECS
-                                 + controller_specs() + WATCHDOG_SPECS + INPUT_FAULT_SPECS)
+                                 + controller_specs() + WATCHDOG_SPECS + INPUT_FAULT_SPECS + RUN_SPECS)
         self.input_fault = InputFault(v)
         self.watchdog = Watchdog(v)
         self.used: dict[str, Sample] = {}
@@ -73,6 +73,7 @@ class ControllerNode(Node):
         self.sup = Supervisor(self.dt, v, Limits.from_values(v), v["controller"], demand,
                               FCCDemand(v) if demand.source == "topic" else None, models)
         self.initial_mode = v["mode"]
+        self._master = v["run.master_id"]
         self.sup.set_mode(self.initial_mode, 0.0, "start")
         self.done = False
         self.exit_code = 0
@@ -123,7 +124,7 @@ class ControllerNode(Node):
         if msg.run_id != self.run_id:
             if msg.run_id == self.previous_run:
                 return  # the last samples of the run before this one, still in flight at its end
-            why = refuse_start(self.run_id, msg.run_id, self.past_runs)
+            why = refuse_start(self.run_id, msg.run_id, self.past_runs, self._master)
             if why is None and (t_ns != 0 or msg.seq != 0):
                 why = f"not the first sample of a run (stamp {t_ns * 1e-9:.6f} s, seq {msg.seq})"
             if why is not None:

@@ -37,12 +37,12 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
+from actuation_core.integrity import MASTER_SPEC, new_master_id
 from actuation_core.params import ParameterError, default_params_file, yaml_value
 from actuation_core.ros import loopback_env
 from actuation_core.topics import RECORDED, TOPICS, by_name
 from actuation_core.verdict import (DEGRADED, EXIT_CODES, EXIT_USAGE, FAILED, INFO, INVALID, LEVELS, NOMINAL, Reason,
-                                    Verdict,
-                                    fault_reason)
+                                    Verdict, fault_reasons)
 from sync_controller.controllers import CONTROLLERS
 from sync_controller.scenarios import SCENARIOS, scenario_overrides
 
@@ -77,6 +77,11 @@ class RunError(RuntimeError):
 
 class _DomainBusy(Exception):
     """Nodes of another run or tool showed up on the domain before the run started."""
+
+
+#: the longest wall-clock time without a /sim/status of the run before the runner gives it up [s]
+#: (surface_plant publishes one every second while it runs, and fails a run that makes no progress itself)
+STATUS_TIMEOUT = 30.0
 
 
 def resolve_executable(package: str, executable: str) -> Path:
@@ -475,15 +480,20 @@ class _Run:
         self.procs: list[_Proc] = []
         self.verdict = Verdict()
         self.status: Any = None           # last /sim/status
+        self.status_wall = 0.0            # time.monotonic() it came
         self.run_id = 0
         self.started = False
         self.finished: Any = None         # /sim/status that ended the run (FINISHED)
         self.faults: list[Any] = []
+        self.other_runs: dict[int, float] = {}  # run id of another master's /sim/status -> sim time first seen
         self.lost: list[str] = []         # survivable nodes that exited during the run
         self.kills = sorted(cfg.kill, key=lambda k: k[1])
         self.killed: dict[str, float] = {}
         self.silent: dict[str, float] = {}  # actuator -> sim time the controller reported it silent (DDS deadline)
         self.h_ns = round(1e9 / cfg.control_rate)
+        # the master of this run (run.master_id of every node): its nodes take runs of this master only, and
+        # its surface_plant answers only this run's /sim/start, though another run may share the domain
+        self.master_id = new_master_id()
 
     # -- set-up ---------------------------------------------------------------------------------
     def _plan(self) -> list[tuple[str, list[str]]]:
@@ -496,6 +506,7 @@ class _Run:
                 argv += ["-p", "use_sim_time:=true"]
             for key, value in over.get(node, {}).items():
                 argv += ["-p", f"{key}:={_ros_value(value)}"]
+            argv += ["-p", f"{MASTER_SPEC.name}:={self.master_id}"]
             plan.append((node, argv))
         if cfg.record is not None:
             argv = [str(resolve_executable("bags", "recorder")), "--ros-args", "-p", f"output:={cfg.record}",
@@ -631,10 +642,19 @@ class _Run:
             if not checked:
                 self._check_set_parameters(node, ex, deadline)
                 checked = True
-            future = client.call_async(Start.Request(duration=float(cfg.duration)))
+            future = client.call_async(Start.Request(duration=float(cfg.duration), master_id=self.master_id))
             ex.spin_until_future_complete(future, timeout_sec=5.0)
-            if future.done() and future.result().success:
+            if future.done() and future.result().success and future.result().run_id >> 32 != self.master_id:
+                # cannot be: a master answers success only for its own id; never follow another master's run
+                last_reason = f"/sim/start answered by another master (run {future.result().run_id:#x})"
+                time.sleep(0.2)
+            elif future.done() and future.result().success:
                 self.started = True
+                # the run's id (every /sim/status, lock-step message and /faults event of the run carries it):
+                # only this run's status is followed (another master on the domain answers with its own)
+                self.run_id = int(getattr(future.result(), "run_id", 0) or 0)
+                if self.status is not None and self.run_id and getattr(self.status, "run_id", 0) != self.run_id:
+                    self.status = None
             else:
                 last_reason = future.result().message if future.done() else "/sim/start did not answer"
                 time.sleep(0.2)
@@ -658,6 +678,12 @@ class _Run:
             if self._interrupted() or self._dead_node():
                 return
             now = time.monotonic()
+            if now - max(self.status_wall, t_start) > STATUS_TIMEOUT:
+                t = f"t = {_sim_s(msg):.3f} s" if msg is not None else "its start"
+                self.verdict.add(FAILED, "status_lost", f"no /sim/status of run {self.run_id:#x} for "
+                                 f"{STATUS_TIMEOUT:g} s (wall; surface_plant publishes it every second), last at {t}: "
+                                 f"its master is gone or cut off", "runner")
+                return
             if now - last_print >= 2.0 and msg is not None:
                 last_print = now
                 lag = f", lag {msg.lag * 1e3:.0f} ms" if msg.pacing == "realtime" else ""
@@ -725,6 +751,12 @@ class _Run:
                                  f"{p.name} {how} at t = {_sim_s(self.status):.3f} s: surface_plant stood in for it "
                                  f"with its damping model (exit code {p.p.returncode})")
                 continue
+            if not self.started and p.p.returncode == EXIT_USAGE:
+                # the node refused its parameters (a value outside its range: e.g. --set of 1e300): bad input,
+                # refused before anything ran, like the runner's own checks
+                why = next((ln.split("[FATAL]", 1)[1].strip() for ln in reversed(p.tail(40).splitlines())
+                            if "[FATAL]" in ln), f"exit code {EXIT_USAGE}; see {p.log}")
+                raise RunError(f"{p.name} refused its parameters: {why}")
             self.verdict.add(FAILED, "node_failed",
                              f"node '{p.name}' {how} before the run finished (exit code {p.p.returncode}); last lines "
                              f"of {p.log}:\n{p.tail()}", p.name)
@@ -740,9 +772,14 @@ class _Run:
             raise _DomainBusy("nodes not of this run: " + ", ".join(foreign))
 
     def _on_status(self, msg) -> None:
-        self.status = msg
+        rid = int(getattr(msg, "run_id", 0) or 0)
+        if self.started and self.run_id and rid != self.run_id:
+            if rid and msg.state == msg.STATE_RUNNING and rid >> 32 != self.master_id and rid not in self.other_runs:
+                self.other_runs[rid] = _sim_s(msg)
+            return  # another master's status (or this master's before the run): not this run's
+        self.status, self.status_wall = msg, time.monotonic()
         if self.started and not self.run_id:
-            self.run_id = int(getattr(msg, "run_id", 0) or 0)
+            self.run_id = rid
 
     def _on_fault(self, msg) -> None:
         self.faults.append(msg)
@@ -808,15 +845,13 @@ class _Run:
     def _judge_run(self) -> None:
         """Reasons from everything seen during the run (before the verdict is published)."""
         v = self.verdict
-        for ev in self.faults:
-            rid = int(getattr(ev, "run_id", 0) or 0)
-            t = ev.header.stamp.sec + ev.header.stamp.nanosec * 1e-9
-            if self.run_id and rid and rid != self.run_id:
-                v.add(INVALID, "fault", f"a /faults event of another run (run id {rid:#x}, this run {self.run_id:#x}):"
-                      f" {ev.source}: {ev.kind} {ev.target} at t = {t:.3f} s: traffic from outside the run",
-                      ev.source or "?")
-                continue
-            v.extend([fault_reason(ev.source, ev.kind, ev.target, t, ev.detail, ev.severity)])
+        v.extend(fault_reasons(({"source": ev.source, "kind": ev.kind, "target": ev.target, "detail": ev.detail,
+                                 "t": ev.header.stamp.sec + ev.header.stamp.nanosec * 1e-9, "severity": ev.severity,
+                                 "run_id": int(getattr(ev, "run_id", 0) or 0)} for ev in self.faults), self.run_id))
+        for rid, t in self.other_runs.items():
+            v.add(INVALID, "other_run", f"/sim/status of another run (run id {rid:#x}, this run {self.run_id:#x}) "
+                  f"on ROS_DOMAIN_ID={self.domain}, running at t = {t:.3f} s: another simulation master shares the "
+                  f"domain, its traffic reaches this run's nodes and record", "runner")
         realtime = self.cfg.pacing == "realtime"
         for key, t in self.silent.items():
             name = f"{key}_plant"
