@@ -535,9 +535,10 @@ def test_columns_fast_path_equals_deserialising(tmp_path):
     Time = store.types["builtin_interfaces/msg/Time"]
     rng = np.random.default_rng(3)
     fields = ["header.stamp.sec", "header.stamp.nanosec", "seq", "demand", "reference_position", "eha_saturated"]
-    col = Columns(store, "interfaces/msg/ControllerState", fields)
+    col = Columns(store, "interfaces/msg/ControllerState", fields + ["run_id"])
     assert col.eligible
-    want = []
+    want, ids = [], []
+    RUN_ID = 0xFEDC_BA98_7654_3210
     for k in range(300):
         # same total length, different split between the strings: the group check must notice
         ctrl, mode = [("pid", "active_active"), ("pidx", "active_activ"), ("integrated_fuzzy", "ha_active"),
@@ -546,11 +547,15 @@ def test_columns_fast_path_equals_deserialising(tmp_path):
                seq=k, controller=ctrl, mode=mode, demand=float(rng.normal()), reference_position=float(rng.normal()),
                reference_velocity=0.0, reference_acceleration=0.0, ha_feedforward=0.0, ha_feedback=0.0,
                ha_force_fighting=0.0, eha_feedforward=0.0, eha_feedback=0.0, eha_force_fighting=0.0,
-               ha_saturated=False, eha_saturated=bool(k % 2))
+               ha_saturated=False, eha_saturated=bool(k % 2), run_id=RUN_ID + k % 3)
         col.add(bytes(store.serialize_cdr(m, "interfaces/msg/ControllerState", little_endian=k % 7 != 0)))
         want.append([k // 10, (k % 10) * 100_000_000, k, m.demand, m.reference_position, float(k % 2)])
+        ids.append(RUN_ID + k % 3)
     got = col.arrays()
     np.testing.assert_array_equal(np.column_stack([got[f] for f in fields]), np.array(want, dtype=float))
+    # integers exactly, also the 64-bit run ids that float64 would round (fast and walked messages alike)
+    assert got["seq"].dtype == np.uint64 and got["header.stamp.sec"].dtype == np.int64
+    assert [int(x) for x in got["run_id"]] == ids
     # a field after a sequence is not read from the bytes
     assert not Columns(store, "interfaces/msg/InterfaceMap", ["command_gain"]).eligible
     assert Columns(store, "interfaces/msg/InterfaceMap", ["force_start"]).eligible
@@ -652,9 +657,10 @@ def test_analyze_reads_a_bag_of_another_writer(tmp_path):
 
 
 # ------------------------------------------------------------------------------ load_trace gaps
-def _write_trace_bag(path: Path, n: int = 200, drop: dict | None = None, extra: dict | None = None) -> None:
+def _write_trace_bag(path: Path, n: int = 200, drop: dict | None = None, extra: dict | None = None,
+                     run_id: int = 0xABCD_0000_0001) -> None:
     """A bag of every trace topic, steps 0..n-1 at 1 ms, value = step index; ``drop``: {topic: steps left out},
-    ``extra``: {topic: [(step, value[, seq])]} further messages (a second publisher's, or a stand-in's repeat)."""
+    ``extra``: {topic: [(step, value[, seq[, run id]])]} further messages (a second publisher's, or a stand-in's repeat)."""
     from rclpy.serialization import serialize_message
 
     from bags.bagio import BagWriter
@@ -672,10 +678,12 @@ def _write_trace_bag(path: Path, n: int = 200, drop: dict | None = None, extra: 
     w = BagWriter(path)
     ch = {t: w.add_topic(t, by_name(t).type, definition=full_definition(by_name(t).type),
                          type_hash=type_hash(by_name(t).type)) for t in TRACE_TOPICS}
-    msgs = [(k, t, float(k), k) for k in range(n) for t in TRACE_TOPICS if k not in (drop or {}).get(t, ())]
-    msgs += [(e[0], t, float(e[1]), e[2] if len(e) > 2 else e[0]) for t, kv in (extra or {}).items() for e in kv]
-    for i, (k, t, v, seq) in enumerate(sorted(msgs, key=lambda m: m[0])):
+    msgs = [(k, t, float(k), k, run_id) for k in range(n) for t in TRACE_TOPICS if k not in (drop or {}).get(t, ())]
+    msgs += [(e[0], t, float(e[1]), e[2] if len(e) > 2 else e[0], e[3] if len(e) > 3 else run_id)
+             for t, kv in (extra or {}).items() for e in kv]
+    for i, (k, t, v, seq, rid) in enumerate(sorted(msgs, key=lambda m: m[0])):
         m = make[t](seq, v)
+        m.run_id = rid
         m.header.stamp.sec, m.header.stamp.nanosec = divmod(k * 1_000_000, 10**9)
         w.write(ch[t], k * 1_000_000, serialize_message(m), k * 1_000_000, i)
     w.close()
@@ -750,3 +758,24 @@ def test_load_trace_refuses_two_different_samples_of_one_step(tmp_path):
     _write_trace_bag(foreign, extra={"/surface/state": [(5, 5.0, 700)]})
     with pytest.raises(TraceGapError, match=r"/surface/state: 201 \(stamp, seq\) pairs for 200 stamps"):
         load_trace(foreign)
+
+
+def test_run_ids_are_read_exactly_and_analyze_names_another_run_s_messages(tmp_path):
+    """Run ids are 64 bits: read as uint64 (float64 would make ids that differ in the low bits equal), on the fast
+    path and the deserialising one alike; a bag with lock-step messages of two run ids is invalid (other_run)."""
+    from bags.analyze import bag_verdict, load_series
+    from bags.traces import read_columns
+
+    a, b = 0xABCD_0000_0001 << 16 | 1, 0xABCD_0000_0001 << 16 | 2   # differ in the lowest bit only
+    assert float(a) == float(b)
+    bag = tmp_path / "two_runs"
+    _write_trace_bag(bag, run_id=a, extra={"/eha/state": [(50, 50.0, 50, b)]})
+    for fast in (True, False):
+        c = read_columns(bag, {"/eha/state": ["run_id", "seq"]}, "test", fast=fast)["/eha/state"]
+        assert c["run_id"].dtype == np.uint64 and c["seq"].dtype == np.uint64
+        assert sorted(set(int(x) for x in c["run_id"])) == [a, b]
+    v = bag_verdict(load_series(bag))
+    other = [r for r in v.reasons if r.kind == "other_run"]
+    assert v.verdict == "invalid" and len(other) == 1, v.text()
+    assert other[0].detail.startswith("/eha/state: messages of 2 run ids:") and f"{b:#x} x1" in other[0].detail
+

@@ -68,9 +68,24 @@ def test_controller_enters_active_passive_within_the_bound(killed_run):
 
 
 def test_surface_stays_near_the_demand_and_the_bag_is_whole(killed_run):
-    victim, _, bag = killed_run
-    tr = load_trace(bag)
-    assert tr["t"].size == 5001          # every sample of every state topic, the stand-in's included
+    import warnings
+
+    victim, res, bag = killed_run
+    who = victim.split("_")[0]
+    with warnings.catch_warnings(record=True):
+        warnings.simplefilter("always")
+        tr = load_trace(bag, gaps="nan")
+    assert tr["t"].size == 5001          # every step of the run, the stand-in's included
+    # the one thing the bag may lack: the killed actuator's last states, which it died with unsent, right before
+    # its stand-in's first (standin_gap, degraded); everything else is whole
+    lost = np.flatnonzero(np.isnan(tr[f"{who}_position"]))
+    gap = [r for r in res.reasons if r.kind == "standin_gap"]
+    if lost.size:
+        assert gap and np.array_equal(lost, np.arange(lost[0], lost[-1] + 1)), (lost, gap)
+        assert 2.5 <= tr["t"][lost[0]] and f"last {lost.size} state(s)" in gap[0].detail
+    for key, col in tr.items():
+        if not key.startswith(who):
+            assert not np.isnan(col).any(), key
     after = tr["t"] >= 2.5
     # one actuator alone carries the aero-elastic load (27 kN at 30 mm) plus the 15 kN square load
     assert np.max(np.abs(tr["demand"][after] - tr["surface_position"][after])) < 0.015

@@ -211,7 +211,9 @@ def test_hostile_traffic_is_rejected_and_the_run_stays_exact(tmp_path, action):
             hostile.kill()
     sent = json.loads(out.read_text())
     assert sent["left"] == 0 and sent["sent"], sent
-    assert res.ok, res.message
+    # traffic from outside the run: the run completes, exact, and ends invalid (exit 4), never "finished, exit 0"
+    assert res.completed and res.verdict == "invalid" and res.exit_code == 4, res.text()
+    assert not res.kinds("failed")
     assert all(code == 0 for code in res.exit_codes.values()), res.exit_codes
     rid = run_id_of(bag)
     assert all(s["run_id"] == rid for s in sent["sent"]), "the hostile copied the run's id"
@@ -315,7 +317,10 @@ def test_a_paused_actuator_is_stood_in_for_and_does_not_come_back(tmp_path):
         if pauser.poll() is None:
             pauser.kill()
     assert "resumed_at" in json.loads(out.read_text())
-    assert res.ok, res.message
+    # stood in for and silent afterwards: degraded (exit 3), not invalid; its one late state of the takeover
+    # step is the standin_overlap the runner names (info)
+    assert res.verdict == "degraded" and res.exit_code == 3, res.text()
+    assert not res.kinds("invalid") and not res.kinds("failed")
     assert all(code == 0 for code in res.exit_codes.values()), res.exit_codes
     rid = run_id_of(bag)
     ha = [m for m in read(bag, "/ha/state") if m.run_id == rid]

@@ -65,9 +65,10 @@ REASONS: dict[str, tuple[str, str, str]] = {
                   "says whether it was a --kill that was asked for"),
     "node_failed": (FAILED, "runner", "a node the run cannot do without exited before the run finished"),
     "exit_at_shutdown": (DEGRADED, "runner", "a node exited with a non-zero code after the run finished"),
-    "other_run": (INVALID, "runner",
-                  "a /sim/status of another run id on the run's domain: another simulation master shares it (e.g. "
-                  "two runs given one --domain-id), so its traffic reaches this run's nodes and record"),
+    "other_run": (INVALID, "runner, analyze",
+                  "another run on the run's domain: the runner saw a /sim/status of another master's run (e.g. two "
+                  "runs given one --domain-id), analyze lock-step messages of another run id than the run's (or of "
+                  "several run ids in a bag without /run/verdict)"),
     "kill_not_done": (INFO, "runner", "a --kill was asked for at a time the run did not reach"),
     "stopped_early": (DEGRADED, "runner, analyze",
                       "the run ended before its duration (e.g. an outside /sim/stop): simulated time reached "
@@ -106,8 +107,9 @@ REASONS: dict[str, tuple[str, str, str]] = {
                     "the record lacks a lost actuator's last states, right before its stand-in's first (the process "
                     "died with them unsent): a consequence of the loss, which is itself degraded"),
     "standin_overlap": (INFO, "runner, analyze",
-                        "the lost actuator's state of the takeover step is in the bag twice: its own, published just "
-                        "before it was lost, and the stand-in's (the only repeat tolerated on that topic)"),
+                        "the lost actuator's state of the takeover step is in the bag twice: its own (published as it "
+                        "was lost, or by a stalled actuator when it resumed) and the stand-in's (the only repeat "
+                        "tolerated on that topic)"),
     "non_finite": (INVALID, "analyze", "NaN or infinite values in the recorded states, commands or forces"),
     "run_verdict": ("verdict", "analyze",
                     "the verdict the runner recorded in the bag (/run/verdict), at its level"),

@@ -57,7 +57,7 @@ FAULT_WINDOW = 0.1
 def _checked_topics() -> dict[str, list[str]]:
     from actuation_core.topics import TOPICS
 
-    out = {t.name: ["seq"] for t in TOPICS if t.sequenced}
+    out = {t.name: ["seq", "run_id"] for t in TOPICS if t.sequenced}
     for topic, extra in _CHECKED.items():
         out.setdefault(topic, []).extend(extra)
     return out
@@ -110,13 +110,16 @@ def _takeover(c: dict[str, Any]) -> dict[str, Any] | None:
         return None
     t_ns, seq, i = c["t_ns"], c["seq"].astype(np.int64), int(failed[0])
     out: dict[str, Any] = {"t": t_ns[i] * 1e-9, "seq": int(seq[i]), "keep": None, "gap": None}
-    if t_ns[i - 1] == t_ns[i] and seq[i - 1] == seq[i] and c["mode"][i - 1] != _MODE_FAILED:
+    # the samples of the takeover stamp (contiguous: sorted by stamp); the actuator's own one may come before
+    # the stand-in's (published just before it was lost) or after it (a stalled actuator's, sent when it resumed)
+    lo, hi = np.searchsorted(t_ns, t_ns[i], "left"), np.searchsorted(t_ns, t_ns[i], "right")
+    own = [j for j in range(lo, hi) if seq[j] == seq[i] and c["mode"][j] != _MODE_FAILED]
+    if len(own) == 1 and hi - lo == 2:
         keep = np.ones(t_ns.size, dtype=bool)
-        keep[i - 1] = False
+        keep[own[0]] = False
         out["keep"] = keep
-        i -= 1
-    if i > 0 and seq[i] - seq[i - 1] > 1:
-        out["gap"] = (int(seq[i - 1]) + 1, int(seq[i]) - 1)
+    if lo > 0 and seq[i] - seq[lo - 1] > 1:
+        out["gap"] = (int(seq[lo - 1]) + 1, int(seq[i]) - 1)
     return out
 
 
@@ -178,7 +181,7 @@ def bag_verdict(s: dict[str, Any]) -> Any:
             if take["keep"] is not None:  # the takeover step's state, from the actuator and from its stand-in
                 keep = take["keep"]
                 v.add(INFO, "standin_overlap", f"{topic}: the state of t = {take['t']:.3f} s is in the bag twice, "
-                      f"from the actuator (published just before it was lost) and from surface_plant's stand-in", src)
+                      f"from the actuator (its state of that step, published as it was lost or when it resumed) and from surface_plant's stand-in", src)
                 c = {k: (a[keep] if isinstance(a, np.ndarray) and a.shape == keep.shape else a) for k, a in c.items()}
                 t_ns = c["t_ns"]
             if take["gap"] is not None:
@@ -187,6 +190,16 @@ def bag_verdict(s: dict[str, Any]) -> Any:
                 v.add(DEGRADED, "standin_gap", f"{topic}: the lost actuator's last {allowed_gap} state(s) (seq "
                       f"{g0}..{g1}) are not in the bag; its stand-in continues from seq {take['seq']} "
                       f"(t = {take['t']:.3f} s)", src)
+        if own and "run_id" in c:
+            ids, n_id = np.unique(c["run_id"], return_counts=True)
+            rid = int(getattr(rv, "run_id", 0) or 0) if rv is not None else 0
+            if rid and (ids != rid).any():
+                found.append(("other_run", f"{int(n_id[ids != rid].sum())} of {c['run_id'].size} messages of another "
+                                           f"run id than the run's {rid:#x}: " + ", ".join(
+                                               f"{int(i):#x} x{int(n)}" for i, n in zip(ids, n_id) if i != rid)))
+            elif not rid and ids.size > 1:
+                found.append(("other_run", f"messages of {ids.size} run ids: " + ", ".join(
+                    f"{int(i):#x} x{int(n)}" for i, n in zip(ids, n_id)) + " (more than one run in the bag)"))
         if "seq" in c:
             seq = c["seq"].astype(np.int64)
             uniq = np.unique(seq)

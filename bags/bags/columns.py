@@ -16,12 +16,22 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["Columns"]
+__all__ = ["Columns", "dtype_of"]
 
 _PRIM = {"bool": ("?", 1), "byte": ("B", 1), "char": ("B", 1), "octet": ("B", 1), "int8": ("b", 1),
          "uint8": ("B", 1), "int16": ("h", 2), "uint16": ("H", 2), "int32": ("i", 4), "uint32": ("I", 4),
          "int64": ("q", 8), "uint64": ("Q", 8), "float32": ("f", 4), "float64": ("d", 8)}
 _U32 = struct.Struct("<I")
+
+
+def dtype_of(kind: str) -> type:
+    """The NumPy dtype a field of ROS type ``kind`` is read into: integers exactly (``uint64`` as uint64, e.g.
+    run ids, which float64 would round), everything else as float64."""
+    if kind == "uint64":
+        return np.uint64
+    if kind in _PRIM and kind not in ("bool", "float32", "float64"):
+        return np.int64
+    return np.float64
 
 
 def _flatten(typestore: Any, msgtype: str, prefix: str, out: list, depth: int = 0) -> bool:
@@ -48,7 +58,8 @@ def _flatten(typestore: Any, msgtype: str, prefix: str, out: list, depth: int = 
 
 
 class Columns:
-    """Collect raw messages of one type, then :meth:`arrays` gives the wanted fields as float arrays."""
+    """Collect raw messages of one type, then :meth:`arrays` gives the wanted fields as arrays (integers exact,
+    the rest float64: :func:`dtype_of`)."""
 
     def __init__(self, typestore: Any, msgtype: str, fields: Sequence[str]) -> None:
         self.fields = list(fields)
@@ -88,7 +99,7 @@ class Columns:
                 return None
         return offs, strs
 
-    def _one(self, data: bytes) -> list[float]:
+    def _one(self, data: bytes) -> list[float | int]:
         """Slow path for one message (either endianness)."""
         end = "<" if data[1] == 1 else ">"
         u32 = struct.Struct(end + "I")
@@ -102,14 +113,15 @@ class Columns:
                 fmt, size = _PRIM[kind]
                 pos = (pos + size - 1) // size * size
                 if path in self.fields:
-                    vals[path] = float(struct.unpack_from(end + fmt, data, 4 + pos)[0])
+                    vals[path] = struct.unpack_from(end + fmt, data, 4 + pos)[0]
                 pos += size
         return [vals[f] for f in self.fields]
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """Wanted fields of every added message, in the order added (float64)."""
+        """Wanted fields of every added message, in the order added (:func:`dtype_of` each field's type)."""
         n = len(self.raws)
-        out = {f: np.empty(n) for f in self.fields}
+        kinds = dict(self.plan) if self.eligible else {}
+        out = {f: np.empty(n, dtype=dtype_of(kinds.get(f, "float64"))) for f in self.fields}
         if not n:
             return out
         lengths = np.fromiter((len(r) for r in self.raws), dtype=np.int64, count=n)
@@ -134,7 +146,7 @@ class Columns:
                 fmt, k = _PRIM[dict(self.plan)[f]]
                 o = 4 + offs[f]
                 col = np.ascontiguousarray(buf[:, o:o + k]).view("<" + fmt)[:, 0]
-                out[f][idx[same]] = col[same].astype(float)
+                out[f][idx[same]] = col[same]
             for i in idx[~same]:  # another layout with the same length: walk it
                 for f, v in zip(self.fields, self._one(self.raws[i])):
                     out[f][i] = v

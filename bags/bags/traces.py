@@ -29,7 +29,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from .bagio import bag_paths, fast_scan_supported, iter_raw, open_reader, scan_mcap_raw
-from .columns import Columns
+from .columns import Columns, dtype_of
 from .common import BagError
 
 __all__ = ["TRACE_TOPICS", "read_columns", "load_trace", "recorded_inputs", "seq_gaps", "TraceError", "TraceGapError",
@@ -99,8 +99,9 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
     Returns
     -------
     dict
-        ``{topic: {"t_ns": int64 stamps [ns], field: float64 array, ...}}``, sorted by stamp
-        (stable: messages with the same stamp stay in file order).
+        ``{topic: {"t_ns": int64 stamps [ns], field: array, ...}}``, sorted by stamp (stable: messages
+        with the same stamp stay in file order); integer fields exact (int64, uint64 for ``uint64`` such
+        as ``run_id``), the others float64.
 
     Raises
     ------
@@ -120,6 +121,13 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
             fd = reader.typestore.fielddefs.get(conns[topic].msgtype)
             return {f[0] for f in fd[1]} if fd else set()
 
+        def field_kind(topic: str, name: str) -> str:
+            fd = reader.typestore.fielddefs.get(conns[topic].msgtype)
+            for f, (nodetype, args) in (fd[1] if fd else []):
+                if f == name and int(getattr(nodetype, "value", nodetype)) == 1:
+                    return str(args[0])
+            return "float64"
+
         for topic in fields:
             lack = [f for f in (*fields[topic], "header") if f not in type_fields(topic)]
             if lack:
@@ -133,6 +141,7 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
             got = fields.setdefault(topic, [])
             got += [f for f in extra if f in have and f not in got]
         topics = list(fields)
+        kinds = {t: {f: field_kind(t, f) for f in fields[t]} for t in topics}
         wanted = {t: ["header.stamp.sec", "header.stamp.nanosec", *fields[t]] for t in topics}
         cols = {t: Columns(reader.typestore, conns[t].msgtype, wanted[t]) for t in topics} if fast else {}
         adders = {t: (cols[t].add if t in cols and cols[t].eligible else None) for t in topics}
@@ -181,13 +190,14 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
     for topic in topics:
         if adders[topic] is not None:
             arrs = cols[topic].arrays()
-            a = np.column_stack([arrs[k] for k in wanted[topic]])
-        else:
-            a = np.array(rows[topic], dtype=float).reshape(-1, len(wanted[topic]))
-        t_ns = a[:, 0].astype(np.int64) * 1_000_000_000 + a[:, 1].astype(np.int64)
+            a = [arrs[k] for k in wanted[topic]]
+        else:  # integers stay exact (run ids are 64 bits), as on the fast path
+            kind = [np.int64, np.int64] + [dtype_of(kinds[topic][f]) for f in fields[topic]]
+            a = [np.array([r[i] for r in rows[topic]], dtype=kind[i]) for i in range(len(wanted[topic]))]
+        t_ns = a[0].astype(np.int64) * 1_000_000_000 + a[1].astype(np.int64)
         order = np.argsort(t_ns, kind="stable")
         d = {"t_ns": t_ns[order]}
-        d.update({f: a[order, 2 + i] for i, f in enumerate(fields[topic])})
+        d.update({f: a[2 + i][order] for i, f in enumerate(fields[topic])})
         if topic in firsts:
             d["first"] = firsts[topic]
         out[topic] = d

@@ -808,8 +808,18 @@ class _Run:
         last step k (states, commands and trajectory end at k, force maps and the load, which announce the
         coming step, at k - 1: one bound for all, as analyze uses); topics of a lost node end with it."""
         k = round(_sim_ns(self.finished) / self.h_ns)
-        return {t.name: k - 1 for t in RECORDED
-                if t.sequenced and t.publisher in NODE_NAMES and t.publisher not in self.lost}
+        gone = set(self.lost) | set(self._stood_in())
+        return {t.name: k - 1 for t in RECORDED if t.sequenced and t.publisher in NODE_NAMES and t.publisher not in gone}
+
+    def _stood_in(self) -> dict[str, int]:
+        """Actuators surface_plant stood in for (its actuator_lost events: killed, or stalled and told to stay
+        silent) -> the step its stand-in took over."""
+        out: dict[str, int] = {}
+        for ev in self.faults:
+            if ev.kind == "actuator_lost" and ev.source == "surface_plant" and ev.target in ("ha_plant", "eha_plant") \
+                    and int(getattr(ev, "run_id", 0) or 0) in (0, self.run_id):
+                out.setdefault(ev.target, round(_sim_ns(ev) / self.h_ns))
+        return out
 
     def _short(self, topics: dict[str, Any]) -> dict[str, Any]:
         """Topics whose record has not reached its tail yet: {topic: last seq recorded}."""
@@ -915,18 +925,16 @@ class _Run:
                       f"{self._tails()[name]} (step {k_final}, t = {_sim_s(self.finished):.3f} s)", "recorder")
 
     def _takeovers(self) -> dict[str, int]:
-        """State topic of each lost actuator -> the step its stand-in took over (surface_plant's actuator_lost
-        event): the stand-in's first state has that seq."""
-        out = {}
-        for ev in self.faults:
-            if ev.kind == "actuator_lost" and ev.target in self.lost:
-                out.setdefault(f"/{ev.target.split('_')[0]}/state", round(_sim_ns(ev) / self.h_ns))
-        return out
+        """State topic of each actuator stood in for -> the step its stand-in took over: the stand-in's first
+        state has that seq."""
+        return {f"/{name.split('_')[0]}/state": k for name, k in self._stood_in().items()}
 
     def _standin_record(self, name: str, d: dict[str, Any], k_t: int) -> dict[str, Any]:
         """A lost actuator's state topic at the takeover: the actuator's last states that never reached the
-        recorder (it died with them unsent) and the step both the actuator and its stand-in published are
-        consequences of the loss, reported as such; anything else is judged as usual."""
+        recorder (it died with them unsent) and the step both the actuator and its stand-in published (the
+        actuator's just before it was lost, or when a stalled one resumed) are consequences of the loss,
+        reported as such; anything else is judged as usual (a stalled actuator that published more beside its
+        stand-in came back: out of sequence, invalid)."""
         d = dict(d)
         for a, b in d.get("gaps") or []:
             if b == k_t - 1:
@@ -936,7 +944,7 @@ class _Run:
                 d["missing"] = max(0, int(d.get("missing") or 0) - (b - a + 1))
         if d.get("out_of_order") == 1:
             self.verdict.add(INFO, "standin_overlap", f"{name}: one seq repeated, at the stand-in's takeover (seq "
-                             f"{k_t}): the actuator's own state and the stand-in's", "recorder")
+                             f"{k_t}): the actuator's own state of that step and the stand-in's", "recorder")
             d["out_of_order"] = 0
         return d
 
