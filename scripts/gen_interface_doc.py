@@ -513,7 +513,11 @@ def integrity_section() -> list[str]:
         "the start of a run (`InterfaceTrajectory` with nodes = 0 for the actuators, the first samples of a run "
         "-- seq 0 at t = 0 -- for the controller) if it is in no run yet or the start comes from its own master "
         "(same upper 32 bits); it refuses the start of another master's run (another run on the domain), a second "
-        "start of its current run and a start of a run it was in before.",
+        "start of its current run and a start of a run it was in before. The runner gives every node of its run "
+        "the same random `run.master_id` (`surface_plant` then uses it as its own id, the others take runs of "
+        "that master only, even as their first) and sends it in the `/sim/start` request (another master refuses "
+        "the request; its own answers a repeat while the run it started runs with that run's id): runs forced "
+        "onto one domain keep their own nodes, and each is reported `invalid` for the other's traffic.",
         "",
         "Within a run each node takes a lock-step message only if it has the run's id, is for the step the node "
         "is at (stamp and `seq`: the exchange is strictly in step, so no genuine message is ever ahead), comes "
@@ -539,8 +543,9 @@ def integrity_section() -> list[str]:
         "foreign message that copies this run's id, the step's stamp and `seq`, has finite values and arrives "
         "before the genuine one is taken. Its publisher is in the graph, and reported, so such a run never "
         "passes as nominal. A node that starts while another run on its domain is within its first "
-        f"{LOCKSTEP_DEPTH} steps gets that run's start from the transient-local history and may join it: runs "
-        "must not share a domain (the runner gives each its own).",
+        f"{LOCKSTEP_DEPTH} steps gets that run's start from the transient-local history and may join it unless "
+        "its `run.master_id` names its own master (the runner sets it; it also gives each run a domain of its "
+        "own).",
         "",
         "**A node that was stood in for does not come back.** Once `surface_plant` takes over a silent actuator "
         "(`sim.peer_timeout`), every trajectory names it in `stood_in`; the actuator, when it resumes, stays "
@@ -589,8 +594,8 @@ def verdict_section() -> list[str]:
         "",
         "Injected faults (`--set NODE.fault.*`, `--kill NODE@T` of an actuator) make a run `degraded`, not "
         "`invalid`. The run id (`RunVerdict.run_id`) is the id the simulation master gives each run at its "
-        "start (reported on `/sim/status` where the master sends it; 0 when the runner did not learn it); "
-        "`/faults` events that carry another run's id are traffic from outside the run (`invalid`).",
+        "start (the `/sim/start` answer; 0 when the run never started); `/faults` events and lock-step messages "
+        "that carry another run's id are traffic from outside the run (`invalid`).",
         "",
     ]
     return L

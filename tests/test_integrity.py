@@ -218,13 +218,17 @@ def test_outside_stop_at_1_s_of_3_s_is_degraded(tmp_path):
     assert "stopped_early" in kinds(doc) and "record_short" not in kinds(doc)
 
 
-def test_killed_actuator_is_degraded_through_the_command_line(tmp_path):
-    """--kill eha_plant@0.5: surface_plant stands in; degraded (exit 3), not invalid and not failed."""
+@pytest.mark.parametrize("kills", [["eha_plant@0.5"], ["ha_plant@0.5", "eha_plant@0.5"]], ids=["eha", "both"])
+def test_killed_actuator_is_degraded_through_the_command_line(tmp_path, kills):
+    """--kill eha_plant@0.5 (before: "FAILED: node(s) failed during it", exit 1), and both actuators lost (before:
+    "finished", exit 0): surface_plant stands in; degraded (exit 3), not invalid and not failed."""
     bag = tmp_path / "bag"
-    p = run_cli("--scenario", "step", "--duration", "2", "--kill", "eha_plant@0.5", "--record", bag,
+    p = run_cli("--scenario", "step", "--duration", "2", *[a for k in kills for a in ("--kill", k)], "--record", bag,
                 "--out-dir", tmp_path)
     assert p.returncode == DEGRADED, p.stderr
-    assert "node_lost" in p.stderr and "killed by --kill eha_plant@0.5 as asked" in p.stderr
+    for k in kills:
+        assert f"killed by --kill {k} as asked (SIGKILL at t = 0.50" in p.stderr, p.stderr
+        assert f"actuator_lost ({k.split('@')[0]})" in p.stderr
     assert "invalid:" not in p.stderr and "failed:" not in p.stderr
     code, doc, out = analyze(bag, tmp_path / "report")
     assert code == DEGRADED, out

@@ -337,6 +337,14 @@ def test_a_paused_actuator_is_stood_in_for_and_does_not_come_back(tmp_path):
     assert all(sev == DEGRADED for _, _, sev in events), events
     assert "late samples after surface_plant stood in" in (logs_of(tmp_path) / "sync_controller.log").read_text() \
         or not late
+    # analyze of the bag agrees: degraded (exit 3); the late state of the takeover step is the standin_overlap
+    from bags.analyze import main as analyze
+
+    report = tmp_path / "report"
+    assert analyze([str(bag), "--output-dir", str(report), "--no-plots"]) == 3
+    doc = json.loads((report / "comparison.json").read_text())
+    assert doc["verdict"] == "degraded", doc["bags"][0]["verdict"]
+    assert ("standin_overlap" in {r["kind"] for r in doc["bags"][0]["verdict"]["reasons"]}) == bool(late)
 
 
 # ---------------------------------------------------------------------------- non-finite physics

@@ -488,7 +488,8 @@ class _Run:
         self.other_runs: dict[int, float] = {}  # run id of another master's /sim/status -> sim time first seen
         self.lost: list[str] = []         # survivable nodes that exited during the run
         self.kills = sorted(cfg.kill, key=lambda k: k[1])
-        self.killed: dict[str, float] = {}
+        self.killed: dict[str, float] = {}     # name -> the time --kill asked for [s]
+        self.killed_at: dict[str, float] = {}  # name -> simulated time of the SIGKILL [s]
         self.silent: dict[str, float] = {}  # actuator -> sim time the controller reported it silent (DDS deadline)
         self.h_ns = round(1e9 / cfg.control_rate)
         # the master of this run (run.master_id of every node): its nodes take runs of this master only, and
@@ -741,15 +742,17 @@ class _Run:
             if p.alive() or (p.name in MAY_FINISH and p.p.returncode == 0) or p.name in self.lost:
                 continue  # an external client such as the FCC emulator may finish on its own
             asked = p.name in self.killed
-            how = (f"killed by --kill {p.name}@{self.killed[p.name]:g} as asked" if asked
-                   else f"exited with code {p.p.returncode}, not asked for")
+            now = f"t = {_sim_s(self.status):.3f} s" if self.status is not None else "the start"
+            how = (f"killed by --kill {p.name}@{self.killed[p.name]:g} as asked (SIGKILL at t = "
+                   f"{self.killed_at[p.name]:.3f} s)" if asked
+                   else f"exited with code {p.p.returncode}, not asked for (noticed by {now})")
             if p.name in SURVIVABLE and self.started:
                 self.lost.append(p.name)
                 self.say(f"{p.name} {how} during the run; the run goes on with surface_plant's damping-model "
                          f"stand-in")
                 self.verdict.add(DEGRADED, "node_lost",
-                                 f"{p.name} {how} at t = {_sim_s(self.status):.3f} s: surface_plant stood in for it "
-                                 f"with its damping model (exit code {p.p.returncode})")
+                                 f"{p.name} {how}: surface_plant stood in for it with its damping model (exit code "
+                                 f"{p.p.returncode})")
                 continue
             if not self.started and p.p.returncode == EXIT_USAGE:
                 # the node refused its parameters (a value outside its range: e.g. --set of 1e300): bad input,
@@ -801,6 +804,7 @@ class _Run:
                 continue
             self.say(f"fault injection: SIGKILL {name} at t = {t:.3f} s (asked for {when:g} s)")
             self.killed[name] = when
+            self.killed_at[name] = t
             victim.signal(signal.SIGKILL)
 
     def _tails(self) -> dict[str, int]:
