@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import subprocess
 import time
+from pathlib import Path
 
 import pytest
 import yaml
@@ -46,12 +47,22 @@ def test_node_refuses_bad_parameter_file(tmp_path, path, value, words):
 
 
 def test_runner_names_a_node_that_refuses_to_start(tmp_path):
+    """A node that refuses its parameters before the start is bad input (RunError, exit 2 on the command line),
+    naming the node, the parameter and its range; nothing of the run is left running."""
     params = bad_params(tmp_path, ["surface", "damping"], -1.0)  # only surface_plant reads surface.*
-    res = run_scenario(RunConfig(scenario="step", duration=0.5, params_file=params, out_dir=tmp_path, quiet=True))
-    assert not res.ok
-    assert "surface_plant" in res.message and "surface.damping" in res.message
-    assert res.exit_codes["surface_plant"] == 2
-    assert all(code is not None for code in res.exit_codes.values()), "no process left running"
+    with pytest.raises(RunError) as e:
+        run_scenario(RunConfig(scenario="step", duration=0.5, params_file=params, out_dir=tmp_path, quiet=True))
+    msg = str(e.value)
+    assert msg.startswith("surface_plant refused its parameters:") and "surface.damping" in msg, msg
+    assert "[0, 1e+08] N*s/m" in msg and "\n" not in msg
+    left = []
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and str(params) in (proc / "cmdline").read_bytes().decode(errors="replace"):
+                left.append(proc.name)
+        except OSError:
+            pass  # gone meanwhile
+    assert not left, f"processes of the run still running: {left}"
 
 
 def test_runner_stops_everything_when_a_node_dies(tmp_path):
