@@ -332,7 +332,9 @@ def _run_arrays(kind: str):
     return dict(t=t, load=load, ef=ef, xd=xd, xh=xh, xe=xe, ph=ph, pe=pe, ref=ref, demand=np.full_like(t, 0.03))
 
 
-def _write_run_bag(path: Path, kind: str) -> dict:
+def _write_run_bag(path: Path, kind: str, nan_from: float | None = None) -> dict:
+    """A bag of a synthetic run (``_run_arrays``); ``nan_from``: every state NaN from that time on [s] (what
+    ha.transmission_stiffness 1e300 did before the node refused it)."""
     from rclpy.serialization import serialize_message
 
     from bags.bagio import BagWriter
@@ -342,6 +344,9 @@ def _write_run_bag(path: Path, kind: str) -> dict:
     from interfaces.msg import ActuatorState, ControllerState, SurfaceState
 
     a = _run_arrays(kind)
+    if nan_from is not None:
+        for key in ("ef", "xd", "xh", "xe", "ph", "pe"):
+            a[key] = np.where(a["t"] >= nan_from, np.nan, a[key])
     w = BagWriter(path, compression="lz4", chunk_size=64 * 1024)
     ch = {}
     for name in ("/surface/state", "/ha/state", "/eha/state", "/controller/state"):
@@ -388,7 +393,10 @@ def test_analyze_gives_the_metrics_of_metrics_py(tmp_path):
     for k in METRIC_KEYS:
         assert doc["reductions_percent"]["integrated_fuzzy"][k] == pytest.approx(red[k], rel=1e-9, abs=1e-9), k
     md = (out / "comparison.md").read_text()
-    assert "| pid | 8350 |" in md and "integrated_fuzzy" in md and "Reduction against `pid`" in md
+    assert "| pid | nominal | 8350 |" in md and "integrated_fuzzy" in md and "Reduction against `pid`" in md
+    # synthetic bags without /run/verdict: judged by their checks alone, and they pass them
+    assert doc["verdict"] == "nominal" and md.startswith("# Force fighting comparison\n\n**Verdict: nominal**")
+    assert {r["kind"] for r in doc["bags"][0]["verdict"]["reasons"]} == {"no_run_verdict", "no_duration"}
     for png in ("pid.png", "integrated_fuzzy.png", "overlay.png"):
         assert (out / png).stat().st_size > 10_000
     assert "| pid |" in res.stdout  # the table is also printed
@@ -527,9 +535,10 @@ def test_columns_fast_path_equals_deserialising(tmp_path):
     Time = store.types["builtin_interfaces/msg/Time"]
     rng = np.random.default_rng(3)
     fields = ["header.stamp.sec", "header.stamp.nanosec", "seq", "demand", "reference_position", "eha_saturated"]
-    col = Columns(store, "interfaces/msg/ControllerState", fields)
+    col = Columns(store, "interfaces/msg/ControllerState", fields + ["run_id"])
     assert col.eligible
-    want = []
+    want, ids = [], []
+    RUN_ID = 0xFEDC_BA98_7654_3210
     for k in range(300):
         # same total length, different split between the strings: the group check must notice
         ctrl, mode = [("pid", "active_active"), ("pidx", "active_activ"), ("integrated_fuzzy", "ha_active"),
@@ -538,11 +547,15 @@ def test_columns_fast_path_equals_deserialising(tmp_path):
                seq=k, controller=ctrl, mode=mode, demand=float(rng.normal()), reference_position=float(rng.normal()),
                reference_velocity=0.0, reference_acceleration=0.0, ha_feedforward=0.0, ha_feedback=0.0,
                ha_force_fighting=0.0, eha_feedforward=0.0, eha_feedback=0.0, eha_force_fighting=0.0,
-               ha_saturated=False, eha_saturated=bool(k % 2))
+               ha_saturated=False, eha_saturated=bool(k % 2), run_id=RUN_ID + k % 3)
         col.add(bytes(store.serialize_cdr(m, "interfaces/msg/ControllerState", little_endian=k % 7 != 0)))
         want.append([k // 10, (k % 10) * 100_000_000, k, m.demand, m.reference_position, float(k % 2)])
+        ids.append(RUN_ID + k % 3)
     got = col.arrays()
     np.testing.assert_array_equal(np.column_stack([got[f] for f in fields]), np.array(want, dtype=float))
+    # integers exactly, also the 64-bit run ids that float64 would round (fast and walked messages alike)
+    assert got["seq"].dtype == np.uint64 and got["header.stamp.sec"].dtype == np.int64
+    assert [int(x) for x in got["run_id"]] == ids
     # a field after a sequence is not read from the bytes
     assert not Columns(store, "interfaces/msg/InterfaceMap", ["command_gain"]).eligible
     assert Columns(store, "interfaces/msg/InterfaceMap", ["force_start"]).eligible
@@ -641,3 +654,128 @@ def test_analyze_reads_a_bag_of_another_writer(tmp_path):
 
     for k in METRIC_KEYS:
         assert m_other[k] == pytest.approx(m_ours[k], rel=1e-12, abs=1e-12), k
+
+
+# ------------------------------------------------------------------------------ load_trace gaps
+def _write_trace_bag(path: Path, n: int = 200, drop: dict | None = None, extra: dict | None = None,
+                     run_id: int = 0xABCD_0000_0001) -> None:
+    """A bag of every trace topic, steps 0..n-1 at 1 ms, value = step index; ``drop``: {topic: steps left out},
+    ``extra``: {topic: [(step, value[, seq[, run id]])]} further messages (a second publisher's, or a stand-in's repeat)."""
+    from rclpy.serialization import serialize_message
+
+    from bags.bagio import BagWriter
+    from bags.msgdefs import full_definition, type_hash
+    from actuation_core.topics import by_name
+    from bags.traces import TRACE_TOPICS
+    from interfaces.msg import ActuatorCommand, ActuatorState, ControllerState, SurfaceState
+
+    make = {"/surface/state": lambda k, v: SurfaceState(seq=k, position=v, velocity=v, load=v, ha_force=v,
+                                                        eha_force=-v),
+            "/ha/state": lambda k, v: ActuatorState(seq=k, position=v, velocity=v, load_pressure=v),
+            "/eha/state": lambda k, v: ActuatorState(seq=k, position=v, velocity=v, load_pressure=v),
+            "/controller/state": lambda k, v: ControllerState(seq=k, demand=v, reference_position=v),
+            "/actuators/command": lambda k, v: ActuatorCommand(seq=k, ha_current=v, eha_voltage=v)}
+    w = BagWriter(path)
+    ch = {t: w.add_topic(t, by_name(t).type, definition=full_definition(by_name(t).type),
+                         type_hash=type_hash(by_name(t).type)) for t in TRACE_TOPICS}
+    msgs = [(k, t, float(k), k, run_id) for k in range(n) for t in TRACE_TOPICS if k not in (drop or {}).get(t, ())]
+    msgs += [(e[0], t, float(e[1]), e[2] if len(e) > 2 else e[0], e[3] if len(e) > 3 else run_id)
+             for t, kv in (extra or {}).items() for e in kv]
+    for i, (k, t, v, seq, rid) in enumerate(sorted(msgs, key=lambda m: m[0])):
+        m = make[t](seq, v)
+        m.run_id = rid
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(k * 1_000_000, 10**9)
+        w.write(ch[t], k * 1_000_000, serialize_message(m), k * 1_000_000, i)
+    w.close()
+
+
+def test_load_trace_refuses_lost_samples_and_never_shifts_the_rest(tmp_path):
+    """A bag that lost samples (seq gaps) is refused by default with one line naming the topic and the steps;
+    with gaps='nan' the trace keeps one sample per step, NaN where the bag has none, so it stays aligned with
+    the reference (before: /surface/state's samples were read as they came, a lost one shifted every later
+    value by a step, and a lost actuator state gave no sign at all)."""
+    import warnings
+
+    from bags.traces import TraceGapError, TraceGapWarning, load_trace
+
+    whole = tmp_path / "whole"
+    _write_trace_bag(whole)
+    tr = load_trace(whole)
+    assert tr["t"].size == 200 and np.array_equal(tr["surface_position"], np.arange(200.0))
+    assert np.allclose(tr["t"], np.arange(200) * 1e-3, rtol=0, atol=1e-12)
+
+    lost = tmp_path / "lost"
+    _write_trace_bag(lost, drop={"/surface/state": [0, 1, 50, 51, 52], "/eha/state": [120]})
+    with pytest.raises(TraceGapError) as e:
+        load_trace(lost)
+    msg = str(e.value)
+    assert "\n" not in msg and "/surface/state misses 5 of 200 samples" in msg and "step 50..52" in msg
+    assert "step 0..1" in msg and "/eha/state" in msg
+    assert len(e.value.gaps) == 2 and "step 120" in e.value.gaps[1]
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        tr = load_trace(lost, gaps="nan")
+    assert [x.category for x in w] == [TraceGapWarning, TraceGapWarning]
+    assert tr["t"].size == 200 and np.allclose(tr["t"], np.arange(200) * 1e-3, rtol=0, atol=1e-12)
+    pos = tr["surface_position"]
+    assert np.isnan(pos[[0, 1, 50, 51, 52]]).all()
+    keep = np.setdiff1d(np.arange(200), [0, 1, 50, 51, 52])
+    assert np.array_equal(pos[keep], keep.astype(float))              # nothing shifted
+    assert np.isnan(tr["eha_position"][120]) and np.isnan(tr["eha_position"]).sum() == 1
+    assert np.array_equal(tr["ha_position"], np.arange(200.0))        # a whole topic stays whole
+
+    # a lost command (the controller's topic): refused as well, named
+    cmd = tmp_path / "cmd"
+    _write_trace_bag(cmd, drop={"/actuators/command": [10]})
+    with pytest.raises(TraceGapError, match=r"/actuators/command misses 1 of 200 samples: t = 0.010 s \(step 10\)"):
+        load_trace(cmd)
+    with pytest.raises(ValueError, match="gaps="):
+        load_trace(whole, gaps="ignore")
+
+
+def test_load_trace_refuses_two_different_samples_of_one_step(tmp_path):
+    """A second publisher's sample of a step (another run on the domain) is never taken for the run's; a
+    repeat with the same values (a stand-in taking over the step the lost actuator had published) is one."""
+    from bags.traces import TraceGapError, load_trace
+
+    repeat = tmp_path / "repeat"
+    _write_trace_bag(repeat, extra={"/eha/state": [(100, 100.0)]})
+    assert np.array_equal(load_trace(repeat)["eha_position"], np.arange(200.0))
+    other = tmp_path / "other"
+    _write_trace_bag(other, extra={"/ha/state": [(30, -5.0), (31, -5.0)]})
+    with pytest.raises(TraceGapError, match=r"/ha/state holds two different samples of 2 step\(s\)"):
+        load_trace(other)
+    with pytest.warns(UserWarning):
+        tr = load_trace(other, gaps="nan")
+    assert np.isnan(tr["ha_position"][[30, 31]]).all() and np.isnan(tr["ha_position"]).sum() == 2
+    # a second run's surface samples at the same seqs: the steps are not one run's
+    mixed = tmp_path / "mixed"
+    _write_trace_bag(mixed, extra={"/surface/state": [(5, 99.0)]})
+    with pytest.raises(TraceGapError, match="/surface/state holds two different samples of 1 step"):
+        load_trace(mixed)
+    # another run's sample with its own seq at a stamp of this one: no step grid at all, refused
+    foreign = tmp_path / "foreign"
+    _write_trace_bag(foreign, extra={"/surface/state": [(5, 5.0, 700)]})
+    with pytest.raises(TraceGapError, match=r"/surface/state: 201 \(stamp, seq\) pairs for 200 stamps"):
+        load_trace(foreign)
+
+
+def test_run_ids_are_read_exactly_and_analyze_names_another_run_s_messages(tmp_path):
+    """Run ids are 64 bits: read as uint64 (float64 would make ids that differ in the low bits equal), on the fast
+    path and the deserialising one alike; a bag with lock-step messages of two run ids is invalid (other_run)."""
+    from bags.analyze import bag_verdict, load_series
+    from bags.traces import read_columns
+
+    a, b = 0xABCD_0000_0001 << 16 | 1, 0xABCD_0000_0001 << 16 | 2   # differ in the lowest bit only
+    assert float(a) == float(b)
+    bag = tmp_path / "two_runs"
+    _write_trace_bag(bag, run_id=a, extra={"/eha/state": [(50, 50.0, 50, b)]})
+    for fast in (True, False):
+        c = read_columns(bag, {"/eha/state": ["run_id", "seq"]}, "test", fast=fast)["/eha/state"]
+        assert c["run_id"].dtype == np.uint64 and c["seq"].dtype == np.uint64
+        assert sorted(set(int(x) for x in c["run_id"])) == [a, b]
+    v = bag_verdict(load_series(bag))
+    other = [r for r in v.reasons if r.kind == "other_run"]
+    assert v.verdict == "invalid" and len(other) == 1, v.text()
+    assert other[0].detail.startswith("/eha/state: messages of 2 run ids:") and f"{b:#x} x1" in other[0].detail
+
