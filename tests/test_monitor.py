@@ -45,12 +45,22 @@ def faulty_run(request, tmp_path_factory):
     extra = {node: {"fault.kind": kind, "fault.time": T_FAULT}}
     res = run_scenario(RunConfig(scenario="square", controller="integrated_fuzzy", duration=4.0, record=bag,
                                  out_dir=tmp, quiet=True, extra=extra))
-    assert res.ok, res.message
-    return kind, node, bag, extra
+    return kind, node, bag, extra, res
+
+
+def test_a_detected_plant_fault_makes_the_run_degraded(faulty_run):
+    """The injected fault and the monitor's detection and mode change are /faults events of severity DEGRADED:
+    the run completes, degraded (exit 3), nothing worse."""
+    kind, node, bag, extra, res = faulty_run
+    assert res.verdict == "degraded" and res.exit_code == 3, res.text()
+    assert not res.unexpected("degraded"), res.text()
+    faults = [r.detail for r in res.reasons if r.kind == "fault" and r.source == "sync_controller"]
+    assert any(d.startswith(f"fault_detected ({node})") and kind in d for d in faults), res.text()
+    assert any(d.startswith(f"mode_change ({node})") for d in faults), res.text()
 
 
 def test_distributed_fault_detected_isolated_and_answered_with_ap(faulty_run):
-    kind, node, bag, extra = faulty_run
+    kind, node, bag, extra, _ = faulty_run
     who = node.split("_")[0]
     other = "eha" if who == "ha" else "ha"
     events = read(bag, "/faults")
