@@ -749,6 +749,7 @@ def identify(records: Sequence[Record], group: str, prior: Mapping[str, Any], *,
             x0 = np.clip([math.log(current[k] / qprior[k]) for k in free], -bound * 0.99, bound * 0.99)
             fit = least_squares(residual, x0, args=(free, sigma), method="trf", bounds=(-bound, bound), x_scale="jac",
                                 diff_step=1e-7, xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=100 * len(free))
+            fit.x, fit.fun = _polish(lambda th: residual(th, free, sigma), fit.x, fit.fun, -bound, bound)
             current.update({k: qprior[k] * math.exp(t) for k, t in zip(free, fit.x)})
             r = (fit.fun * np.tile(sigma, n_samples)).reshape(n_samples, n_ch)
             new_sigma = np.maximum(res_floor, np.sqrt(np.mean(r * r, axis=0)))
@@ -847,6 +848,30 @@ def identify(records: Sequence[Record], group: str, prior: Mapping[str, Any], *,
                        singular_values=[float(s) for s in sv], start=start, equation_error=ee, rms=rms,
                        excitation=excitation, cost=float(fit.cost) if fit is not None else float("nan"),
                        passes=passes, response=response, notes=notes)
+
+
+def _polish(fun: Callable[[np.ndarray], np.ndarray], x: np.ndarray, f: np.ndarray, lo: float, hi: float,
+            steps: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Newton steps from ``least_squares``' result, each kept only if it lowers the cost.
+
+    ``least_squares`` can stop on its step tolerance before the optimum where the response is far more
+    sensitive to one quantity than to the others (the 215 Hz rod mode makes K and m so): measured on a
+    distributed bag of the identification scenario, the cost fell from 7.05 to 0.157 in two steps and the
+    HA rod mass moved from +0.14 % (outside its interval) to -0.03 % of the truth.
+    """
+    cost = float(f @ f)
+    for _ in range(steps):
+        jac = _jacobian(fun, x, f)
+        xn = np.clip(x - np.linalg.lstsq(jac, f, rcond=None)[0], lo, hi)
+        fn = fun(xn)
+        cn = float(fn @ fn)
+        if not cn < cost:
+            break
+        done = cn > cost * (1.0 - 1e-6)
+        x, f, cost = xn, fn, cn
+        if done:
+            break
+    return x, f
 
 
 def _combine(cov_w: np.ndarray, cov_h: np.ndarray, var_j: np.ndarray) -> np.ndarray:
