@@ -26,7 +26,8 @@ thresholds). Three residuals, each expressed in the unit of the input a fault ta
   neither: the residual is the one nearest zero between the two (a plant with the inductance under
   a controller model without it gave false alarms at 5 ms otherwise).
 
-The defaults are those ``monitor_thresholds --plants 200`` derived (docs/monitoring.md).
+The defaults are those ``monitor_thresholds`` derived (docs/monitoring.md: 200 plants within +-10 %, rounded
+up to three digits; 0 false alarms in 2412 runs on 200 fresh plants).
 
 Detection: a residual's mean over the last ``monitor.window`` evaluations exceeds
 ``monitor.<residual>.absolute + monitor.<residual>.relative * scale``, where ``scale`` is the mean
@@ -75,15 +76,15 @@ MONITOR_SPECS: tuple[Spec, ...] = (
     non_negative("monitor.ha_flow.absolute", "A", "HA flow residual: absolute part of the threshold "
                  "(3 x its largest magnitude over the nominal runs)", default=1e-4),
     non_negative("monitor.ha_flow.relative", "-", "HA flow residual: part of the threshold relative to the scale "
-                 "(1.5 x its largest ratio over the +-10 % Monte Carlo)", default=0.253),
+                 "(1.5 x its largest ratio over the +-10 % Monte Carlo)", default=0.226),
     non_negative("monitor.ha_valve.absolute", "A", "HA valve residual: absolute part of the threshold (the spool "
                  "monitor's resolution; healthy runs give exactly 0)", default=5e-4),
     non_negative("monitor.ha_valve.relative", "-", "HA valve residual: part relative to the commanded current",
                  default=0.0),
     non_negative("monitor.eha_torque.absolute", "A", "EHA torque residual: absolute part of the threshold "
-                 "(3 x its largest magnitude over the nominal runs)", default=2.31),
+                 "(3 x its largest magnitude over the nominal runs)", default=0.951),
     non_negative("monitor.eha_torque.relative", "-", "EHA torque residual: part relative to the scale "
-                 "(1.5 x its largest ratio over the +-10 % Monte Carlo)", default=0.133),
+                 "(1.5 x its largest ratio over the +-10 % Monte Carlo)", default=0.178),
 )
 
 
