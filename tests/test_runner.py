@@ -99,9 +99,9 @@ def test_nodes_start_in_any_order(tmp_path):
 
 def test_start_timeout_names_who_is_missing(tmp_path):
     res = run_scenario(RunConfig(scenario="step", duration=0.3, out_dir=tmp_path, quiet=True,
-                                 omit=("eha_plant",), start_timeout=6.0))
+                                 omit=("eha_plant",), start_timeout=20.0))  # the others are up by then, even loaded
     assert not res.ok
-    assert "not ready after 6 s" in res.message
+    assert "not ready after 20 s" in res.message
     assert "eha_plant (publisher of /eha/interface_map)" in res.message
     assert "ha_plant (publisher of /ha/interface_map)" not in res.message
     assert all(code is not None for code in res.exit_codes.values())

@@ -365,3 +365,15 @@ def _executor():
 def param_values(node: Node, names: Iterable[str]) -> Mapping[str, Any]:
     """Current values of already declared parameters."""
     return {n: node.get_parameter(n).value for n in names}
+
+
+def missing_lockstep_peers(node: Node) -> list[str]:
+    """Lock-step connections ``node`` does not yet see in the ROS graph, as ``name (role topic)``."""
+    from actuation_core.topics import LOCKSTEP_EDGES  # noqa: PLC0415
+
+    missing = []
+    for topic, role, name in LOCKSTEP_EDGES:
+        infos = node.get_subscriptions_info_by_topic(topic) if role == "sub" else node.get_publishers_info_by_topic(topic)
+        if not any(i.node_name == name for i in infos):
+            missing.append(f"{name} ({'subscription to' if role == 'sub' else 'publisher of'} {topic})")
+    return missing

@@ -29,8 +29,8 @@ from rclpy.node import Node
 from actuation_core.coupling import InterfaceMap, SurfaceCoupling
 from actuation_core.integrity import MAX_NODES, MAX_STEP, RUN_SPECS, new_master_id, new_run_id, non_finite, run_text
 from actuation_core.params import MAX_SIM_TIME, Spec, positive
-from actuation_core.topics import LOCKSTEP_EDGES
-from actuation_core.ros import Guard, declare_and_validate, float_array, from_stamp, qos, run, to_stamp
+from actuation_core.ros import (Guard, declare_and_validate, float_array, from_stamp, missing_lockstep_peers, qos, run,
+                               to_stamp)
 from surface_plant.loads import LOAD_SPECS, LoadProfile
 from eha_plant.model import SPECS as EHA_SPECS, EHAParams, eha_model
 from ha_plant.model import SPECS as HA_SPECS, HAParams, ha_model
@@ -148,13 +148,7 @@ class SurfaceNode(Node):
 
     def missing_peers(self) -> list[str]:
         """Lock-step connections not yet seen in the ROS graph, as ``node (role topic)``."""
-        missing = []
-        for topic, role, node in LOCKSTEP_EDGES:
-            infos = (self.get_subscriptions_info_by_topic(topic) if role == "sub"
-                     else self.get_publishers_info_by_topic(topic))
-            if not any(i.node_name == node for i in infos):
-                missing.append(f"{node} ({'subscription to' if role == 'sub' else 'publisher of'} {topic})")
-        return missing
+        return missing_lockstep_peers(self)
 
     def _on_start(self, request, response):
         master = int(getattr(request, "master_id", 0) or 0)

@@ -624,6 +624,11 @@ class _Run:
             if cfg.domain_id is None:
                 self._check_foreign(node, expected)
             if time.monotonic() > deadline:
+                from actuation_core.ros import missing_lockstep_peers  # noqa: PLC0415
+
+                missing = missing_lockstep_peers(node)
+                if missing and "waiting for:" not in last_reason:  # surface_plant's answer already names them
+                    last_reason += "; not seen in the ROS graph: " + ", ".join(missing)
                 self.verdict.add(FAILED, "not_started", f"not ready after {cfg.start_timeout:g} s: {last_reason}")
                 return
             if cfg.record is not None:
