@@ -29,33 +29,132 @@ def fcc(**kw) -> FCCDemand:
     return FCCDemand({f"demand.{k}": v for k, v in kw.items()})
 
 
+class Feed:
+    """One FCC source with its own seq counter."""
+
+    def __init__(self, f: FCCDemand, source: str = "fcc"):
+        self.f, self.source, self.seq = f, source, 0
+
+    def __call__(self, position: float, stamp: float, now: float | None = None):
+        why = self.f.offer(position, stamp, stamp if now is None else now, self.source, self.seq)
+        self.seq += 1
+        return why
+
+
 def test_demand_validation_names_the_limit():
     f = fcc()
-    assert f.offer(0.01, 0.0, 0.0) is None
-    assert "not finite" in f.offer(math.nan, 0.01, 0.01)
-    assert "not finite" in f.offer(math.inf, 0.02, 0.02)
-    assert "beyond the stroke [-0.1, 0.1] m" in f.offer(0.2, 0.03, 0.03)
-    assert "demand.max_rate = 5 m/s" in f.offer(-0.05, 0.005, 0.005)  # 60 mm in 5 ms: 12 m/s
+    send = Feed(f)
+    assert send(0.01, 0.0) is None
+    assert "not finite" in send(math.nan, 0.01)
+    assert "not finite" in send(math.inf, 0.02)
+    assert "beyond the stroke [-0.1, 0.1] m" in send(0.2, 0.03)
+    assert "Demand.source is empty" in f.offer(0.01, 0.04, 0.04, "", 0)
     assert f.value == 0.01 and f.accepted == 1 and f.rejected == 4
 
 
-def test_rate_is_measured_between_accepted_demands():
-    f = fcc(max_rate=1.0)
-    assert f.offer(0.0, 1.0, 1.0) is None
-    assert f.offer(0.009, 1.01, 1.01) is None        # 0.9 m/s
-    assert f.offer(0.03, 1.02, 1.02) is not None      # 2.1 m/s
-    assert f.offer(0.03, 1.05, 1.05) is None          # 0.53 m/s from the last accepted one
+def test_stamps_ahead_old_or_wall_clock_are_rejected_and_do_not_lock_out():
+    f = fcc(stamp_tolerance=0.01)
+    send = Feed(f)
+    assert send(0.01, 1.0) is None
+    why = send(0.02, 1001.0, now=1.01)                       # the issue's 1000 s ahead
+    assert "1e+03 s ahead" in why and "demand.stamp_tolerance = 0.01 s" in why
+    assert send(0.02, 1.02, now=1.02) is None                 # in-time demands after it: accepted
+    assert "older than the last accepted" in send(0.03, 1.015, now=1.03)
+    assert "/clock" in send(0.03, 1.75e9, now=1.03)           # a wall-clock stamp names /clock
+    assert send(0.03, 1.03 + 0.009, now=1.03) is None          # within the tolerance
+    assert f.state(1.05) == "ok" and f.value == 0.03
 
 
-def test_fcc_deadline_hold_then_safe_state():
-    f = fcc(timeout=0.1, safe_timeout=0.5, safe_position=0.0)
-    assert f.state(0.0) == "waiting" and f.demand(0.0) == 0.0
-    f.offer(0.02, 1.0, 1.0)
-    assert f.state(1.05) == "ok" and f.demand(1.05) == 0.02
-    assert f.state(1.2) == "hold" and f.demand(1.2) == 0.02
-    assert f.state(1.6) == "safe" and f.demand(1.6) == 0.0
-    f.offer(0.02, 1.7, 1.7)
-    assert f.state(1.7) == "ok"
+def test_rate_limit_follows_a_persistent_jump_whatever_the_stamps():
+    f = fcc(max_rate=0.1)
+    send = Feed(f)
+    assert send(0.0, 0.0) is None
+    f.step(0.0)
+    out = []
+    for k in range(1, 1001):                                  # 1 kHz control steps over 1 s
+        t = k * 1e-3
+        assert send(0.06, t) is None                          # full jumps, every step
+        out.append(f.step(t))
+    rates = np.diff([0.0] + out) / 1e-3
+    assert np.max(rates) == pytest.approx(0.1)                # followed at demand.max_rate
+    assert out[599 - 1] == pytest.approx(0.0599, abs=1e-9) and out[-1] == 0.06
+    # stamps far apart change nothing: the limit is on the controller's time of the steps
+    g = fcc(max_rate=5.0)
+    s2 = Feed(g)
+    assert s2(-0.1, 0.0) is None
+    g.step(0.0)
+    jumps = 0
+    for k in range(1, 99):
+        why = s2(0.1 if k % 2 else -0.1, k * 1000.0, now=k * 1e-3)
+        jumps += why is None
+        g.step(k * 1e-3)
+    assert jumps == 0                                         # every stamp is far ahead: rejected
+    assert g.output == -0.1
+
+
+def test_second_sender_rejected_until_the_first_is_silent():
+    f = fcc(timeout=0.1)
+    a, b = Feed(f, "fcc_a"), Feed(f, "fcc_b")
+    assert a(0.01, 0.0) is None
+    why = b(0.02, 0.01)
+    assert "'fcc_b' rejected: 'fcc_a' is the FCC in control" in why
+    assert a(0.01, 0.05) is None and b(0.02, 0.06) is not None
+    assert f.rejected_sender == "fcc_b" and f.sender == "fcc_a"
+    events = f.pop_events()
+    assert [e[:2] for e in events] == [("fcc_sender", "INFO"), ("fcc_sender_rejected", "DEGRADED")]
+    assert b(0.02, 0.16) is None                              # fcc_a silent 0.11 s > demand.timeout
+    assert f.sender == "fcc_b" and f.value == 0.02
+    assert "takes over from 'fcc_a'" in f.pop_events()[0][2]
+    assert "'fcc_a' rejected" in a(0.01, 0.17)
+
+
+def test_seq_gaps_are_counted_lost_and_repeats_rejected():
+    f = fcc()
+    assert f.offer(0.0, 0.001, 0.001, "fcc", 10) is None      # counted from the first one received
+    assert f.offer(0.0, 0.002, 0.002, "fcc", 11) is None
+    assert f.offer(0.0, 0.003, 0.003, "fcc", 15) is None      # 12, 13, 14 lost
+    assert "not above its last seq 15" in f.offer(0.0, 0.004, 0.004, "fcc", 15)
+    assert f.offer(math.nan, 0.005, 0.005, "fcc", 16) is not None   # rejected: received, not lost
+    assert f.offer(0.0, 0.006, 0.006, "fcc", 17) is None
+    assert (f.accepted, f.rejected, f.lost) == (4, 2, 3)
+    assert f.offer(0.0, 0.5, 0.5, "fcc", 0) is None            # silent past demand.timeout: a restart
+    assert f.lost == 3
+
+
+def test_hold_then_safe_ramp_and_ramped_recovery():
+    f = fcc(timeout=0.1, safe_timeout=0.5, safe_position=0.0, safe_rate=0.05, max_rate=0.1)
+    send = Feed(f)
+    assert f.state(0.0) == "waiting" and f.step(0.0) == 0.0
+    t, out = 0.0, {}
+    for k in range(1, 4001):
+        t = k * 1e-3
+        if t <= 1.0 or t >= 2.5:
+            assert send(0.02 if t <= 1.0 else 0.06, t) is None
+        out[k] = (f.state(t), f.step(t))
+    assert out[1000] == ("ok", pytest.approx(0.02))
+    assert out[1150][0] == "hold" and out[1150][1] == pytest.approx(0.02)
+    assert out[1501] == ("safe", pytest.approx(0.02 - 0.05e-3))  # the ramp starts
+    assert out[1700][1] == pytest.approx(0.02 - 0.05 * 0.2)      # at demand.safe_rate
+    assert out[2000][1] == 0.0
+    assert out[2500][0] == "ok"
+    assert out[3000][1] == pytest.approx(0.05 * 0.501)           # back at demand.safe_rate, not max_rate
+    assert out[3700][1] == 0.06
+    f.offer(0.0, 4.0, 4.0, "fcc", send.seq)                      # captured: max_rate again
+    f.step(4.001)
+    assert f.output == pytest.approx(0.06 - 0.1e-3)
+
+
+def test_lockstep_waits_for_the_demand_of_each_step():
+    f = fcc(lockstep=True)
+    send = Feed(f)
+    assert not f.has_demand_for(0.0)
+    assert send(0.0, 0.0) is None and f.has_demand_for(0.0) and not f.has_demand_for(0.001)
+    assert send(math.nan, 0.001) is not None and f.has_demand_for(0.001)   # answered, though rejected
+    assert "demand.lockstep_timeout" in f.lockstep_missed(0.002)
+    assert f.state(0.002) == "hold" and f.has_demand_for(0.003)            # no more waiting
+    assert not f.lockstep_resumed(0.003)
+    assert send(0.0, 0.004) is None and f.lockstep_resumed(0.004) and f.state(0.004) == "ok"
+    assert f.lockstep_misses == 1
 
 
 def test_profile_file_errors_name_the_segment(tmp_path):

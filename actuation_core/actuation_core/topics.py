@@ -7,11 +7,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["Topic", "TOPICS", "SERVICES", "LOCKSTEP_EDGES", "by_name", "LOCKSTEP_DEPTH", "RECORDED"]
+__all__ = ["Topic", "TOPICS", "SERVICES", "LOCKSTEP_EDGES", "by_name", "LOCKSTEP_DEPTH", "FCC_DEPTH", "RECORDED"]
 
 #: history depth of the lock-step topics: one second at 1 kHz, so a briefly
 #: slow subscriber (the recorder) never loses a sample
 LOCKSTEP_DEPTH = 1000
+
+#: history depth of /fcc/demand, for the FCC's writer and every reader (controller, recorder): half a
+#: second of demands at 2 kHz, so a reader stalled that long loses none (a KEEP_LAST writer drops its
+#: oldest unacknowledged sample when its history is full; the controller counts such gaps in seq as lost)
+FCC_DEPTH = 1000
 
 
 @dataclass(frozen=True)
@@ -67,15 +72,16 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/sim/status", "interfaces/msg/SimStatus", "surface_plant", "1 Hz wall clock and on change",
           "run state, pacing, real-time factor and lag", durability="transient_local", depth=10, sequenced=False),
     Topic("/controller/status", "interfaces/msg/ControllerStatus", "sync_controller", "1 Hz wall clock and on change",
-          "controller, operating mode and why, FCC demand state, accepted/rejected demands",
+          "controller, operating mode and why, FCC state and sender, accepted/rejected/lost demands, actuator health",
           depth=10, sequenced=False),
     Topic("/faults", "interfaces/msg/FaultEvent", "any node", "on event",
           "injected or detected faults and mode changes", depth=100, sequenced=False),
     Topic("/recorder/status", "std_msgs/msg/String", "recorder", "when a subscription's match count changes",
           "JSON: publishers matched per recorded topic, bag path, message count (runners wait on it)",
           depth=1, sequenced=False),
-    Topic("/fcc/demand", "interfaces/msg/Demand", "external FCC", "any, sampled once per control period",
-          "position demand X_r from a flight-control computer", durability="volatile", depth=10),
+    Topic("/fcc/demand", "interfaces/msg/Demand", "external FCC", "any (tested: 2000 per second), used once per "
+          "control period", "position demand X_r from a flight-control computer", durability="volatile",
+          depth=FCC_DEPTH),
 )
 
 #: who must be connected to what before a run can start: (topic, "pub" or "sub", node)

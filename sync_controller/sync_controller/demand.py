@@ -55,31 +55,62 @@ class DemandProfile:
         return self.amplitude
 
 
+#: a stamp beyond this many seconds is wall-clock time (1973 on): no run is that long (sim.duration <= 1e5 s)
+WALL_CLOCK_STAMP = 1e8
+
 FCC_SPECS = (
     Spec("demand.stroke_min", "m", "smallest accepted demand (retracted stroke end)", low=-1.0, high=1.0,
          default=-0.1),
     Spec("demand.stroke_max", "m", "largest accepted demand (extended stroke end)", low=-1.0, high=1.0,
          default=0.1),
-    Spec("demand.max_rate", "m/s", "largest accepted rate of change between consecutive demands (by their stamps)",
-         low=0.0, low_open=True, default=5.0),
+    Spec("demand.max_rate", "m/s", "rate limit of the demand in use: it follows every accepted demand at most this "
+         "fast (simulated time)", low=0.0, low_open=True, high=10.0, default=0.1),
+    Spec("demand.safe_rate", "m/s", "rate of the ramp to demand.safe_position on entering SAFE, and of the ramp "
+         "back to the FCC's demand after SAFE", low=0.0, low_open=True, high=10.0, default=0.05),
     Spec("demand.timeout", "s", "FCC silent this long (simulated time): hold the last valid demand",
          low=0.0, low_open=True, default=0.1),
-    Spec("demand.safe_timeout", "s", "FCC silent this long: move the demand to demand.safe_position",
+    Spec("demand.safe_timeout", "s", "FCC silent this long: ramp the demand to demand.safe_position",
          low=0.0, low_open=True, default=1.0),
     Spec("demand.safe_position", "m", "demand of the safe state (neutral surface)", low=-1.0, high=1.0,
          default=0.0),
+    Spec("demand.stamp_tolerance", "s", "largest lead of a demand's stamp over the controller's simulated time "
+         "at its reception (the time of the newest complete set of state samples); at least one control period",
+         low=0.0, high=1.0, default=0.01),
+    Spec("demand.lockstep", "-", "wait at every control step for the FCC's demand stamped with that step's time "
+         "(deterministic FCC-in-the-loop)", kind=bool, default=False),
+    Spec("demand.lockstep_timeout", "s", "demand.lockstep: wall-clock time a control step waits for the FCC's "
+         "demand before it goes on without it (HOLD); below surface_plant's sim.stall_timeout",
+         low=0.0, low_open=True, high=5.0, default=2.0),
 )
 
 
 class FCCDemand:
-    """Validation and deadline monitoring of the demands of an external FCC.
+    """The demands of an external FCC: sender, sequence, stamp and value checks, deadlines, rate limit.
 
-    A demand is accepted when it is finite, within ``[stroke_min, stroke_max]``
-    and changes from the last accepted one no faster than ``max_rate`` (by the
-    senders' stamps, or by arrival time when the sender does not stamp).
-    A rejected demand changes nothing: the last valid demand is held. If no
-    valid demand arrives for ``timeout`` the last one is held and the state
-    says so; after ``safe_timeout`` the demand goes to ``safe_position``.
+    **Sender.** One FCC at a time, named by ``Demand.source`` (Jazzy's rclpy gives no publisher GID
+    with a message). The first sender whose demand is accepted is in control; a demand from any other
+    source is rejected, naming both, until the one in control has been silent (no accepted demand)
+    for ``demand.timeout``: then the next valid demand of another source takes over.
+
+    **Sequence.** ``seq`` must grow by one per demand of a source. A gap counts the missing demands
+    as *lost* (from the first demand received of that source); a repeated or smaller ``seq`` is
+    rejected, unless the source was silent past ``demand.timeout`` (a restarted FCC starts again).
+
+    **Stamps** are simulated time (``/clock``). A demand stamped more than ``demand.stamp_tolerance``
+    ahead of the controller's simulated time at its reception is rejected (a stamp past 1e8 s is
+    named as wall-clock time), and so is one older than the last accepted demand. A zero stamp
+    stands for the time of reception.
+
+    **Value.** Finite and within ``[demand.stroke_min, demand.stroke_max]``.
+
+    A rejected demand changes nothing. The demand in use follows the last accepted one at most at
+    ``demand.max_rate`` (a jump that persists is followed at that rate, in simulated time of the
+    control steps, whatever the stamps). After ``demand.timeout`` without an accepted demand the
+    last one is held (HOLD); after ``demand.safe_timeout`` the demand ramps to
+    ``demand.safe_position`` at ``demand.safe_rate`` (SAFE); when valid demands return, the demand
+    ramps back to them at ``demand.safe_rate`` until it has reached them, then follows at
+    ``demand.max_rate`` again. Every demand received is counted once: accepted, rejected (with the
+    reason) or lost.
     """
 
     WAITING, OK, HOLD, SAFE = "waiting", "ok", "hold", "safe"
@@ -92,46 +123,102 @@ class FCCDemand:
 
             raise ParameterError(f"{owner}: parameter 'demand.stroke_min' = {self.lo} must be below "
                                  f"'demand.stroke_max' = {self.hi}")
-        self.max_rate = p["demand.max_rate"]
+        self.max_rate, self.safe_rate = p["demand.max_rate"], p["demand.safe_rate"]
         self.timeout, self.safe_timeout = p["demand.timeout"], p["demand.safe_timeout"]
         self.safe_position = p["demand.safe_position"]
+        self.tolerance = p["demand.stamp_tolerance"]
+        self.lockstep, self.lockstep_timeout = p["demand.lockstep"], p["demand.lockstep_timeout"]
+        # per source: (last seq received, simulated time of reception); kept over runs, so a new run
+        # of the same FCC is no gap
+        self._seqs: dict[str, tuple[int, float]] = {}
         self.reset()
 
     def reset(self) -> None:
-        self.value = 0.0
+        """A new run: counters, the sender in control, the demand in use (0) and its history."""
+        self.value = 0.0            # last accepted demand: the target of the demand in use [m]
+        self.output = 0.0           # demand in use [m]
+        self._t_out: float | None = None
+        self._recovering = False    # ramping back from SAFE at safe_rate
+        self.sender: str | None = None
+        self.sender_seq = 0
         self.last_stamp: float | None = None
         self.last_arrival: float | None = None
-        self.accepted = 0
-        self.rejected = 0
+        self.answered: float | None = None   # stamp of the last in-order demand of the sender in control
+        self.accepted = self.rejected = self.lost = 0
         self.last_rejection = ""
+        self.rejected_sender = ""
+        self._rejected_senders: set[str] = set()
+        self.lockstep_lost = False
+        self.lockstep_misses = 0
+        self.events: list[tuple[str, str, str]] = []   # (kind, severity name, detail) for the node to report
 
-    def offer(self, position: float, stamp: float, now: float) -> str | None:
-        """Offer a demand stamped ``stamp`` by its sender, arriving at simulated time ``now``.
+    # -- demands ------------------------------------------------------------------------------------
+    def offer(self, position: float, stamp: float, now: float, source: str = "", seq: int | None = None) -> str | None:
+        """Offer a demand of ``source`` (sequence number ``seq``) stamped ``stamp``, received at ``now``.
 
-        Returns ``None`` when accepted, else the reason it was rejected (naming the limit).
+        ``stamp`` and ``now`` in seconds of simulated time. Returns ``None`` when accepted, else the
+        reason it was rejected (naming the limit).
         """
-        reason = None
-        if not math.isfinite(position):
-            reason = f"demand {position!r} is not finite"
-        elif not self.lo <= position <= self.hi:
-            reason = (f"demand {position:.6g} m is beyond the stroke [{self.lo:g}, {self.hi:g}] m "
-                      f"(demand.stroke_min/max)")
-        elif self.last_arrival is not None:
-            dt = stamp - self.last_stamp if (stamp > 0 and self.last_stamp) else now - self.last_arrival
-            rate = abs(position - self.value) / dt if dt > 0 else (math.inf if position != self.value else 0.0)
-            if rate > self.max_rate:
-                reason = (f"demand {position:.6g} m changes at {rate:.3g} m/s from {self.value:.6g} m, beyond "
-                          f"demand.max_rate = {self.max_rate:g} m/s")
+        reason = self._check(position, stamp, now, source, seq)
         if reason is not None:
             self.rejected += 1
             self.last_rejection = reason
             return reason
+        if source != self.sender:
+            if self.sender is not None:
+                self.events.append(("fcc_sender", "INFO", f"FCC '{source}' takes over from '{self.sender}', "
+                                    f"silent for {now - self.last_arrival:.3f} s (demand.timeout = {self.timeout:g} s)"))
+            else:
+                self.events.append(("fcc_sender", "INFO", f"FCC '{source}' in control"))
+            self.sender = source
+            self._rejected_senders.discard(source)
         self.value = position
         self.last_stamp = stamp if stamp > 0 else None
         self.last_arrival = now
+        self.sender_seq = seq if seq is not None else self.sender_seq
         self.accepted += 1
         return None
 
+    def _check(self, position: float, stamp: float, now: float, source: str, seq: int | None) -> str | None:
+        if not source:
+            return "Demand.source is empty: set it to the FCC's name (one FCC at a time is accepted)"
+        live = self.sender is not None and self.last_arrival is not None and now - self.last_arrival <= self.timeout
+        if live and source != self.sender:
+            if source not in self._rejected_senders:
+                self._rejected_senders.add(source)
+                self.events.append(("fcc_sender_rejected", "DEGRADED",
+                                    f"demands of '{source}' rejected: '{self.sender}' is the FCC in control"))
+            self.rejected_sender = source
+            return (f"demand of '{source}' rejected: '{self.sender}' is the FCC in control (until it is silent for "
+                    f"demand.timeout = {self.timeout:g} s)")
+        if seq is not None:
+            last = self._seqs.get(source)
+            fresh = last is None or now - last[1] > self.timeout or now < last[1]  # new source, restart or new run
+            if not fresh and seq <= last[0]:
+                return f"seq {seq} of '{source}' is not above its last seq {last[0]}: a repeated or reordered demand"
+            if not fresh and seq > last[0] + 1:
+                self.lost += seq - last[0] - 1
+            self._seqs[source] = (seq, now)
+        if stamp <= 0:
+            stamp = now
+        lead = stamp - now
+        if lead > self.tolerance:
+            if stamp > WALL_CLOCK_STAMP:
+                return (f"stamp {stamp:.3f} s is wall-clock time (the controller is at t = {now:.3f} s of simulated "
+                        f"time): stamp demands with the simulated time of /clock (use_sim_time:=true)")
+            return (f"stamp {stamp:.6f} s is {lead:.3g} s ahead of the controller's simulated time {now:.6f} s, "
+                    f"beyond demand.stamp_tolerance = {self.tolerance:g} s")
+        if self.last_stamp is not None and stamp < self.last_stamp:
+            return f"stamp {stamp:.6f} s is older than the last accepted demand's {self.last_stamp:.6f} s"
+        self.answered = stamp  # in order: it answers the lock-step even when its value is rejected below
+        if not math.isfinite(position):
+            return f"demand {position!r} is not finite"
+        if not self.lo <= position <= self.hi:
+            return (f"demand {position:.6g} m is beyond the stroke [{self.lo:g}, {self.hi:g}] m "
+                    f"(demand.stroke_min/max)")
+        return None
+
+    # -- deadlines ----------------------------------------------------------------------------------
     def state(self, now: float) -> str:
         """``waiting``, ``ok``, ``hold`` or ``safe`` at simulated time ``now``."""
         if self.last_arrival is None:
@@ -139,10 +226,55 @@ class FCCDemand:
         silent = now - self.last_arrival
         if silent > self.safe_timeout:
             return self.SAFE
-        if silent > self.timeout:
+        if silent > self.timeout or self.lockstep_lost:
             return self.HOLD
         return self.OK
 
-    def demand(self, now: float) -> float:
-        """The demand in force at ``now``."""
-        return self.safe_position if self.state(now) == self.SAFE else self.value
+    # -- lock-step ----------------------------------------------------------------------------------
+    def has_demand_for(self, t: float) -> bool:
+        """demand.lockstep: the FCC has answered for the control step at ``t`` (or does not wait any more)."""
+        return self.lockstep_lost or (self.answered is not None and self.answered >= t - 0.5e-9)
+
+    def lockstep_missed(self, t: float) -> str:
+        """demand.lockstep: no demand for the step at ``t`` within ``lockstep_timeout``: HOLD, stop waiting."""
+        self.lockstep_lost = True
+        self.lockstep_misses += 1
+        return (f"lock-step: no demand for t = {t:.6f} s within demand.lockstep_timeout = {self.lockstep_timeout:g} s "
+                f"(wall clock): holding {self.value:.6g} m and no longer waiting until the FCC catches up")
+
+    def lockstep_resumed(self, t: float) -> bool:
+        """demand.lockstep: after a miss, wait again once the FCC's answers reach the step at ``t``."""
+        if self.lockstep_lost and self.answered is not None and self.answered >= t - 0.5e-9:
+            self.lockstep_lost = False
+            return True
+        return False
+
+    # -- the demand in use --------------------------------------------------------------------------
+    def step(self, now: float) -> float:
+        """Advance the demand in use to the control step at ``now`` and return it [m].
+
+        Called once per control period: the rate limits act on the controller's simulated time.
+        """
+        dt = 0.0 if self._t_out is None else max(0.0, now - self._t_out)
+        self._t_out = now
+        st = self.state(now)
+        if st == self.SAFE:
+            target, rate = self.safe_position, self.safe_rate
+            self._recovering = True
+        else:
+            target = self.value
+            rate = self.safe_rate if self._recovering else self.max_rate
+        step = rate * dt
+        err = target - self.output
+        if abs(err) <= step:
+            self.output = target
+            if st != self.SAFE:
+                self._recovering = False
+        else:
+            self.output += math.copysign(step, err)
+        return self.output
+
+    def pop_events(self) -> list[tuple[str, str, str]]:
+        """Sender events since the last call: ``(kind, severity, detail)``; severity INFO or DEGRADED."""
+        out, self.events = self.events, []
+        return out

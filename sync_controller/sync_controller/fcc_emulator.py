@@ -1,10 +1,13 @@
 """fcc_emulator: an example flight-control computer that uses only the documented interface.
 
 It publishes a scripted demand profile on ``/fcc/demand`` (``interfaces/Demand``,
-stamped with simulated time), subscribes to ``/ha/state``, ``/eha/state``,
-``/surface/state`` and ``/controller/status``, prints the live force fighting
+stamped with simulated time, ``seq`` +1 per demand, ``source`` its name),
+subscribes to ``/ha/state``, ``/eha/state``, ``/surface/state``,
+``/controller/status`` and ``/sim/status``, prints the live force fighting
 and tracking error about once per wall-clock second, and at the end of the
 profile prints a summary (and writes it as JSON with ``-p summary:=FILE``).
+After the profile it holds the profile's last value until the run finishes
+(``/sim/status``), as an FCC does not fall silent when its script ends.
 
     fcc_emulator --ros-args -p use_sim_time:=true -p profile:=my_profile.yaml
 
@@ -14,11 +17,21 @@ its demands (``FCC_OK``): demands sent before DDS discovery has matched
 the controller's subscription are lost, and a profile started then would
 run ahead of what the controller sees.
 
+With ``lockstep`` (for a controller with ``demand.lockstep: true``) it sends
+one demand per surface sample, stamped with the sample's time: the
+profile's value at its last instant (zero-order hold at the profile rate),
+from ``start_delay`` after the run's first sample. The controller waits for
+each, so the run is the same at any machine speed; the emulator waits for
+DDS to match its publisher with every subscription before its first demand.
+
 Parameters: ``profile`` (YAML file, default the package's example),
 ``summary`` (JSON output file, optional), ``start_delay`` (s of simulated
 time after the start condition before the profile starts, default 0),
 ``wait_for_controller`` (bool, default true: start once the controller
-reports FCC_OK; false: start at the first surface sample).
+reports FCC_OK; false: start at the first surface sample), ``lockstep``
+(bool, default false: one demand per surface sample for a lock-step
+controller), ``source`` (name sent in ``Demand.source``, default the
+node's fully qualified name).
 """
 from __future__ import annotations
 
@@ -48,15 +61,19 @@ def default_profile() -> Path:
 class FCCEmulator(Node):
     def __init__(self):
         super().__init__("fcc_emulator")
-        from interfaces.msg import ActuatorState, ControllerStatus, Demand, SurfaceState  # noqa: PLC0415
+        from interfaces.msg import ActuatorState, ControllerStatus, Demand, SimStatus, SurfaceState  # noqa: PLC0415
 
         self._Demand = Demand
         path = self.declare_parameter("profile", str(default_profile())).value
         self.summary_path = self.declare_parameter("summary", "").value
         self.start_delay = float(self.declare_parameter("start_delay", 0.0).value)
         self.wait_for_controller = bool(self.declare_parameter("wait_for_controller", True).value)
+        self.lockstep = bool(self.declare_parameter("lockstep", False).value)
+        self.source = str(self.declare_parameter("source", self.get_fully_qualified_name()).value)
         from actuation_core.params import ParameterError  # noqa: PLC0415
 
+        if not self.source:
+            raise ParameterError("fcc_emulator: parameter 'source' is empty: the controller needs a name per FCC")
         if not (math.isfinite(self.start_delay) and self.start_delay >= 0.0):
             raise ParameterError(f"fcc_emulator: parameter 'start_delay' = {self.start_delay!r}: expected a finite "
                                  f"value >= 0 s")
@@ -71,13 +88,18 @@ class FCCEmulator(Node):
         self.create_subscription(ActuatorState, "/ha/state", lambda m: None, qos("/ha/state"))
         self.create_subscription(ActuatorState, "/eha/state", lambda m: None, qos("/eha/state"))
         self.create_subscription(ControllerStatus, "/controller/status", self._on_status, qos("/controller/status"))
+        self.create_subscription(SimStatus, "/sim/status", self._on_sim_status, qos("/sim/status"))
+        self._FINISHED = SimStatus.STATE_FINISHED
+        self._matched = False
         self.t0: float | None = None      # simulated time the profile starts
         self.next_k = 0                   # index of the next demand
         self._next_hold = -math.inf       # next hold demand before the start [s]
         self.seq = 0
         self.stats = {"samples": 0, "ef_max": 0.0, "ef_sq": 0.0, "err_max": 0.0, "err_sq": 0.0}
         self.status = None
-        self.controller_ok = not self.wait_for_controller
+        self.controller_ok = not self.wait_for_controller or self.lockstep
+        self.profile_done = False
+        self.summary_written = False
         self._FCC_OK, self._FCC_INTERNAL = ControllerStatus.FCC_OK, ControllerStatus.FCC_INTERNAL
         self._warned_internal = False
         self.last_print = time.monotonic()
@@ -94,21 +116,31 @@ class FCCEmulator(Node):
             self.get_logger().warn("controller ignores /fcc/demand (demand.source = internal); "
                                    "start it with -p demand.source:=topic")
 
+    def _on_sim_status(self, msg) -> None:
+        if msg.state == self._FINISHED and self.t0 is not None:
+            self.get_logger().info("the run finished")
+            self._finish()
+            self.done = True
+
     def _on_surface(self, msg) -> None:
         """Demands are sent against simulated time, read from the surface state stream."""
-        t = from_stamp(msg.header.stamp) * 1e-9
+        t_ns = from_stamp(msg.header.stamp)
+        t = t_ns * 1e-9
         if self.t0 is None:
             if not self.controller_ok:
                 self._hold(t)
                 return
             self.t0 = t + self.start_delay
         tau = t - self.t0
-        # publish every demand instant up to now (none are skipped if the sim runs faster than wall time)
-        while self.next_k / self.profile.rate <= tau and self.next_k / self.profile.rate <= self.profile.duration:
-            td = self.next_k / self.profile.rate
-            self._send(self.t0 + td, self.profile(td))
-            self.next_k += 1
-        if tau >= 0:
+        if self.lockstep:  # the demand of this very step, which the controller waits for
+            k = math.floor(tau * self.profile.rate + 1e-9) if tau >= 0 else 0
+            self._send_ns(t_ns, self.profile(k / self.profile.rate))
+        else:  # every demand instant up to now (none are skipped if the sim runs faster than wall time)
+            while self.next_k / self.profile.rate <= tau:
+                td = self.next_k / self.profile.rate
+                self._send(self.t0 + td, self.profile(td))
+                self.next_k += 1
+        if 0 <= tau <= self.profile.duration:
             demand = self.profile(max(0.0, tau - 1.0 / self.profile.rate))
             ef = msg.force_fighting
             err = demand - msg.position
@@ -123,8 +155,10 @@ class FCCEmulator(Node):
                 self.last_print = now
                 self.get_logger().info(f"t = {t:6.2f} s  demand {demand * 1e3:7.2f} mm  surface "
                                        f"{msg.position * 1e3:7.2f} mm  e_f {ef:8.0f} N")
-        if tau > self.profile.duration:
+        if tau > self.profile.duration and not self.profile_done:
+            self.profile_done = True
             self._finish()
+            self.get_logger().info("profile done: holding its last value until the run finishes")
 
     def _hold(self, t: float) -> None:
         """Before the start: the profile's first value at the profile rate, until the controller takes it."""
@@ -135,12 +169,32 @@ class FCCEmulator(Node):
 
     def _send(self, t: float, position: float) -> None:
         """Publish one demand stamped ``t`` [s of simulated time]."""
+        self._send_ns(round(t * 1e9), position)
+
+    def _send_ns(self, t_ns: int, position: float) -> None:
+        if self.lockstep and not self._matched:
+            self._wait_for_match()
         d = self._Demand()
-        d.header.stamp = to_stamp(round(t * 1e9))
+        d.header.stamp = to_stamp(t_ns)
         d.seq = self.seq
         d.position = float(position)
+        d.source = self.source
         self.pub.publish(d)
         self.seq += 1
+
+    def _wait_for_match(self, timeout: float = 10.0) -> None:
+        """Lock-step: a demand sent before DDS matched the controller's subscription is lost, and the
+        controller would wait for it in vain; block until every subscription in the graph is matched."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            subs = self.get_subscriptions_info_by_topic("/fcc/demand")
+            if any(i.node_name == "sync_controller" for i in subs) and self.pub.get_subscription_count() >= len(subs):
+                self._matched = True
+                return
+            time.sleep(0.01)
+        self.get_logger().warn(f"/fcc/demand: sync_controller's subscription not matched after {timeout:g} s; "
+                               f"sending anyway")
+        self._matched = True
 
     def summary(self) -> dict:
         s = self.stats
@@ -158,14 +212,14 @@ class FCCEmulator(Node):
         self._finish()
 
     def _finish(self) -> None:
-        if self.done:
+        if self.done or self.summary_written:
             return
+        self.summary_written = True
         s = self.summary()
         self.get_logger().info("summary: " + ", ".join(f"{k} = {v:.6g}" if isinstance(v, float) else f"{k} = {v}"
                                                        for k, v in s.items()))
         if self.summary_path:
             Path(self.summary_path).write_text(json.dumps(s, indent=2))
-        self.done = True
 
 
 def main(args=None) -> None:

@@ -41,7 +41,7 @@ from surface_plant.loads import LoadProfile
 from surface_plant.model import SurfaceParams, surface_model
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
 from sync_controller.controllers import controller_specs
-from sync_controller.demand import DemandProfile
+from sync_controller.demand import FCC_SPECS, DemandProfile, FCCDemand
 from sync_controller.scenarios import scenario_overrides
 from sync_controller.supervisor import Supervisor
 
@@ -104,11 +104,18 @@ class System:
 
 def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt: float = 1e-3,
              coupling: str = "exact", nodes: int = 10,
-             events: Sequence[tuple[float, str, str]] = ()) -> Trace:
+             events: Sequence[tuple[float, str, str]] = (),
+             demands: Sequence[tuple[float, float]] = ()) -> Trace:
     """Run ``controller`` on the plant for ``duration`` seconds at control period ``dt``.
 
     ``events`` are operator requests ``(t, "mode" | "controller", value)`` applied before the
     control step at the first sample with ``t_k >= t``, as the node applies service calls.
+
+    ``demands`` are an FCC's demands ``(t, position)`` (with ``demand.source: topic``): each is
+    stamped ``t`` and offered to the same :class:`~sync_controller.demand.FCCDemand` the node uses
+    (validation, deadlines, rate limits) before the control step at the first sample with
+    ``t_k >= t``, received at ``t_k``: as the node with ``demand.lockstep`` receives the demand of
+    the step it waits for (``position`` may be NaN: a rejected demand).
     """
     def actuator_models(faulty: dict[str, bool]) -> dict[tuple[str, str], Any]:
         ha = ha_with_fault(system.ha, system.ha_fault.kind, system.ha_fault.factor) if faulty["ha"] else system.ha
@@ -124,9 +131,16 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
     sm = surface_model(system.surface)
     vals = validate(LIMIT_SPECS + PID_SPECS + controller_specs(), system.controller_values, "sync_controller")
     vals.update({k: v for k, v in system.controller_values.items() if k not in vals})
-    sup = Supervisor(dt, vals, Limits.from_values(vals), controller, system.demand,
+    fcc = None
+    if system.demand.source == "topic":
+        fcc = FCCDemand(validate(FCC_SPECS, system.controller_values, "sync_controller"))
+    elif demands:
+        raise ValueError("demands need the FCC demand path: set sync_controller's demand.source to 'topic'")
+    sup = Supervisor(dt, vals, Limits.from_values(vals), controller, system.demand, fcc,
                      extra={"ha": system.ha, "eha": system.eha})
     pending = sorted(events)
+    offers = sorted(demands)
+    seq = 0
     n_steps = max(1, round(duration / dt))
     nh, ne = models["ha", "active"].A.shape[0], models["eha", "active"].A.shape[0]
     out = {k: np.zeros(n_steps + 1) for k in TRACE_FIELDS}
@@ -168,6 +182,10 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
                 sup.set_mode(value, t)
             else:
                 sup.select(value)
+        while offers and offers[0][0] <= t + 1e-12:
+            stamp, position = offers.pop(0)
+            sup.fcc.offer(position, stamp, t, "monolithic", seq)
+            seq += 1
         m = Measurement(t=t, demand=0.0, ha_position=sh[0], ha_velocity=sh[1], ha_pressure=sh[2],
                         ha_force=fh, eha_position=se[0], eha_velocity=se[1], eha_pressure=se[2], eha_force=fe,
                         surface_position=xd, surface_velocity=vd)

@@ -7,10 +7,14 @@ computes the commands of the selected controller and publishes them on
 with every component on ``/controller/state``.
 
 Demands come from the built-in scenario profile or, with
-``demand.source: topic``, from an external FCC on ``/fcc/demand`` (validated:
-see :class:`sync_controller.demand.FCCDemand`). Operator services:
+``demand.source: topic``, from an external FCC on ``/fcc/demand`` (sender,
+seq, stamp and value checks, deadlines and rate limits: see
+:class:`sync_controller.demand.FCCDemand`; with ``demand.lockstep`` every
+control step waits for the FCC's demand of that step). Operator services:
 ``/controller/select`` and ``/controller/set_mode``. Status (controller,
-mode, FCC state, rejected demands) on ``/controller/status``.
+mode, FCC state and sender, demand counters, actuator health on simulated
+time) on ``/controller/status``; sender changes, rejected senders, lock-step
+misses and FCC state changes on ``/faults``.
 """
 from __future__ import annotations
 
@@ -21,7 +25,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
-from actuation_core.params import Spec, positive
+from actuation_core.params import ParameterError, Spec, positive
 from actuation_core.topics import by_name
 from actuation_core.ros import declare_and_validate, fault_event, from_stamp, qos, run, to_stamp
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
@@ -40,6 +44,9 @@ NODE_SPECS = (
 )
 
 FCC_STATE = {"internal": 0, "waiting": 1, "ok": 2, "hold": 3, "safe": 4}
+#: shortest wall-clock time between two status messages triggered by rejected demands (a flood of bad
+#: demands must not become a flood of status messages); the next timer tick publishes what is left
+STATUS_MIN_INTERVAL = 0.1
 
 
 class ControllerNode(Node):
@@ -60,6 +67,9 @@ class ControllerNode(Node):
         models = {"ha": HAParams.from_values(declare_and_validate(self, HA_SPECS, prefix="ha.")),
                   "eha": EHAParams.from_values(declare_and_validate(self, EHA_SPECS, prefix="eha."))}
         self.dt = 1.0 / v["control_rate"]
+        if v["demand.stamp_tolerance"] < self.dt - 1e-12:
+            raise ParameterError(f"sync_controller: parameter 'demand.stamp_tolerance' = {v['demand.stamp_tolerance']!r} "
+                                 f"must be at least one control period (1 / control_rate = {self.dt:g} s)")
         demand = DemandProfile.from_values(v)
         self.sup = Supervisor(self.dt, v, Limits.from_values(v), v["controller"], demand,
                               FCCDemand(v) if demand.source == "topic" else None, models)
@@ -77,8 +87,11 @@ class ControllerNode(Node):
         self._Fault = FaultEvent
         self.last_controlled = -1
         self.lost: set[str] = set()
-        self.silent: set[str] = set()      # actuators whose DDS deadline or liveliness was missed
+        self.silent: set[str] = set()      # actuators whose DDS deadline or liveliness was missed (log only)
         self._last_sample_wall = 0.0
+        self._pending: tuple[int, dict, float] | None = None   # demand.lockstep: a step waiting for its demand
+        self._status_wall = 0.0
+        self._status_due = False
         for topic, typ in (("/ha/state", ActuatorState), ("/eha/state", ActuatorState),
                            ("/surface/state", SurfaceState)):
             key = topic.split("/")[1]
@@ -94,12 +107,17 @@ class ControllerNode(Node):
         self.create_service(SelectController, "/controller/select", self._on_select)
         self.create_service(SetMode, "/controller/set_mode", self._on_set_mode)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(1.0, self._publish_status, clock=wall)
+        self.create_timer(STATUS_MIN_INTERVAL, self._on_status_timer, clock=wall)
+        if self.sup.fcc is not None and self.sup.fcc.lockstep:
+            self.create_timer(0.02, self._check_lockstep, clock=wall)
         self._wrong_publishers: set[bytes] = set()
         self.create_timer(0.2, self._check_demand_publishers, clock=wall)
         self._last_fcc = None
+        source = "the scenario"
+        if self.sup.fcc is not None:
+            source = "/fcc/demand" + (" in lock-step" if self.sup.fcc.lockstep else "")
         self.get_logger().info(f"controller '{self.sup.controller.name}' at {v['control_rate']:g} Hz, mode "
-                               f"{self.sup.mode}, demand from {'/fcc/demand' if self.sup.fcc else 'the scenario'}")
+                               f"{self.sup.mode}, demand from {source}")
 
     # -- inputs -----------------------------------------------------------------------------------
     def _on_sample(self, key: str, msg) -> None:
@@ -109,7 +127,9 @@ class ControllerNode(Node):
             self.sup.reset()
             self.sup.set_mode(self.initial_mode, 0.0, "start")
             self.seq = 0
+            self.t_now = 0.0
             self.last_controlled = -1
+            self._pending = None
             self.lost = set()
             self.input_fault.reset()
             self.watchdog.reset()
@@ -126,7 +146,7 @@ class ControllerNode(Node):
         if len(slot) == 3:
             del self.samples[t_ns]
             self.last_controlled = t_ns
-            self._control(t_ns, slot)
+            self._step_when_ready(t_ns, slot)
 
     def _actuator_lost(self, key: str, t: float, why: str | None = None) -> None:
         """An actuator is lost (stand-in state or stale samples): continue with the other one (A/P)."""
@@ -147,39 +167,82 @@ class ControllerNode(Node):
         self.pub_fault.publish(fault_event(self._Fault, t_ns, "sync_controller", kind, target, detail,
                                            severity=severity))
 
+    def _now(self) -> float:
+        """The controller's simulated time: that of the newest complete set of state samples [s]."""
+        return max(self.last_controlled, 0) * 1e-9
+
     def _on_demand(self, msg) -> None:
         fcc = self.sup.fcc
         if fcc is None:
             return
-        why = fcc.offer(float(msg.position), from_stamp(msg.header.stamp) * 1e-9, self.t_now)
+        why = fcc.offer(float(msg.position), from_stamp(msg.header.stamp) * 1e-9, self._now(), msg.source,
+                        int(msg.seq))
+        for kind, severity, detail in fcc.pop_events():
+            (self.get_logger().info if severity == "INFO" else self.get_logger().warn)(detail)
+            self._fault(kind, "/fcc/demand", detail, self._now(), severity=getattr(self._Fault, f"SEVERITY_{severity}"))
+            self._status_soon()
         if why is not None:
-            self.get_logger().warn(f"rejected demand seq {msg.seq}: {why}; holding {fcc.value:.6g} m",
-                                   throttle_duration_sec=1.0)
-            self._publish_status()
+            self.get_logger().warn(f"rejected demand seq {msg.seq} of '{msg.source}': {why}; demand {fcc.value:.6g} m "
+                                   f"stays", throttle_duration_sec=1.0)
+            self._status_soon()
+        if self._pending is not None and fcc.has_demand_for(self._pending[0] * 1e-9):
+            t_ns, slot, _ = self._pending
+            self._pending = None
+            self._control(t_ns, slot)
+
+    # -- demand.lockstep: each control step waits for the FCC's demand of that step ------------------
+    def _step_when_ready(self, t_ns: int, slot: dict) -> None:
+        fcc = self.sup.fcc
+        if fcc is not None and fcc.lockstep:
+            t = t_ns * 1e-9
+            if fcc.lockstep_resumed(t):
+                self.get_logger().info(f"lock-step: the FCC's demands reach t = {t:.6f} s again: waiting for them "
+                                       f"at every step")
+                self._fault("fcc_lockstep", "/fcc/demand", f"lock-step resumed at t = {t:.6f} s", t,
+                            severity=self._Fault.SEVERITY_INFO)
+            if not fcc.has_demand_for(t):
+                self._pending = (t_ns, slot, time.monotonic())
+                return
+        self._control(t_ns, slot)
+
+    def _check_lockstep(self) -> None:
+        """Wall-clock timer: a step that waited demand.lockstep_timeout goes on without the FCC (HOLD)."""
+        if self._pending is None:
+            return
+        t_ns, slot, since = self._pending
+        fcc = self.sup.fcc
+        if time.monotonic() - since < fcc.lockstep_timeout:
+            return
+        self._pending = None
+        why = fcc.lockstep_missed(t_ns * 1e-9)
+        self.get_logger().warn(why)
+        self._fault("fcc_lockstep_miss", "/fcc/demand", why, t_ns * 1e-9, severity=self._Fault.SEVERITY_DEGRADED)
+        self._control(t_ns, slot)
 
     # -- DDS watchdogs (wall clock): they tell why the lock-step stalls; the sim-time watchdog acts --
     def _running(self) -> bool:
         return self.last_controlled >= 0 and time.monotonic() - self._last_sample_wall < 5.0
 
     def _on_deadline(self, key: str, event) -> None:
+        """Diagnostics only: the alive flags and the A/P fallback follow the sim-time watchdog."""
         if self._running() and key not in self.silent:
             self.silent.add(key)
             self.get_logger().warn(f"{key}_plant: no /{key}/state sample for {by_name(f'/{key}/state').deadline:g} s "
-                                   f"(DDS deadline missed {event.total_count} times): the lock-step waits for it")
-            self._publish_status()
+                                   f"of wall-clock time (DDS deadline missed {event.total_count} times): the "
+                                   f"lock-step waits for it")
 
     def _on_liveliness(self, key: str, event) -> None:
+        """Diagnostics only, like :meth:`_on_deadline`."""
         if event.alive_count == 0 and event.not_alive_count_change > 0:
             self.get_logger().warn(f"{key}_plant lost its DDS liveliness (lease expired): its process may be gone")
             self.silent.add(key)
-            self._publish_status()
 
     def _on_incompatible_type(self, event=None, who: str = "a publisher") -> None:
         why = f"{who} on /fcc/demand has another message type than interfaces/msg/Demand: ignored"
         self.get_logger().error(why)
-        if self.sup.fcc is not None:
-            self.sup.fcc.rejected += 1
+        if self.sup.fcc is not None:  # not a demand: reported, not counted
             self.sup.fcc.last_rejection = why
+        self._fault("fcc_wrong_type", "/fcc/demand", why, severity=self._Fault.SEVERITY_DEGRADED)
         self._publish_status()
 
     def _check_demand_publishers(self) -> None:
@@ -297,11 +360,38 @@ class ControllerNode(Node):
             fcc_state = self.sup.fcc.state(t)
             if fcc_state != self._last_fcc:
                 if self._last_fcc is not None:
-                    self.get_logger().warn(f"FCC demand state {self._last_fcc} -> {fcc_state} at t = {t:.3f} s")
+                    self._fcc_state_change(self._last_fcc, fcc_state, t)
                 self._last_fcc = fcc_state
                 self._publish_status()
 
+    def _fcc_state_change(self, before: str, after: str, t: float) -> None:
+        """Log and /faults: SAFE (the FCC was lost) is DEGRADED; any other change is part of a normal run."""
+        fcc = self.sup.fcc
+        detail = f"FCC demand state {before} -> {after} at t = {t:.3f} s"
+        if after == fcc.SAFE:
+            detail += (f": no valid demand for {t - fcc.last_arrival:.3f} s (demand.safe_timeout = "
+                       f"{fcc.safe_timeout:g} s); the demand ramps to {fcc.safe_position:g} m at "
+                       f"demand.safe_rate = {fcc.safe_rate:g} m/s")
+        elif after == fcc.HOLD:
+            detail += f": holding {fcc.value:.6g} m"
+        self.get_logger().warn(detail) if after in (fcc.HOLD, fcc.SAFE) else self.get_logger().info(detail)
+        severity = self._Fault.SEVERITY_DEGRADED if after == fcc.SAFE else self._Fault.SEVERITY_INFO
+        self._fault("fcc_state", "/fcc/demand", detail, t, severity=severity)
+
+    def _status_soon(self) -> None:
+        """Publish the status now, or at the next timer tick if one went out less than STATUS_MIN_INTERVAL ago."""
+        if time.monotonic() - self._status_wall >= STATUS_MIN_INTERVAL:
+            self._publish_status()
+        else:
+            self._status_due = True
+
+    def _on_status_timer(self) -> None:
+        if self._status_due or time.monotonic() - self._status_wall >= 1.0:
+            self._publish_status()
+
     def _publish_status(self) -> None:
+        self._status_wall = time.monotonic()
+        self._status_due = False
         s = self._Status()
         s.header.stamp = to_stamp(round(self.t_now * 1e9))
         s.controller = self.sup.controller.name
@@ -314,8 +404,11 @@ class ControllerNode(Node):
         if fcc is not None:
             s.demands_accepted, s.demands_rejected, s.last_rejection = fcc.accepted, fcc.rejected, \
                 fcc.last_rejection
-        s.ha_alive = not ({"ha"} & (self.lost | self.silent))
-        s.eha_alive = not ({"eha"} & (self.lost | self.silent))
+            s.fcc_source, s.fcc_seq, s.fcc_demand = fcc.sender or "", fcc.sender_seq, fcc.value
+            s.demands_lost, s.rejected_source, s.lockstep_misses = fcc.lost, fcc.rejected_sender, \
+                fcc.lockstep_misses
+        s.ha_alive = "ha" not in self.lost
+        s.eha_alive = "eha" not in self.lost
         self.pub_status.publish(s)
 
 

@@ -205,6 +205,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
                 "-p", f"profile:={Path(cfg.fcc_profile).resolve()}"]
         if cfg.fcc_summary is not None:
             argv += ["-p", f"summary:={Path(cfg.fcc_summary).resolve()}"]
+        if over["sync_controller"].get("demand.lockstep") is True:  # the controller waits for every step's demand
+            argv += ["-p", "lockstep:=true"]
         plan.append(("fcc_emulator", argv))
 
     say = (lambda *_: None) if cfg.quiet else (lambda msg: print(f"run: {msg}", file=sys.stderr, flush=True))

@@ -100,11 +100,15 @@ class Supervisor:
 
     # -- the control step ---------------------------------------------------------------------
     def demand(self, t: float) -> float:
-        return self.fcc.demand(t) if self.fcc is not None else self.demand_profile(t)
+        """The demand in use at ``t``: the profile's, or the FCC's as the last step left it."""
+        return self.fcc.output if self.fcc is not None else self.demand_profile(t)
 
     def step(self, m: Measurement) -> Decision:
-        """Command for the period starting at ``m.t`` (``m.demand`` is ignored: the supervisor sets it)."""
-        m = replace(m, demand=self.demand(m.t))
+        """Command for the period starting at ``m.t`` (``m.demand`` is ignored: the supervisor sets it).
+
+        With an FCC, this is the one place its rate-limited demand advances (once per control step).
+        """
+        m = replace(m, demand=self.fcc.step(m.t) if self.fcc is not None else self.demand_profile(m.t))
         if self._realign and self.last is not None:
             self.controller.align(m, self.last)
             self._realign = False
