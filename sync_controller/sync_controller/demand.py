@@ -74,8 +74,7 @@ FCC_SPECS = (
     Spec("demand.safe_position", "m", "demand of the safe state (neutral surface)", low=-1.0, high=1.0,
          default=0.0),
     Spec("demand.stamp_tolerance", "s", "largest lead of a demand's stamp over the controller's simulated time "
-         "at its reception (the time of the newest complete set of state samples); at least one control period",
-         low=0.0, high=1.0, default=0.01),
+         "at its reception (the time of the control step that will use it)", low=0.0, high=1.0, default=0.01),
     Spec("demand.lockstep", "-", "wait at every control step for the FCC's demand stamped with that step's time "
          "(deterministic FCC-in-the-loop)", kind=bool, default=False),
     Spec("demand.lockstep_timeout", "s", "demand.lockstep: wall-clock time a control step waits for the FCC's "
@@ -182,7 +181,8 @@ class FCCDemand:
     def _check(self, position: float, stamp: float, now: float, source: str, seq: int | None) -> str | None:
         if not source:
             return "Demand.source is empty: set it to the FCC's name (one FCC at a time is accepted)"
-        live = self.sender is not None and self.last_arrival is not None and now - self.last_arrival <= self.timeout
+        live = self.sender is not None and self.last_arrival is not None and \
+            now - self.last_arrival - 1e-9 <= self.timeout
         if live and source != self.sender:
             if source not in self._rejected_senders:
                 self._rejected_senders.add(source)
@@ -193,7 +193,8 @@ class FCCDemand:
                     f"demand.timeout = {self.timeout:g} s)")
         if seq is not None:
             last = self._seqs.get(source)
-            fresh = last is None or now - last[1] > self.timeout or now < last[1]  # new source, restart or new run
+            # a new source, one silent past the timeout (a restarted FCC) or a new run
+            fresh = last is None or now - last[1] - 1e-9 > self.timeout or now < last[1]
             if not fresh and seq <= last[0]:
                 return f"seq {seq} of '{source}' is not above its last seq {last[0]}: a repeated or reordered demand"
             if not fresh and seq > last[0] + 1:
@@ -223,7 +224,7 @@ class FCCDemand:
         """``waiting``, ``ok``, ``hold`` or ``safe`` at simulated time ``now``."""
         if self.last_arrival is None:
             return self.WAITING
-        silent = now - self.last_arrival
+        silent = now - self.last_arrival - 1e-9  # beyond float rounding of the step times
         if silent > self.safe_timeout:
             return self.SAFE
         if silent > self.timeout or self.lockstep_lost:
@@ -255,7 +256,8 @@ class FCCDemand:
 
         Called once per control period: the rate limits act on the controller's simulated time.
         """
-        dt = 0.0 if self._t_out is None else max(0.0, now - self._t_out)
+        # whole nanoseconds (the stamps' resolution): the same steps from stamps or from k * h
+        dt = 0.0 if self._t_out is None else max(0, round((now - self._t_out) * 1e9)) * 1e-9
         self._t_out = now
         st = self.state(now)
         if st == self.SAFE:

@@ -25,7 +25,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
-from actuation_core.params import ParameterError, Spec, positive
+from actuation_core.params import Spec, positive
 from actuation_core.topics import by_name
 from actuation_core.ros import declare_and_validate, fault_event, from_stamp, qos, run, to_stamp
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
@@ -67,9 +67,6 @@ class ControllerNode(Node):
         models = {"ha": HAParams.from_values(declare_and_validate(self, HA_SPECS, prefix="ha.")),
                   "eha": EHAParams.from_values(declare_and_validate(self, EHA_SPECS, prefix="eha."))}
         self.dt = 1.0 / v["control_rate"]
-        if v["demand.stamp_tolerance"] < self.dt - 1e-12:
-            raise ParameterError(f"sync_controller: parameter 'demand.stamp_tolerance' = {v['demand.stamp_tolerance']!r} "
-                                 f"must be at least one control period (1 / control_rate = {self.dt:g} s)")
         demand = DemandProfile.from_values(v)
         self.sup = Supervisor(self.dt, v, Limits.from_values(v), v["controller"], demand,
                               FCCDemand(v) if demand.source == "topic" else None, models)
@@ -79,6 +76,7 @@ class ControllerNode(Node):
         self.exit_code = 0
         self.seq = 0
         self.t_now = 0.0
+        self.t_next = 0.0   # the next control step: what a demand received now is used for
         self.samples: dict[int, dict[str, object]] = {}
         self.pub_cmd = self.create_publisher(ActuatorCommand, "/actuators/command", qos("/actuators/command"))
         self.pub_state = self.create_publisher(ControllerState, "/controller/state", qos("/controller/state"))
@@ -127,7 +125,7 @@ class ControllerNode(Node):
             self.sup.reset()
             self.sup.set_mode(self.initial_mode, 0.0, "start")
             self.seq = 0
-            self.t_now = 0.0
+            self.t_now = self.t_next = 0.0
             self.last_controlled = -1
             self._pending = None
             self.lost = set()
@@ -168,8 +166,12 @@ class ControllerNode(Node):
                                            severity=severity))
 
     def _now(self) -> float:
-        """The controller's simulated time: that of the newest complete set of state samples [s]."""
-        return max(self.last_controlled, 0) * 1e-9
+        """The controller's simulated time for a demand received now: the next control step, which uses it [s].
+
+        Deterministic: a demand the FCC sends on seeing the samples or /clock at t_k can only arrive
+        after the command of step k-1, so it is received at t_k (the lock-step FCC's demand too).
+        """
+        return self.t_next
 
     def _on_demand(self, msg) -> None:
         fcc = self.sup.fcc
@@ -322,6 +324,7 @@ class ControllerNode(Node):
 
     def _control(self, t_ns: int, s: dict) -> None:
         t = self.t_now = t_ns * 1e-9
+        self.t_next = t + self.dt
         u = self._inputs(t, s)
         ha, eha, sf = u["ha"], u["eha"], u["surface"]
         m = Measurement(t=t, demand=0.0, ha_position=ha.position, ha_velocity=ha.velocity,
