@@ -8,8 +8,9 @@ Modes (simulated time from ``/clock``, or from ``/surface/state`` in lock-step):
 - ``stamps``: 10 mm at 100 Hz, and once each: a demand stamped 1000 s ahead, one stamped with the wall
   clock, one stamped older than the last; then 98 full-stroke jumps stamped 1000 s apart (the issue's
   rate-limit bypass);
-- ``burst``: 10 mm at 100 Hz, and from ``--start`` s a burst of ``--count`` demands within ``--seconds``
-  of wall-clock time (every tenth NaN: rejected), published with the topic table's QoS (depth 1000);
+- ``burst``: 10 mm at 100 Hz within ``--windows``, and 0.5 s after it starts a burst of ``--count`` demands
+  within ``--seconds`` of wall-clock time (every tenth NaN: rejected), published with the topic table's QoS
+  (depth 1000);
 - ``lockstep``: one demand per surface sample, stamped with its time, from ``--schedule`` ("T:X,T:X,...",
   X in m or ``nan``: the value from each time T on).
 
@@ -39,7 +40,6 @@ def main() -> int:
     ap.add_argument("--source", default="")
     ap.add_argument("--position", type=float, default=0.01)
     ap.add_argument("--windows", default="0-inf", help="sender: when it sends, 'A-B,C-D' [s]")
-    ap.add_argument("--start", type=float, default=0.0, help="burst: the stream starts, the burst 0.5 s later [s]")
     ap.add_argument("--count", type=int, default=2000)
     ap.add_argument("--seconds", type=float, default=1.0)
     ap.add_argument("--schedule", default="0:0.0")
@@ -82,10 +82,9 @@ def main() -> int:
         pub.publish(d)
         state["seq"] += 1
         state["sent"] += 1
+        state["last_send_wall"] = time.monotonic()
 
     windows = [tuple(float(x) for x in w.split("-")) for w in a.windows.split(",")]
-    if a.mode == "burst":
-        windows = [(a.start, math.inf)]
     schedule = sorted((float(t), float(x)) for t, x in (item.split(":") for item in a.schedule.split(",")))
     if a.mode == "lockstep":
         def on_surface(m) -> None:
@@ -130,7 +129,7 @@ def main() -> int:
                     else:
                         for k in range(1, 99):
                             send(0.1 if k % 2 else -0.1, t_ns + k * 1000 * 10 ** 9)
-            if a.mode == "burst" and not burst_done and t >= a.start + 0.5:
+            if a.mode == "burst" and not burst_done and t >= windows[0][0] + 0.5:
                 burst_done = True
                 t0 = time.monotonic()
                 for k in range(a.count):
@@ -140,8 +139,11 @@ def main() -> int:
                     send(math.nan if k % 10 == 9 else a.position, max(state["t_ns"], round(next_t * 1e9) - 10 ** 7))
                 next_t = math.floor(state["t"] * 100.0 + 1.0) / 100.0
                 print(f"burst: {a.count} demands in {time.monotonic() - t0:.3f} s", flush=True)
-        end = time.monotonic() + 1.0
-        while time.monotonic() < end:  # the last statuses
+        # the last statuses: until one sent well after the last demand (the controller publishes at least
+        # once per wall-clock second), so the counters include every demand
+        state["last_send_wall"] = state.get("last_send_wall", time.monotonic())
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end and not (statuses and statuses[-1]["wall"] > state["last_send_wall"] + 1.5):
             rclpy.spin_once(node, timeout_sec=0.05)
     finally:
         with open(a.out, "w") as f:

@@ -81,7 +81,7 @@ def slopes(tr) -> np.ndarray:
 
 
 def test_bad_stamps_are_rejected_with_their_reason_and_never_lock_out(tmp_path):
-    res, (rep,), tr, events, _ = run_with_fccs(tmp_path, [["stamps"]], duration=2.0)
+    res, (rep,), tr, events, _ = run_with_fccs(tmp_path, [["stamps", "--windows", "0-1.5"]], duration=3.0)
     st = rep["statuses"]
     reasons = {s["last"] for s in st}
     assert any("1e+03 s ahead" in r and "demand.stamp_tolerance" in r for r in reasons), reasons
@@ -95,8 +95,11 @@ def test_bad_stamps_are_rejected_with_their_reason_and_never_lock_out(tmp_path):
     # the demand in use never took a bad one: 0 -> 10 mm at demand.max_rate, then 10 mm to the end
     assert np.max(tr["demand"]) == pytest.approx(0.01) and np.min(tr["demand"]) >= 0.0
     assert np.max(slopes(tr)) <= MAX_RATE * (1 + 1e-9)
-    assert tr["demand"][-1] == pytest.approx(0.01)
-    assert not any(m.kind == "fcc_state" and "-> safe" in m.detail for _, m in events)
+    assert tr["demand"][np.searchsorted(tr["t"], 1.5)] == pytest.approx(0.01)
+    # the FCC was never held nor sent to SAFE while it sent; silent after its stream (1.5 s): HOLD 0.1 s later
+    changes = [(t, m.detail) for t, m in events if m.kind == "fcc_state"]
+    assert not [c for c in changes if c[0] < 1.5 and ("-> hold" in c[1] or "-> safe" in c[1])], changes
+    assert any("ok -> hold" in c[1] and 1.59 < c[0] < 1.62 for c in changes), changes
     assert_healthy(st)
 
 
@@ -113,20 +116,20 @@ def test_a_second_sender_is_rejected_and_reported_until_the_first_is_silent(tmp_
     assert any(k == "fcc_sender_rejected" and sev == 1 and "fcc_b" in d for k, sev, d in kinds), kinds
     assert any(k == "fcc_state" and sev == 1 and "-> safe" in d for k, sev, d in kinds), kinds
     assert any(k == "fcc_sender" and sev == 0 and "'fcc_b' takes over from 'fcc_a'" in d for k, sev, d in kinds)
-    log = (res.logs / "sync_controller.log").read_text()
+    log = next(tmp_path.glob("logs/*/sync_controller.log")).read_text()
     assert "'fcc_b' rejected" in log
     t, d = tr["t"], tr["demand"]
     assert np.max(d[t < 3.5]) == pytest.approx(0.01)          # fcc_b's 30 mm never used before it took over
     assert d[-1] == pytest.approx(0.03)
     safe = (t > 3.0) & (t < 3.5)
-    assert np.min(d[safe]) < 0.01 - 0.01                      # SAFE: ramped down towards 0 ...
+    assert np.min(d[safe]) == 0.0                             # SAFE: ramped down to 0 ...
     assert np.max(slopes(tr)[(t[1:] > 2.9) & (t[1:] < 6.0)]) <= SAFE_RATE * (1 + 1e-9)   # ... and back
     assert_healthy(seen)
 
 
 def test_2000_demands_in_one_second_are_all_accounted_for(tmp_path):
-    res, (rep,), tr, _, bag = run_with_fccs(tmp_path, [["burst", "--start", "0.5", "--count", "2000"]],
-                                            duration=4.0)
+    res, (rep,), tr, _, bag = run_with_fccs(tmp_path, [["burst", "--windows", "0.5-3.0", "--count", "2000"]],
+                                            duration=5.0)
     last = rep["statuses"][-1]
     # every tenth demand of the burst is NaN: rejected with its reason; none lost, none unaccounted for
     assert last["rejected"] == 200 and "not finite" in last["last"]

@@ -13,10 +13,10 @@ __all__ = ["Topic", "TOPICS", "SERVICES", "LOCKSTEP_EDGES", "by_name", "LOCKSTEP
 #: slow subscriber (the recorder) never loses a sample
 LOCKSTEP_DEPTH = 1000
 
-#: history depth of /fcc/demand, for the FCC's writer and every reader (controller, recorder): half a
-#: second of demands at 2 kHz, so a reader stalled that long loses none (a KEEP_LAST writer drops its
+#: history depth of /fcc/demand, for the FCC's writer and every reader (controller, recorder): 2.5 s
+#: of demands at 2 kHz, so a reader stalled that long loses none (a KEEP_LAST writer drops its
 #: oldest unacknowledged sample when its history is full; the controller counts such gaps in seq as lost)
-FCC_DEPTH = 1000
+FCC_DEPTH = 5000
 
 
 @dataclass(frozen=True)

@@ -180,7 +180,10 @@ class ControllerNode(Node):
         why = fcc.offer(float(msg.position), from_stamp(msg.header.stamp) * 1e-9, self._now(), msg.source,
                         int(msg.seq))
         for kind, severity, detail in fcc.pop_events():
-            (self.get_logger().info if severity == "INFO" else self.get_logger().warn)(detail)
+            if severity == "INFO":  # one call site per severity: rclpy refuses a changing one
+                self.get_logger().info(detail)
+            else:
+                self.get_logger().warn(detail)
             self._fault(kind, "/fcc/demand", detail, self._now(), severity=getattr(self._Fault, f"SEVERITY_{severity}"))
             self._status_soon()
         if why is not None:
@@ -377,7 +380,10 @@ class ControllerNode(Node):
                        f"demand.safe_rate = {fcc.safe_rate:g} m/s")
         elif after == fcc.HOLD:
             detail += f": holding {fcc.value:.6g} m"
-        self.get_logger().warn(detail) if after in (fcc.HOLD, fcc.SAFE) else self.get_logger().info(detail)
+        if after in (fcc.HOLD, fcc.SAFE):
+            self.get_logger().warn(detail)
+        else:
+            self.get_logger().info(detail)
         severity = self._Fault.SEVERITY_DEGRADED if after == fcc.SAFE else self._Fault.SEVERITY_INFO
         self._fault("fcc_state", "/fcc/demand", detail, t, severity=severity)
 
