@@ -2,8 +2,9 @@
 
 - the scripted multi-process test: every node as its own process (resolved like ``ros2 run``),
   the example FCC emulator as a further process, checked from what the emulator received;
-- a misbehaving FCC (tests/fcc_abuse.py): NaN, infinite, beyond-stroke and beyond-rate demands,
-  a wrong-typed publisher and a 10 kHz flood; every node stays up and the bag stays complete.
+- a misbehaving FCC (tests/fcc_abuse.py): NaN, infinite, beyond-stroke demands and a one-sample jump,
+  a wrong-typed publisher and a 10 kHz flood; every node stays up, every demand is accounted for and
+  the bag stays complete.
 """
 from __future__ import annotations
 
@@ -204,9 +205,10 @@ def test_scripted_run_with_the_fcc_emulator(tmp_path):
     assert 0.0 <= s["profile_start_s"] < 2.0
     assert s["demands_sent"] >= 500
     assert s["demands_rejected"] == 0
-    # PID baseline on a 20 mm step: initial force fighting about 2/3 of the 30 mm step's 8.3 kN
-    assert 3000.0 < s["force_fighting_max_N"] < 7000.0
-    assert s["force_fighting_rms_N"] < 1000.0
+    # PID baseline on the profile, its 20 mm step ramped at demand.max_rate = 0.1 m/s: the monolithic reference
+    # of this profile gives 768 N peak and 360 N rms; here the demands arrive with the emulator's jitter
+    assert 500.0 < s["force_fighting_max_N"] < 1500.0
+    assert s["force_fighting_rms_N"] < 600.0
     # PI loops with a 0.2 s time constant: the 20 mm step is the largest error
     assert s["tracking_error_max_m"] < 0.021
     assert s["tracking_error_rms_m"] < 0.006
@@ -222,7 +224,7 @@ def test_misbehaving_fcc_is_rejected_and_nothing_is_lost(tmp_path):
                               stdout=log, stderr=subprocess.STDOUT)
     bag = tmp_path / "bag"
     try:
-        res = run_scenario(RunConfig(scenario="step", duration=5.5, pacing="realtime", domain_id=domain,
+        res = run_scenario(RunConfig(scenario="step", duration=6.0, pacing="realtime", domain_id=domain,
                                      out_dir=tmp_path, quiet=True, record=bag,
                                      extra={"sync_controller": {"demand.source": "topic"}}))
         abuser.wait(timeout=60)
@@ -233,28 +235,34 @@ def test_misbehaving_fcc_is_rejected_and_nothing_is_lost(tmp_path):
     assert res.ok, res.message                      # every node stayed up to the end
     assert all(code == 0 for code in res.exit_codes.values()), res.exit_codes
     report = json.loads(out.read_text())
-    assert sorted(report["bad_sent"]) == ["inf", "nan", "rate", "stroke"]
-    assert report["sent"]["flood"] > 10000          # about 10 kHz for 2 s of simulated time
+    assert sorted(report["bad_sent"]) == ["inf", "jump", "nan", "stroke"]
+    assert report["sent"]["flood"] == 20000         # at 10 kHz of wall-clock time
     reasons = {s["last"] for s in report["statuses"]}
     assert any("not finite" in r for r in reasons)
     assert any("beyond the stroke" in r for r in reasons)
-    assert any("demand.max_rate" in r for r in reasons)
     assert any("another message type" in r for r in reasons)
     last = report["statuses"][-1]
-    assert last["rejected"] >= 5
-    # the demand in use was never one of the bad ones
+    # NaN, inf, stroke (and "older" stamps where the flood's stamps ran ahead of the 100 Hz stream's); the
+    # wrong type is reported, not a demand
+    assert last["rejected"] >= 3
+    # every demand is accepted, rejected or counted lost (the flood overflows its depth-10 writer)
+    assert last["accepted"] + last["rejected"] + last["lost"] == report["total"]
+    # the demand in use was never a rejected one, and every change was rate limited: the one-sample jump
+    # to -50 mm moved it at demand.max_rate until the next valid demand, then back to 10 mm
     tr = load_trace(bag)
-    used = np.unique(np.round(tr["demand"], 12))
-    assert set(used) <= {0.0, 0.01}, used
+    d = tr["demand"]
+    assert np.max(d) == pytest.approx(0.01) and -0.05 < np.min(d) < 0.01
+    assert np.max(np.abs(np.diff(d))) <= 0.1e-3 * (1 + 1e-9)
+    assert d[np.searchsorted(tr["t"], 5.0)] == pytest.approx(0.01)   # its last demand (then silent: SAFE at 6 s)
     assert np.all(np.isfinite(tr["surface_position"]))
     # nothing recorded was lost: every sample of the run is in the bag
-    assert tr["t"].size == 5501
+    assert tr["t"].size == 6001
     import yaml
 
     topics = yaml.safe_load((bag / "recording_summary.yaml").read_text())["topics"]
     assert topics["/fcc/demand"]["count"] > 10000   # the flood is in the bag too
     for name in ("/ha/state", "/eha/state", "/surface/state", "/actuators/command", "/controller/state"):
-        assert topics[name]["count"] == 5501 and topics[name]["missing"] == 0, (name, topics[name])
+        assert topics[name]["count"] == 6001 and topics[name]["missing"] == 0, (name, topics[name])
 
 
 def test_sensor_path_faults():

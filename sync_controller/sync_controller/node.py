@@ -20,13 +20,15 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import deque
 
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 
 from actuation_core.params import Spec, positive
-from actuation_core.topics import by_name
+from actuation_core.topics import FCC_DEPTH, by_name
 from actuation_core.ros import declare_and_validate, fault_event, from_stamp, qos, run, to_stamp
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
 from eha_plant.model import SPECS as EHA_SPECS, EHAParams
@@ -47,6 +49,13 @@ FCC_STATE = {"internal": 0, "waiting": 1, "ok": 2, "hold": 3, "safe": 4}
 #: shortest wall-clock time between two status messages triggered by rejected demands (a flood of bad
 #: demands must not become a flood of status messages); the next timer tick publishes what is left
 STATUS_MIN_INTERVAL = 0.1
+#: demands taken from the intake per control step at most (20 per step: 20 kHz of simulated time at 1 kHz), so
+#: a flooding FCC cannot starve the lock-step; what it sends beyond waits in the intake (FCC_DEPTH demands,
+#: then the oldest go and count as lost by their seq). Taking one costs its deserialisation and checks
+#: (tens of microseconds); queueing it costs a few.
+INTAKE_PER_STEP = 20
+#: when no control step runs (before and between runs): demands taken per INTAKE_IDLE_PERIOD of wall-clock time
+INTAKE_IDLE, INTAKE_IDLE_PERIOD = 500, 0.05
 
 
 class ControllerNode(Node):
@@ -58,6 +67,7 @@ class ControllerNode(Node):
 
         self._Cmd, self._CState, self._Status, self._AState = ActuatorCommand, ControllerState, ControllerStatus, \
             ActuatorState
+        self._Demand = Demand
         v = declare_and_validate(self, NODE_SPECS + DEMAND_SPECS + FCC_SPECS + LIMIT_SPECS + PID_SPECS
                                  + controller_specs() + WATCHDOG_SPECS + INPUT_FAULT_SPECS)
         self.input_fault = InputFault(v)
@@ -90,6 +100,9 @@ class ControllerNode(Node):
         self._pending: tuple[int, dict, float] | None = None   # demand.lockstep: a step waiting for its demand
         self._status_wall = 0.0
         self._status_due = False
+        self._inbox: deque[bytes] = deque(maxlen=FCC_DEPTH)   # received demands, not yet taken (raw CDR)
+        self._budget = INTAKE_IDLE
+        self._stepped = False
         for topic, typ in (("/ha/state", ActuatorState), ("/eha/state", ActuatorState),
                            ("/surface/state", SurfaceState)):
             key = topic.split("/")[1]
@@ -100,12 +113,14 @@ class ControllerNode(Node):
                                      event_callbacks=watch)
         events = SubscriptionEventCallbacks(incompatible_type=self._on_incompatible_type,
                                             incompatible_qos=self._on_incompatible_qos)
-        self.create_subscription(Demand, "/fcc/demand", self._on_demand, qos("/fcc/demand"),
+        self.create_subscription(Demand, "/fcc/demand", self._on_demand_raw, qos("/fcc/demand"), raw=True,
                                  event_callbacks=events)
         self.create_service(SelectController, "/controller/select", self._on_select)
         self.create_service(SetMode, "/controller/set_mode", self._on_set_mode)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(STATUS_MIN_INTERVAL, self._on_status_timer, clock=wall)
+        if self.sup.fcc is not None:
+            self.create_timer(INTAKE_IDLE_PERIOD, self._on_intake_timer, clock=wall)
         if self.sup.fcc is not None and self.sup.fcc.lockstep:
             self.create_timer(0.02, self._check_lockstep, clock=wall)
         self._wrong_publishers: set[bytes] = set()
@@ -173,10 +188,27 @@ class ControllerNode(Node):
         """
         return self.t_next
 
+    def _on_demand_raw(self, data: bytes) -> None:
+        """Queue a demand (cheap), then take what the intake budget allows."""
+        if self.sup.fcc is None:
+            return
+        self._inbox.append(data)
+        self._take_demands()
+
+    def _take_demands(self) -> None:
+        """Offer queued demands: up to INTAKE_PER_STEP per control step, all while a lock-step step waits."""
+        while self._inbox and (self._budget > 0 or self._pending is not None):
+            self._budget -= 1
+            self._on_demand(deserialize_message(self._inbox.popleft(), self._Demand))
+
+    def _on_intake_timer(self) -> None:
+        if not self._stepped:  # no control step since the last tick: not running
+            self._budget = INTAKE_IDLE
+            self._take_demands()
+        self._stepped = False
+
     def _on_demand(self, msg) -> None:
         fcc = self.sup.fcc
-        if fcc is None:
-            return
         why = fcc.offer(float(msg.position), from_stamp(msg.header.stamp) * 1e-9, self._now(), msg.source,
                         int(msg.seq))
         for kind, severity, detail in fcc.pop_events():
@@ -326,6 +358,10 @@ class ControllerNode(Node):
                                         f"periods at t = {t:.3f} s (watchdog.periods)")
 
     def _control(self, t_ns: int, s: dict) -> None:
+        if self.sup.fcc is not None:  # the demands that arrived for this step (received at t_next = t_k)
+            self._stepped = True
+            self._budget = INTAKE_PER_STEP
+            self._take_demands()
         t = self.t_now = t_ns * 1e-9
         self.t_next = t + self.dt
         u = self._inputs(t, s)
