@@ -189,3 +189,50 @@ def test_safe_entry_exit_and_a_persistent_jump_follow_the_rate_limits(tmp_path):
     last = rep["statuses"][-1]
     assert last["lockstep_misses"] == 0 and last["rejected"] == 2000    # the NaN seconds
     assert_healthy(rep["statuses"])
+
+
+LOCKSTEP_PROFILE = """rate: 100.0
+segments:
+  - {type: hold, duration: 0.1}
+  - {type: step, position: 0.02, duration: 0.6}
+  - {type: ramp, position: -0.01, duration: 0.5}
+  - {type: sine_sweep, amplitude: 0.004, f0: 1.0, f1: 5.0, duration: 0.8}
+"""
+
+
+def test_lockstep_fcc_runs_are_identical_and_never_hold(tmp_path):
+    """demand.lockstep: the example emulator in fast pacing, twice: identical bags, equal to the monolithic
+    reference fed the emulator's demands; no HOLD on this loaded machine (the controller waits for the FCC)."""
+    from sync_controller.fcc_profile import load_profile
+    from sync_controller.monolithic import System, simulate
+    from test_determinism import WALL_CLOCK_TOPICS, contents
+
+    profile = tmp_path / "profile.yaml"
+    profile.write_text(LOCKSTEP_PROFILE)
+    bags, traces = [], []
+    for i in range(2):
+        bag = tmp_path / f"run{i}"
+        res = run_scenario(RunConfig(scenario="step", duration=2.5, pacing="fast", record=bag, out_dir=tmp_path,
+                                     quiet=True, fcc_profile=profile, fcc_summary=tmp_path / f"summary{i}.json",
+                                     extra={"sync_controller": {"demand.lockstep": True}}))
+        assert res.ok, res.message
+        bags.append(contents(bag))
+        traces.append(load_trace(bag))
+    a, b = bags
+    assert "/fcc/demand" in a and "/faults" in a and not set(a) & WALL_CLOCK_TOPICS
+    assert len(a["/fcc/demand"]) == len(a["/surface/state"]) == 2501   # one demand per step
+    for topic in a:
+        assert a[topic] == b[topic], f"{topic} differs between two identical lock-step runs"
+    # the emulator's demand of step t_k: the profile at its last instant (100 Hz), from the run's start
+    prof = load_profile(profile)
+    demands = [(k * 1e-3, prof(math.floor(k * 1e-3 * prof.rate + 1e-9) / prof.rate)) for k in range(2501)]
+    ref = simulate(System.from_file(None, "step", overrides={"sync_controller": {"demand.source": "topic"}}),
+                   "pid", duration=2.5, demands=demands, coupling="interface")
+    tr = traces[0]
+    assert np.max(np.abs(tr["demand"] - ref["demand"])) == 0.0
+    assert np.max(np.abs(tr["surface_position"] - ref["surface_position"])) < 1e-12
+    events = read_columns(tmp_path / "run0", {"/controller/state": ["demand"]}, "the test", decode=["/faults"])
+    details = [m.detail for m in events["/faults"]["messages"]]
+    assert [d for d in details if "FCC demand state" in d] == ["FCC demand state waiting -> ok at t = 0.000 s"], \
+        details
+    assert not any(m.kind == "fcc_lockstep_miss" for m in events["/faults"]["messages"])

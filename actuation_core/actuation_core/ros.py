@@ -170,6 +170,11 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
                 close()
             proc.node.destroy_node()
         rclpy.try_shutdown()
+        # leaving: Python resets its own handlers to the default at finalisation, and a SIGINT then (a runner
+        # stopping everything as this node finishes by itself) killed the process with -2 while DDS was torn
+        # down; the exit watchdog still ends a hang
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, signal.SIG_IGN)
     return proc.code
 
 

@@ -208,8 +208,14 @@ class FCCEmulator(Node):
                 "last_rejection": st.last_rejection if st else None}
 
     def close(self) -> None:
-        """Called at shutdown: a run stopped before the profile ended still gets its summary."""
+        """Called at shutdown: a run stopped before the profile ended still gets its summary; demands not yet
+        acknowledged by every subscription (a recorder lagging on a loaded machine) are delivered first:
+        a volatile writer's unacknowledged samples die with it."""
         self._finish()
+        from rclpy.duration import Duration  # noqa: PLC0415
+
+        if not self.pub.wait_for_all_acked(Duration(seconds=3.0)):
+            self.get_logger().warn("/fcc/demand: not every subscription acknowledged the last demands within 3 s")
 
     def _finish(self) -> None:
         if self.done or self.summary_written:

@@ -125,7 +125,7 @@ class ControllerNode(Node):
             self.create_timer(0.02, self._check_lockstep, clock=wall)
         self._wrong_publishers: set[bytes] = set()
         self.create_timer(0.2, self._check_demand_publishers, clock=wall)
-        self._last_fcc = None
+        self._last_fcc = None if self.sup.fcc is None else "waiting"
         source = "the scenario"
         if self.sup.fcc is not None:
             source = "/fcc/demand" + (" in lock-step" if self.sup.fcc.lockstep else "")
