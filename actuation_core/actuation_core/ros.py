@@ -120,13 +120,25 @@ def fastdds_profile() -> Path:
 
 
 def loopback_env(domain_id: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
-    """Environment for a DDS process of this run: own domain, discovery and traffic on loopback only."""
+    """Environment for a DDS process of this run: own domain, discovery and traffic on loopback only.
+
+    Unless ``base`` (default: this process's environment) selects the network mode
+    (``ACTUATION_DDS_ADDRESS``, ``ACTUATION_DDS_PEERS``: see :mod:`actuation_core.dds`): then traffic
+    goes over that address only, to those peers only, with the profile written for them.
+    """
+    from actuation_core.dds import network_mode, write_network_profile  # noqa: PLC0415
+
     env = dict(os.environ if base is None else base)
     env["ROS_DOMAIN_ID"] = str(domain_id)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(fastdds_profile()))
     env.pop("ROS_STATIC_PEERS", None)
     env["PYTHONUNBUFFERED"] = "1"
+    mode = network_mode(env)
+    if mode is not None:
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"  # discovery as the profile says
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(write_network_profile(*mode))
+        return env
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(fastdds_profile()))
     return env
 
 

@@ -217,8 +217,9 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     procs: list[_Proc] = []
     t_wall0 = time.monotonic()
     result = RunResult(ok=False, message="not started", logs=logs, bag=cfg.record)
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", env["FASTRTPS_DEFAULT_PROFILES_FILE"])
+    # the runner's own participant talks as its nodes do (loopback, or the network mode of actuation_core.dds)
+    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")})
+    os.environ.pop("ROS_STATIC_PEERS", None)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain, args=[])
     plan = [step for step in plan if step[0] not in cfg.omit]
