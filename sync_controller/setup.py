@@ -29,6 +29,7 @@ setup(
             'fcc_emulator = sync_controller.fcc_emulator:main',
             'run = sync_controller.runner:main',
             'monolithic = sync_controller.monolithic:main',
+            'fcc_response = sync_controller.fcc_response:main',
         ],
     },
 )
