@@ -16,7 +16,8 @@ Sources, all read at generation time:
 - parameters: exactly the ``Spec`` tuples each node passes to ``declare_and_validate`` (the calls are
   read from the node sources and their arguments evaluated in the node module), with the values of
   ``actuation_core/config/system.yaml``; the recorder's from its docstring and its ``_param`` calls;
-- the FCC section: ``sync_controller.demand.FCCDemand``'s docstring and ``FCC_SPECS``.
+- the FCC section: ``sync_controller.demand.FCCDemand``'s docstring and ``FCC_SPECS``; its example is the
+  README's minimal FCC (section "Connecting your own FCC").
 
 Needs the project venv (the node modules import rclpy). Raises, naming what to update here, when
 the code is declared in a way this script does not understand, rather than writing a wrong doc.
@@ -65,36 +66,20 @@ PLAIN_NODES = {"fcc_emulator": ("sync_controller.fcc_emulator", "sync_controller
 _COVERED = {"actuation_core/actuation_core/ros.py", "bags/bags/recorder.py",
             "sync_controller/sync_controller/fcc_emulator.py"}
 
-FCC_EXAMPLE = '''\
-import math
-import rclpy
-from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
-from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from interfaces.msg import Demand
+README = ROOT / "README.md"
+#: the README section whose first ``python`` block is the minimal FCC (one copy, run by tests/test_fcc_contract.py)
+FCC_EXAMPLE_SECTION = "### Connecting your own FCC"
 
-rclpy.init()
-node = Node("my_fcc", parameter_overrides=[Parameter("use_sim_time", value=True)])
-pub = node.create_publisher(Demand, "/fcc/demand", QoSProfile(
-    depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE))
-msg = Demand()
 
-def tick():  # every 10 ms of simulated time: with use_sim_time the timer runs on /clock
-    now = node.get_clock().now()
-    msg.header.stamp = now.to_msg()
-    msg.position = 0.02 * math.sin(math.pi * now.nanoseconds * 1e-9)  # X_r [m]
-    pub.publish(msg)
-    msg.seq += 1
-
-node.create_timer(0.01, tick)
-try:
-    rclpy.spin(node)
-except (KeyboardInterrupt, ExternalShutdownException):
-    pass
-finally:
-    rclpy.try_shutdown()
-'''
+def fcc_example() -> str:
+    """The minimal FCC of the README."""
+    text = README.read_text()
+    if FCC_EXAMPLE_SECTION not in text:
+        raise GenError(f"README.md has no section {FCC_EXAMPLE_SECTION!r} (the FCC example is taken from there)")
+    blocks = re.findall(r"```python\n(.*?)```", text.split(FCC_EXAMPLE_SECTION, 1)[1].split("\n## ", 1)[0], flags=re.S)
+    if not blocks:
+        raise GenError(f"README.md, {FCC_EXAMPLE_SECTION!r}: no ```python block (the minimal FCC)")
+    return blocks[0]
 
 
 class GenError(RuntimeError):
@@ -534,8 +519,10 @@ def generate() -> str:
         f"Rates are per simulated second. QoS as every node of the project builds it (`actuation_core.ros.qos`). "
         f"The lock-step topics keep {LOCKSTEP_DEPTH} samples (one second at 1 kHz) with transient-local "
         "durability: a subscriber that matches a moment late at start-up still gets the first samples, and a "
-        "briefly slow recorder never loses one. No topic sets a DDS deadline; the demand deadline of "
-        "`/fcc/demand` is enforced by the controller in simulated time (see [Connect your own FCC]"
+        "briefly slow recorder never loses one. The DDS deadline and liveliness lease of `/ha/state` and "
+        "`/eha/state` (wall-clock time) are diagnostics in the controller's log only: the alive flags of "
+        "`/controller/status`, the active/passive fallback (`watchdog.periods`) and the FCC deadlines of "
+        "`/fcc/demand` act on simulated time (see [Connect your own FCC]"
         "(#connect-your-own-fcc)).",
         "",
         "## Services",
@@ -617,6 +604,8 @@ def generate() -> str:
         L += ["**Not covered by this reference yet** (they declare ROS parameters the generator does not read): "
               + ", ".join(code(u) for u in uncovered), ""]
 
+    from sync_controller.node import INTAKE_PER_STEP  # noqa: PLC0415
+
     demand = by_name("/fcc/demand")
     rel, dur, hist, deadline = qos_columns(demand)
     fcc_specs = {s.name: s for s in FCC_SPECS}
@@ -626,27 +615,34 @@ def generate() -> str:
         "## Connect your own FCC",
         "",
         f"A flight-control computer commands the surface position on {code(demand.name)} "
-        f"([{code(demand.type)}](#{anchor(code(demand.type))}): `header.stamp`, `seq`, `position` in m).",
+        f"([{code(demand.type)}](#{anchor(code(demand.type))}): `header.stamp`, `seq`, `position` in m, "
+        "`source`).",
         "",
         f"1. Start `sync_controller` with `-p demand.source:=topic` (the default `internal` uses the built-in "
         "step profile and ignores the topic).",
         f"2. Publish with a QoS that matches the controller's subscription ({rel}, {dur}, {hist}): the publisher "
         + ("must be **reliable** (a best-effort publisher does not match a reliable subscription); "
            if rel == "reliable" else "may be reliable or best effort; ")
-        + ("volatile or transient-local durability both match." if dur == "volatile"
-           else "its durability must be transient-local."),
+        + ("volatile or transient-local durability both match. " if dur == "volatile"
+           else "its durability must be transient-local. ")
+        + f"Give the writer the same depth ({demand.depth}): a keep-last writer drops its oldest "
+        "unacknowledged demand when its history is full, and the controller counts it as lost.",
         "3. Run with `use_sim_time:=true` so that the node's clock, its timers and its stamps follow `/clock` "
-        "(simulated time, published by `surface_plant`). A zero stamp makes the controller use the arrival "
-        "time instead.",
-        "4. Watch `/controller/status` "
+        "(simulated time, published by `surface_plant`); a wall-clock stamp is rejected with a reason naming "
+        "`/clock`. A zero stamp stands for the time of reception.",
+        "4. Set `source` to your FCC's name and `seq` to 0, then +1 per demand.",
+        "5. Watch `/controller/status` "
         f"([{code('interfaces/msg/ControllerStatus')}](#{anchor(code('interfaces/msg/ControllerStatus'))})): "
-        "the FCC state, the demand in use, accepted/rejected counts and the last rejection reason.",
-        "5. Start a scripted profile only once the status reports `FCC_OK`: demands sent before DDS discovery "
+        "the FCC state, the FCC in control and its last seq, the demand in use and its target, the counts of "
+        "accepted, rejected and lost demands, the last rejection reason and the last rejected source.",
+        "6. Start a scripted profile only once the status reports `FCC_OK`: demands sent before DDS discovery "
         "has matched the controller's subscription are lost (measured: up to 0.95 s of simulated time). "
         "Until then, send the profile's first value (the example `fcc_emulator` does this).",
         "",
-        f"The controller samples the latest accepted demand once per control period. Validation "
-        f"(`sync_controller.demand.FCCDemand`):",
+        f"The controller takes the demands received up to each control step (at most {INTAKE_PER_STEP} per step, "
+        f"so a flooding FCC cannot stall the lock-step; the rest wait in its intake of {demand.depth}) and uses "
+        "them from that step on: a demand is received at the simulated time of the step that uses it. Rules "
+        "(`sync_controller.demand.FCCDemand`):",
         "",
         "> " + "\n> ".join(inspect.getdoc(FCCDemand).splitlines()),
         "",
@@ -656,20 +652,26 @@ def generate() -> str:
     L += [
         "",
         "Deadline behaviour, as reported in `ControllerStatus.fcc` (timeouts in simulated time, counted from "
-        "the arrival of the last valid demand):",
+        "the reception of the last valid demand; the e_f of the ramps and the closed-loop bandwidth are in "
+        "[fcc_response.md](fcc_response.md)):",
         "",
     ]
     L += table(["fcc", "value", "meaning"], [[code(c.name), c.value, c.comment] for c in consts])
     L += [
         "",
-        "A minimal FCC in Python (rclpy), a 0.02 m sine at 0.5 Hz:",
+        "With `demand.lockstep: true` every control step waits for the FCC's demand stamped with its time "
+        "(deterministic FCC-in-the-loop; the FCC answers each `/surface/state` sample); for an FCC on another "
+        "computer, see the network mode (`actuation_core/actuation_core/dds.py`, README).",
+        "",
+        "A minimal FCC in Python (rclpy), a 0.02 m sine at 0.5 Hz from `FCC_OK` on (the README's, run by "
+        "`tests/test_fcc_contract.py`):",
         "",
         "```python",
-        FCC_EXAMPLE.rstrip("\n"),
+        fcc_example().rstrip("\n"),
         "```",
         "",
         "`sync_controller/sync_controller/fcc_emulator.py` is a fuller example (scripted profile, live force "
-        "fighting, summary).",
+        "fighting, summary, lock-step).",
         "",
     ]
     return "\n".join(L)

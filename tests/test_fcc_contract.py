@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import json
 import math
+import re
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -37,35 +39,41 @@ OK, HOLD, SAFE = 2, 3, 4
 
 
 def run_with_fccs(tmp_path: Path, clients: list[list[str]], duration: float, pacing: str = "realtime",
-                  controller: dict | None = None):
-    """Run the step scenario (no load) with the controller on /fcc/demand and the given FCC clients."""
+                  controller: dict | None = None, scripts: list[Path] = ()):
+    """Run the step scenario (no load) with the controller on /fcc/demand, the given FCC clients
+    (tests/fcc_client.py arguments) and further FCC scripts (stopped with SIGINT after the run)."""
     domain = free_domain_id()
     procs = []
     bag = tmp_path / "bag"
+    argvs = [[sys.executable, str(HERE / "fcc_client.py"), mode, str(tmp_path / f"fcc{i}.json"), *args]
+             for i, (mode, *args) in enumerate(clients)] + [[sys.executable, str(s)] for s in scripts]
     try:
-        for i, (mode, *args) in enumerate(clients):
-            out = tmp_path / f"fcc{i}.json"
+        for i, argv in enumerate(argvs):
             log = open(tmp_path / f"fcc{i}.log", "wb")
-            procs.append((subprocess.Popen([sys.executable, str(HERE / "fcc_client.py"), mode, str(out), *args],
-                                           env=loopback_env(domain), stdout=log, stderr=subprocess.STDOUT), out, log))
+            procs.append((subprocess.Popen(argv, env=loopback_env(domain), stdout=log, stderr=subprocess.STDOUT),
+                          log))
         res = run_scenario(RunConfig(scenario="step", duration=duration, pacing=pacing, domain_id=domain,
                                      out_dir=tmp_path, quiet=True, record=bag,
                                      extra={"sync_controller": {"demand.source": "topic", **(controller or {})}}))
-        for p, _, _ in procs:
+        for i, (p, _) in enumerate(procs):
+            if i >= len(clients):
+                p.send_signal(signal.SIGINT)
             p.wait(timeout=60)
     finally:
-        for p, _, log in procs:
+        for p, log in procs:
             if p.poll() is None:
                 p.kill()
                 p.wait()
             log.close()
     assert res.ok, res.message
-    for i, (p, _, _) in enumerate(procs):
+    for i, (p, _) in enumerate(procs):
         assert p.returncode == 0, (tmp_path / f"fcc{i}.log").read_text()
-    reports = [json.loads(out.read_text()) for _, out, _ in procs]
-    faults = read_columns(bag, {"/controller/state": ["demand"]}, "the test", decode=["/faults"])
+    reports = [json.loads((tmp_path / f"fcc{i}.json").read_text()) for i in range(len(clients))]
+    faults = read_columns(bag, {"/controller/state": ["demand"]}, "the test", decode=["/faults", "/controller/status"])
     events = [(int(t) * 1e-9, m) for t, m in zip(faults["/faults"]["t_ns"], faults["/faults"]["messages"])] \
         if "/faults" in faults else []
+    if not clients:  # what the controller reported, from the bag
+        reports = [[m for m in faults.get("/controller/status", {"messages": []})["messages"]]]
     return res, reports, load_trace(bag), events, bag
 
 
@@ -236,3 +244,20 @@ def test_lockstep_fcc_runs_are_identical_and_never_hold(tmp_path):
     assert [d for d in details if "FCC demand state" in d] == ["FCC demand state waiting -> ok at t = 0.000 s"], \
         details
     assert not any(m.kind == "fcc_lockstep_miss" for m in events["/faults"]["messages"])
+
+
+def test_the_readme_fcc_example_drives_the_surface(tmp_path):
+    """The README's minimal FCC (also the one in docs/interface.md), run as it is printed."""
+    readme = (HERE.parent / "README.md").read_text().split("### Connecting your own FCC", 1)[1]
+    script = tmp_path / "my_fcc.py"
+    script.write_text(re.findall(r"```python\n(.*?)```", readme, flags=re.S)[0])
+    res, (statuses,), tr, events, bag = run_with_fccs(tmp_path, [], duration=4.0, scripts=[script])
+    last = statuses[-1]
+    assert last.fcc_source == "my_fcc" and last.demands_rejected == 0 and last.demands_accepted > 100
+    assert last.demands_lost == 0
+    # its 20 mm sine at 0.5 Hz from FCC_OK on reached the controller: both peaks, and the surface follows
+    d = tr["demand"]
+    assert np.max(d) == pytest.approx(0.02, abs=2e-4) and np.min(d) == pytest.approx(-0.02, abs=2e-4)
+    assert np.max(tr["surface_position"]) > 0.015
+    summary = yaml.safe_load((bag / "recording_summary.yaml").read_text())["topics"]["/fcc/demand"]
+    assert summary["missing"] == 0 and summary["out_of_order"] == 0   # seq +1 per demand

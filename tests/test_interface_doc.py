@@ -105,7 +105,7 @@ def _expected_parameters() -> dict[str, list[str]]:
                             + tuple(controller_specs())] + ha + eha,
         "recorder": ["output", "topics", "compression", "time_base", "chunk_size", "chunk_interval", "executor",
                      "summary"],
-        "fcc_emulator": ["profile", "summary", "start_delay", "wait_for_controller"],
+        "fcc_emulator": ["profile", "summary", "start_delay", "wait_for_controller", "lockstep", "source"],
     }
 
 
