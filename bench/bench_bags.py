@@ -3,10 +3,10 @@
 1. Recorder: the synthetic publisher (bags.synth, every lock-step topic of the system once per
    step, 11 messages per step) is ramped in steps per second; at each rate the recorder (its own
    process, as the runner starts it) records for a few seconds and the bag is checked for every
-   seq. The highest rate with nothing lost on the lock-step topics (history depth 1000) is the
-   sustained rate without loss. Losses on topics the table gives a history of only 10 (/fcc/demand,
-   published here at the step rate although an FCC sends far less) are shown apart: there the
-   publisher's own history overwrites samples after 10 messages of delay, whatever the recorder does. Optionally with N background
+   seq. The highest rate with nothing lost on the topics with a history of at least 1000 (the
+   lock-step topics, and /fcc/demand with 5000) is the sustained rate without loss. Losses on
+   topics the table gives a shorter history are shown apart: there the publisher's own history
+   overwrites samples after that many messages of delay, whatever the recorder does. Optionally with N background
    processes that each keep a core busy for a fraction of the time (the plant nodes of a run).
 2. Analyze: ``bags.analyze.load_series`` + metrics on the largest lossless bag, side by side with a
    plain rosbags read loop (AnyReader.messages + deserialize) over the same bag, all topics and the
