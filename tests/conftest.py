@@ -34,3 +34,21 @@ def distributed(run_dir):
         return cache[key]
 
     return get
+
+
+#: a 2 s demand profile of the FCC emulator (format: sync_controller/fcc_profile.py): 20 mm step, ramp, chirp
+SHORT_FCC_PROFILE = """rate: 100.0
+segments:
+  - {type: hold, duration: 0.1}
+  - {type: step, position: 0.02, duration: 0.6}
+  - {type: ramp, position: -0.01, duration: 0.5}
+  - {type: sine_sweep, amplitude: 0.004, f0: 1.0, f1: 5.0, duration: 0.8}
+"""
+
+
+@pytest.fixture
+def short_fcc_profile(tmp_path) -> Path:
+    """The path of SHORT_FCC_PROFILE, written for this test."""
+    path = tmp_path / "short_profile.yaml"
+    path.write_text(SHORT_FCC_PROFILE)
+    return path

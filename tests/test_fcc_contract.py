@@ -199,24 +199,14 @@ def test_safe_entry_exit_and_a_persistent_jump_follow_the_rate_limits(tmp_path):
     assert_healthy(rep["statuses"])
 
 
-LOCKSTEP_PROFILE = """rate: 100.0
-segments:
-  - {type: hold, duration: 0.1}
-  - {type: step, position: 0.02, duration: 0.6}
-  - {type: ramp, position: -0.01, duration: 0.5}
-  - {type: sine_sweep, amplitude: 0.004, f0: 1.0, f1: 5.0, duration: 0.8}
-"""
-
-
-def test_lockstep_fcc_runs_are_identical_and_never_hold(tmp_path):
+def test_lockstep_fcc_runs_are_identical_and_never_hold(tmp_path, short_fcc_profile):
     """demand.lockstep: the example emulator in fast pacing, twice: identical bags, equal to the monolithic
     reference fed the emulator's demands; no HOLD on this loaded machine (the controller waits for the FCC)."""
     from sync_controller.fcc_profile import load_profile
     from sync_controller.monolithic import System, simulate
     from test_determinism import WALL_CLOCK_TOPICS, contents
 
-    profile = tmp_path / "profile.yaml"
-    profile.write_text(LOCKSTEP_PROFILE)
+    profile = short_fcc_profile
     bags, traces = [], []
     for i in range(2):
         bag = tmp_path / f"run{i}"

@@ -25,15 +25,6 @@ import pytest
 from sync_controller.runner import free_domain_id, loopback_env, resolve_executable
 
 HERE = Path(__file__).resolve().parent
-PROFILE = """rate: 100.0
-segments:
-  - {type: hold, duration: 0.2}
-  - {type: step, position: 0.01, duration: 0.8}
-  - {type: ramp, position: -0.005, duration: 0.5}
-  - {type: sine_sweep, amplitude: 0.002, f0: 1.0, f1: 3.0, duration: 0.5}
-"""
-
-
 def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     return subprocess.run(["ip", *args], capture_output=True, text=True, check=check, timeout=30)
 
@@ -71,11 +62,11 @@ def two_hosts():
         assert not any(ns in left.split() for ns in made), f"namespaces left behind: {left}"
 
 
-def test_fcc_in_another_namespace_completes_its_profile_over_the_veth_only(tmp_path, two_hosts):
+def test_fcc_in_another_namespace_completes_its_profile_over_the_veth_only(tmp_path, two_hosts,
+                                                                           short_fcc_profile):
     sim_ns, fcc_ns, a_sim, a_fcc, veth = two_hosts
     domain = free_domain_id()
-    profile = tmp_path / "profile.yaml"
-    profile.write_text(PROFILE)
+    profile = short_fcc_profile
     summary, bag = tmp_path / "fcc_summary.json", tmp_path / "bag"
 
     def host_env(address: str, peer: str) -> dict[str, str]:
@@ -126,9 +117,49 @@ def test_fcc_in_another_namespace_completes_its_profile_over_the_veth_only(tmp_p
     from bags.traces import load_trace
 
     tr = load_trace(bag)
-    assert max(tr["demand"]) == pytest.approx(0.01)       # the FCC's 10 mm step, from the other host
+    assert max(tr["demand"]) == pytest.approx(0.02)       # the FCC's 20 mm step, from the other host
     # every frame on the veth: IPv4 between the two addresses (and their ARP), nothing else
     seen = json.loads(sniffed.read_text())
     pair = {f"{a_sim}>{a_fcc}", f"{a_fcc}>{a_sim}"}
     assert seen["frames"] > 100 and set(seen["ipv4"]) == pair, seen
     assert set(seen["arp"]) <= pair and not seen["other"], seen
+
+
+def test_network_mode_variables_are_checked_and_the_profile_keeps_to_them(tmp_path):
+    import xml.etree.ElementTree as ET
+
+    from actuation_core.dds import DDSConfigError, network_mode, network_profile
+
+    assert network_mode({}) is None
+    env = {"ACTUATION_DDS_ADDRESS": "10.0.0.2", "ACTUATION_DDS_PEERS": "10.0.0.1, 10.0.0.3"}
+    assert network_mode(env) == ("10.0.0.2", ("10.0.0.1", "10.0.0.3"))
+    for bad, words in (({"ACTUATION_DDS_ADDRESS": "10.0.0", "ACTUATION_DDS_PEERS": "10.0.0.1"}, "IPv4 address"),
+                       ({"ACTUATION_DDS_ADDRESS": "127.0.0.1", "ACTUATION_DDS_PEERS": "10.0.0.1"}, "loopback"),
+                       ({"ACTUATION_DDS_ADDRESS": "10.0.0.2", "ACTUATION_DDS_PEERS": "239.255.0.1"}, "multicast"),
+                       ({"ACTUATION_DDS_ADDRESS": "10.0.0.2"}, "ACTUATION_DDS_PEERS is empty"),
+                       ({"ACTUATION_DDS_PEERS": "10.0.0.1"}, "ACTUATION_DDS_ADDRESS is not")):
+        with pytest.raises(DDSConfigError, match=words):
+            network_mode(bad)
+    ns = {"d": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    root = ET.fromstring(network_profile("10.0.0.2", ("10.0.0.1",)))
+    assert [a.text for a in root.iterfind(".//d:interfaceWhiteList/d:address", ns)] == ["10.0.0.2"]
+    assert [a.text for a in root.iterfind(".//d:initialPeersList//d:address", ns)] == ["10.0.0.2", "10.0.0.1"]
+    assert [a.text for a in root.iterfind(".//d:metatrafficUnicastLocatorList//d:address", ns)] == ["10.0.0.2"]
+    assert root.find(".//d:metatrafficMulticastLocatorList", ns) is None
+    assert root.find(".//d:useBuiltinTransports", ns).text == "false"     # no shared memory, no other UDP
+    # the runner's environment follows the variables; env.sh refuses bad ones with the reason
+    run_env = loopback_env(7, dict(os.environ, **env))
+    assert run_env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
+    assert "10.0.0.3" in Path(run_env["FASTRTPS_DEFAULT_PROFILES_FILE"]).read_text()
+    assert loopback_env(7, {"PATH": os.environ["PATH"]})["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    root_dir = HERE.parent
+    res = subprocess.run(["bash", "-c", f"source {root_dir}/scripts/env.sh && echo $FASTRTPS_DEFAULT_PROFILES_FILE"],
+                         env=dict(os.environ, ACTUATION_DDS_ADDRESS="10.0.0.300", ACTUATION_DDS_PEERS="10.0.0.1"),
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode != 0 and "ACTUATION_DDS_ADDRESS = '10.0.0.300'" in res.stderr, res
+    res = subprocess.run(["bash", "-c", f"source {root_dir}/scripts/env.sh && echo $ROS_AUTOMATIC_DISCOVERY_RANGE "
+                          f"$FASTRTPS_DEFAULT_PROFILES_FILE"], env=dict(os.environ, **env),
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    rng, profile = res.stdout.split()
+    assert rng == "SYSTEM_DEFAULT" and "<address>10.0.0.2</address>" in Path(profile).read_text()

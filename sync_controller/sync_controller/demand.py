@@ -104,7 +104,9 @@ class FCCDemand:
 
     A rejected demand changes nothing. The demand in use follows the last accepted one at most at
     ``demand.max_rate`` (a jump that persists is followed at that rate, in simulated time of the
-    control steps, whatever the stamps). After ``demand.timeout`` without an accepted demand the
+    control steps, whatever the stamps). All deadlines are simulated time, from the reception of the
+    last accepted demand, checked at each control step (so they act within one control period of
+    the timeout, whatever the machine's load). After ``demand.timeout`` without an accepted demand the
     last one is held (HOLD); after ``demand.safe_timeout`` the demand ramps to
     ``demand.safe_position`` at ``demand.safe_rate`` (SAFE); when valid demands return, the demand
     ramps back to them at ``demand.safe_rate`` until it has reached them, then follows at
@@ -165,8 +167,8 @@ class FCCDemand:
             return reason
         if source != self.sender:
             if self.sender is not None:
-                self.events.append(("fcc_sender", "INFO", f"FCC '{source}' takes over from '{self.sender}', "
-                                    f"silent for {now - self.last_arrival:.3f} s (demand.timeout = {self.timeout:g} s)"))
+                self.events.append(("fcc_sender", "INFO", f"FCC '{source}' takes over from '{self.sender}', silent "
+                                    f"for {now - self.last_arrival:.3f} s (demand.timeout = {self.timeout:g} s)"))
             else:
                 self.events.append(("fcc_sender", "INFO", f"FCC '{source}' in control"))
             self.sender = source

@@ -78,7 +78,8 @@ def bandwidth(rows: list[dict]) -> float | None:
     for lo, hi in zip(rows, rows[1:]):
         if lo["gain_dB"] >= -3.0 > hi["gain_dB"]:
             x = (-3.0 - lo["gain_dB"]) / (hi["gain_dB"] - lo["gain_dB"])
-            return float(10 ** (math.log10(lo["frequency_Hz"]) + x * math.log10(hi["frequency_Hz"] / lo["frequency_Hz"])))
+            f0, f1 = lo["frequency_Hz"], hi["frequency_Hz"]
+            return float(10 ** (math.log10(f0) + x * math.log10(f1 / f0)))
     return None
 
 
