@@ -145,6 +145,21 @@ def test_hold_then_safe_ramp_and_ramped_recovery():
     assert f.output == pytest.approx(0.06 - 0.1e-3)
 
 
+def test_a_new_runs_first_demand_survives_the_reset():
+    """The FCC answers the new run's first sample; its demand may reach the controller before that sample."""
+    f = fcc(lockstep=True)
+    send = Feed(f)
+    for k in range(3):                                        # the end of a previous run
+        send(0.01, 5.0 + k * 1e-3)
+        f.step(5.0 + k * 1e-3)
+    send(0.01, 5.003)                                         # after the last step: gone with the old run
+    send(0.02, 0.0, now=5.004)                                # the new run's first demand, early
+    f.reset()
+    assert f.has_demand_for(0.0) and f.value == 0.02 and f.sender == "fcc" and f.sender_seq == 4
+    assert (f.accepted, f.rejected, f.lost) == (1, 0, 0)
+    assert send(0.02, 0.001) is None and f.lost == 0
+
+
 def test_lockstep_waits_for_the_demand_of_each_step():
     f = fcc(lockstep=True)
     send = Feed(f)

@@ -30,7 +30,7 @@ import yaml
 
 from bags.traces import load_trace, read_columns
 from sync_controller.demand import FCC_SPECS
-from sync_controller.runner import RunConfig, free_domain_id, loopback_env, run_scenario
+from sync_controller.runner import RunConfig, free_domain_id, loopback_env, resolve_executable, run_scenario
 
 HERE = Path(__file__).resolve().parent
 DEFAULTS = {s.name: s.default for s in FCC_SPECS}
@@ -199,33 +199,39 @@ def test_safe_entry_exit_and_a_persistent_jump_follow_the_rate_limits(tmp_path):
     assert_healthy(rep["statuses"])
 
 
-def test_lockstep_fcc_runs_are_identical_and_never_hold(tmp_path, short_fcc_profile):
-    """demand.lockstep: the example emulator in fast pacing, twice: identical bags, equal to the monolithic
-    reference fed the emulator's demands; no HOLD on this loaded machine (the controller waits for the FCC)."""
+def test_lockstep_fcc_runs_are_identical_and_never_hold(tmp_path):
+    """demand.lockstep: the README's command (the example emulator, fast pacing), twice: identical bags, equal to
+    the monolithic reference fed the emulator's demands; no HOLD on this loaded machine (the controller waits)."""
     from sync_controller.fcc_profile import load_profile
     from sync_controller.monolithic import System, simulate
     from test_determinism import WALL_CLOCK_TOPICS, contents
 
-    profile = short_fcc_profile
+    root = HERE.parent
+    line = next(x for x in (root / "README.md").read_text().splitlines() if "demand.lockstep=true --record" in x)
+    argv = line.split()
+    assert argv[0] == ".venv/lib/sync_controller/run" and argv[-2] == "--record"
+    profile = root / argv[argv.index("--fcc-profile") + 1]
+    duration = float(argv[argv.index("--duration") + 1])
     bags, traces = [], []
     for i in range(2):
         bag = tmp_path / f"run{i}"
-        res = run_scenario(RunConfig(scenario="step", duration=2.5, pacing="fast", record=bag, out_dir=tmp_path,
-                                     quiet=True, fcc_profile=profile, fcc_summary=tmp_path / f"summary{i}.json",
-                                     extra={"sync_controller": {"demand.lockstep": True}}))
-        assert res.ok, res.message
+        res = subprocess.run([str(resolve_executable("sync_controller", "run")), *argv[1:-1], str(bag),
+                              "--out-dir", str(tmp_path)], cwd=root, env=loopback_env(free_domain_id()),
+                             capture_output=True, text=True, timeout=900)
+        assert res.returncode == 0, res.stderr[-3000:]
         bags.append(contents(bag))
         traces.append(load_trace(bag))
     a, b = bags
+    steps = round(duration * 1000) + 1
     assert "/fcc/demand" in a and "/faults" in a and not set(a) & WALL_CLOCK_TOPICS
-    assert len(a["/fcc/demand"]) == len(a["/surface/state"]) == 2501   # one demand per step
+    assert len(a["/fcc/demand"]) == len(a["/surface/state"]) == steps   # one demand per step
     for topic in a:
         assert a[topic] == b[topic], f"{topic} differs between two identical lock-step runs"
     # the emulator's demand of step t_k: the profile at its last instant (100 Hz), from the run's start
     prof = load_profile(profile)
-    demands = [(k * 1e-3, prof(math.floor(k * 1e-3 * prof.rate + 1e-9) / prof.rate)) for k in range(2501)]
+    demands = [(k * 1e-3, prof(math.floor(k * 1e-3 * prof.rate + 1e-9) / prof.rate)) for k in range(steps)]
     ref = simulate(System.from_file(None, "step", overrides={"sync_controller": {"demand.source": "topic"}}),
-                   "pid", duration=2.5, demands=demands, coupling="interface")
+                   "pid", duration=duration, demands=demands, coupling="interface")
     tr = traces[0]
     assert np.max(np.abs(tr["demand"] - ref["demand"])) == 0.0
     assert np.max(np.abs(tr["surface_position"] - ref["surface_position"])) < 1e-12

@@ -132,10 +132,18 @@ class FCCDemand:
         # per source: (last seq received, simulated time of reception); kept over runs, so a new run
         # of the same FCC is no gap
         self._seqs: dict[str, tuple[int, float]] = {}
+        self._since_step: list[tuple] = []   # offers since the last control step
         self.reset()
 
     def reset(self) -> None:
-        """A new run: counters, the sender in control, the demand in use (0) and its history."""
+        """A new run: counters, the sender in control, the demand in use (0) and its history.
+
+        Demands offered since the last control step that are valid at t = 0 (stamped within
+        ``demand.stamp_tolerance`` of it, or 0) are kept: they are the new run's first, which can
+        arrive before the controller sees the run start (another writer, another path).
+        """
+        keep = [o for o in self._since_step if o[1] <= self.tolerance]
+        self._since_step = []
         self.value = 0.0            # last accepted demand: the target of the demand in use [m]
         self.output = 0.0           # demand in use [m]
         self._t_out: float | None = None
@@ -152,6 +160,9 @@ class FCCDemand:
         self.lockstep_lost = False
         self.lockstep_misses = 0
         self.events: list[tuple[str, str, str]] = []   # (kind, severity name, detail) for the node to report
+        for position, stamp, source, seq in keep:  # seq: already seen, not a gap nor a repeat
+            if self.offer(position, stamp, 0.0, source) is None and seq is not None:
+                self.sender_seq = seq
 
     # -- demands ------------------------------------------------------------------------------------
     def offer(self, position: float, stamp: float, now: float, source: str = "", seq: int | None = None) -> str | None:
@@ -160,6 +171,7 @@ class FCCDemand:
         ``stamp`` and ``now`` in seconds of simulated time. Returns ``None`` when accepted, else the
         reason it was rejected (naming the limit).
         """
+        self._since_step.append((position, stamp, source, seq))
         reason = self._check(position, stamp, now, source, seq)
         if reason is not None:
             self.rejected += 1
@@ -260,6 +272,7 @@ class FCCDemand:
         """
         # whole nanoseconds (the stamps' resolution): the same steps from stamps or from k * h
         dt = 0.0 if self._t_out is None else max(0, round((now - self._t_out) * 1e9)) * 1e-9
+        self._since_step = []
         self._t_out = now
         st = self.state(now)
         if st == self.SAFE:
