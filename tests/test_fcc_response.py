@@ -40,5 +40,5 @@ def test_fcc_response_doc_is_fresh(tmp_path):
 
 def test_bandwidth_is_the_first_minus_3_db_crossing():
     rows = [{"frequency_Hz": f, "gain_dB": g} for f, g in ((0.1, 0.0), (1.0, -1.0), (10.0, -5.0), (100.0, -2.0))]
-    assert bandwidth(rows) == pytest.approx(10 ** 1.5)
+    assert bandwidth(rows) == pytest.approx(10 ** 0.5)    # -3 dB halfway (in dB) from 1 to 10 Hz
     assert bandwidth(rows[:2]) is None
