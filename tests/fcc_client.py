@@ -2,17 +2,18 @@
 
     python fcc_client.py MODE OUT.json [options]
 
-Modes (simulated time from ``/clock``, or from ``/surface/state`` in lock-step):
+Modes; the stream of valid demands goes at 100 Hz of simulated time (from ``/clock``) within
+``--windows`` ("A-B,C-D" s), or with ``--lockstep`` one per ``/surface/state`` sample, stamped with its
+time (for a controller with ``demand.lockstep``); its value is ``--position`` or, with ``--schedule``
+("T:X,T:X,...", X in m or ``nan``), the value from each time T on:
 
-- ``sender``: valid demands of ``--position`` at 100 Hz within ``--windows`` ("A-B,C-D" s), named ``--source``;
+- ``sender``: the stream alone, named ``--source``;
 - ``stamps``: 10 mm at 100 Hz, and once each: a demand stamped 1000 s ahead, one stamped with the wall
   clock, one stamped older than the last; then 98 full-stroke jumps stamped 1000 s apart (the issue's
   rate-limit bypass);
 - ``burst``: 10 mm at 100 Hz within ``--windows``, and 0.5 s after it starts a burst of ``--count`` demands
   within ``--seconds`` of wall-clock time (every tenth NaN: rejected), published with the topic table's QoS
   (depth 1000);
-- ``lockstep``: one demand per surface sample, stamped with its time, from ``--schedule`` ("T:X,T:X,...",
-  X in m or ``nan``: the value from each time T on).
 
 Every mode waits until DDS has matched its publisher with every subscription in the graph (the
 controller's among them) before its first demand, records every ``/controller/status`` and writes
@@ -35,14 +36,15 @@ from actuation_core.ros import from_stamp, qos, to_stamp
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("mode", choices=("sender", "stamps", "burst", "lockstep"))
+    ap.add_argument("mode", choices=("sender", "stamps", "burst"))
     ap.add_argument("out")
     ap.add_argument("--source", default="")
     ap.add_argument("--position", type=float, default=0.01)
     ap.add_argument("--windows", default="0-inf", help="sender: when it sends, 'A-B,C-D' [s]")
     ap.add_argument("--count", type=int, default=2000)
     ap.add_argument("--seconds", type=float, default=1.0)
-    ap.add_argument("--schedule", default="0:0.0")
+    ap.add_argument("--schedule", default="")
+    ap.add_argument("--lockstep", action="store_true")
     ap.add_argument("--wall-limit", type=float, default=300.0)
     a = ap.parse_args()
     rclpy.init()
@@ -85,15 +87,20 @@ def main() -> int:
         state["last_send_wall"] = time.monotonic()
 
     windows = [tuple(float(x) for x in w.split("-")) for w in a.windows.split(",")]
-    schedule = sorted((float(t), float(x)) for t, x in (item.split(":") for item in a.schedule.split(",")))
-    if a.mode == "lockstep":
+    schedule = sorted((float(t), float(x)) for t, x in (i.split(":") for i in a.schedule.split(",") if i))
+
+    def value(t: float) -> float:
+        x = [x for at, x in schedule if at <= t + 1e-12]
+        return (x[-1] if x else 0.0) if schedule else a.position
+
+    if a.lockstep:
         def on_surface(m) -> None:
             t_ns = from_stamp(m.header.stamp)
-            state["t"] = t_ns * 1e-9
+            state.update(t_ns=t_ns, t=t_ns * 1e-9)
             while not matched():
                 time.sleep(0.005)
-            x = [x for t, x in schedule if t <= state["t"] + 1e-12]
-            send(x[-1] if x else 0.0, t_ns)
+            if any(lo <= state["t"] < hi for lo, hi in windows):
+                send(value(state["t"]), t_ns)
 
         node.create_subscription(SurfaceState, "/surface/state", on_surface, qos("/surface/state"))
     else:
@@ -106,12 +113,14 @@ def main() -> int:
     try:
         while rclpy.ok() and not state["finished"] and time.monotonic() - started < a.wall_limit:
             rclpy.spin_once(node, timeout_sec=0.001)
-            if a.mode == "lockstep" or state["t"] < 0 or not matched():
+            if state["t"] < 0 or not matched():
                 continue
             t, t_ns = state["t"], state["t_ns"]
-            if any(lo <= t < hi for lo, hi in windows):
+            if a.lockstep:
+                pass  # the stream goes with the surface samples
+            elif any(lo <= t < hi for lo, hi in windows):
                 while next_t <= t:  # the 100 Hz stream, every instant up to now
-                    send(a.position, round(next_t * 1e9))
+                    send(value(next_t), round(next_t * 1e9))
                     next_t += 0.01
             else:
                 next_t = math.floor(t * 100.0 + 1.0) / 100.0
@@ -125,7 +134,7 @@ def main() -> int:
                     elif what == "wall":
                         send(0.02, time.time_ns())
                     elif what == "older":
-                        send(0.02, round((next_t - 0.05) * 1e9))
+                        send(0.02, t_ns - 5 * 10 ** 7)
                     else:
                         for k in range(1, 99):
                             send(0.1 if k % 2 else -0.1, t_ns + k * 1000 * 10 ** 9)

@@ -89,7 +89,10 @@ def slopes(tr) -> np.ndarray:
 
 
 def test_bad_stamps_are_rejected_with_their_reason_and_never_lock_out(tmp_path):
-    res, (rep,), tr, events, _ = run_with_fccs(tmp_path, [["stamps", "--windows", "0-1.5"]], duration=3.0)
+    # lock-step: on this loaded machine a free-running FCC process lags by more than demand.timeout (0.1 s of
+    # simulated time) now and then, and HOLD says so; waiting for it keeps the run independent of the load
+    res, (rep,), tr, events, _ = run_with_fccs(tmp_path, [["stamps", "--lockstep", "--windows", "0-1.5"]],
+                                               duration=3.0, pacing="fast", controller={"demand.lockstep": True})
     st = rep["statuses"]
     reasons = {s["last"] for s in st}
     assert any("1e+03 s ahead" in r and "demand.stamp_tolerance" in r for r in reasons), reasons
@@ -104,19 +107,24 @@ def test_bad_stamps_are_rejected_with_their_reason_and_never_lock_out(tmp_path):
     assert np.max(tr["demand"]) == pytest.approx(0.01) and np.min(tr["demand"]) >= 0.0
     assert np.max(slopes(tr)) <= MAX_RATE * (1 + 1e-9)
     assert tr["demand"][np.searchsorted(tr["t"], 1.5)] == pytest.approx(0.01)
-    # the FCC was never held nor sent to SAFE while it sent; silent after its stream (1.5 s): HOLD 0.1 s later
-    changes = [(t, m.detail) for t, m in events if m.kind == "fcc_state"]
-    assert not [c for c in changes if c[0] < 1.5 and ("-> hold" in c[1] or "-> safe" in c[1])], changes
-    assert any("ok -> hold" in c[1] and 1.59 < c[0] < 1.62 for c in changes), changes
+    # the FCC was never held nor sent to SAFE while it sent; silent after its stream (to 1.499 s): the step at
+    # 1.5 s goes on without it after demand.lockstep_timeout (HOLD), SAFE 1 s after its last demand
+    changes = [(round(t, 6), m.detail) for t, m in events if m.kind == "fcc_state"]
+    assert [c[1].split(" at ")[0] for c in changes] == ["FCC demand state waiting -> ok", "FCC demand state ok -> hold",
+                                                        "FCC demand state hold -> safe"], changes
+    assert [c[0] for c in changes] == [0.0, 1.5, 2.5]
+    assert [round(t, 6) for t, m in events if m.kind == "fcc_lockstep_miss"] == [1.5]
     assert_healthy(st)
 
 
 def test_a_second_sender_is_rejected_and_reported_until_the_first_is_silent(tmp_path):
     # fcc_a holds 10 mm up to 2 s; fcc_b sends 30 mm over 1.0-1.5 s (rejected), then from 3.5 s: fcc_a is
     # silent from 2 s (HOLD at 2.1 s, SAFE at 3.0 s), so fcc_b takes over and the demand ramps back
+    # (lock-step, for the same reason as above: fcc_a's silence is then its own, never the machine's load)
     res, (a, b), tr, events, bag = run_with_fccs(tmp_path, [
-        ["sender", "--source", "fcc_a", "--position", "0.01", "--windows", "0-2.0"],
-        ["sender", "--source", "fcc_b", "--position", "0.03", "--windows", "1.0-1.5,3.5-inf"]], duration=6.0)
+        ["sender", "--lockstep", "--source", "fcc_a", "--position", "0.01", "--windows", "0-2.0"],
+        ["sender", "--lockstep", "--source", "fcc_b", "--position", "0.03", "--windows", "1.0-1.5,3.5-inf"]],
+        duration=6.0, pacing="fast", controller={"demand.lockstep": True})
     seen = a["statuses"] + b["statuses"]
     rejected = [s for s in seen if s["rejected_source"] == "fcc_b" and s["source"] == "fcc_a"]
     assert rejected and any("'fcc_b' rejected: 'fcc_a' is the FCC in control" in s["last"] for s in rejected)
@@ -161,8 +169,8 @@ def schedule_value(t: float) -> float:
 def test_safe_entry_exit_and_a_persistent_jump_follow_the_rate_limits(tmp_path):
     from sync_controller.monolithic import System, simulate
 
-    res, (rep,), tr, events, _ = run_with_fccs(tmp_path, [["lockstep", "--schedule", SCHEDULE]], duration=8.0,
-                                               pacing="fast", controller={"demand.lockstep": True})
+    res, (rep,), tr, events, _ = run_with_fccs(tmp_path, [["sender", "--lockstep", "--schedule", SCHEDULE]],
+                                               duration=8.0, pacing="fast", controller={"demand.lockstep": True})
     t, d = tr["t"], tr["demand"]
     ef = tr["ha_force"] - tr["eha_force"]
     rate = slopes(tr)

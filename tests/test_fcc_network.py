@@ -54,6 +54,14 @@ def two_hosts():
             ip("netns", "exec", ns, "ip", "link", "set", "lo", "up")
             ip("netns", "exec", ns, "ip", "addr", "add", f"{addr}/30", "dev", dev)
             ip("netns", "exec", ns, "ip", "link", "set", dev, "up")
+        # Fast DDS leaves out an interface that is not up yet ("All whitelist interfaces were filtered out"):
+        # wait for both ends to carry
+        end = time.monotonic() + 20.0
+        while not all("LOWER_UP" in ip("netns", "exec", ns, "ip", "-o", "link", "show", "dev", dev).stdout
+                      and "state UP" in ip("netns", "exec", ns, "ip", "-o", "link", "show", "dev", dev).stdout
+                      for ns, dev in ((sim, vs), (fcc, vf))):
+            assert time.monotonic() < end, "the veth pair did not come up within 20 s"
+            time.sleep(0.05)
         yield sim, fcc, a_sim, a_fcc, vs
     finally:
         for ns in made:

@@ -211,12 +211,7 @@ class ControllerNode(Node):
         fcc = self.sup.fcc
         why = fcc.offer(float(msg.position), from_stamp(msg.header.stamp) * 1e-9, self._now(), msg.source,
                         int(msg.seq))
-        for kind, severity, detail in fcc.pop_events():
-            if severity == "INFO":  # one call site per severity: rclpy refuses a changing one
-                self.get_logger().info(detail)
-            else:
-                self.get_logger().warn(detail)
-            self._fault(kind, "/fcc/demand", detail, self._now(), severity=getattr(self._Fault, f"SEVERITY_{severity}"))
+        if fcc.events:
             self._status_soon()
         if why is not None:
             self.get_logger().warn(f"rejected demand seq {msg.seq} of '{msg.source}': {why}; demand {fcc.value:.6g} m "
@@ -362,6 +357,7 @@ class ControllerNode(Node):
             self._stepped = True
             self._budget = INTAKE_PER_STEP
             self._take_demands()
+            self._report_sender_events(t_ns * 1e-9)
         t = self.t_now = t_ns * 1e-9
         self.t_next = t + self.dt
         u = self._inputs(t, s)
@@ -405,6 +401,16 @@ class ControllerNode(Node):
                     self._fcc_state_change(self._last_fcc, fcc_state, t)
                 self._last_fcc = fcc_state
                 self._publish_status()
+
+    def _report_sender_events(self, t: float) -> None:
+        """Sender events (log, /faults) at the step that uses the demands: a new run's reset drops those of the
+        demands it replays, so a run reports each once (deterministic in lock-step)."""
+        for kind, severity, detail in self.sup.fcc.pop_events():
+            if severity == "INFO":  # one call site per severity: rclpy refuses a changing one
+                self.get_logger().info(detail)
+            else:
+                self.get_logger().warn(detail)
+            self._fault(kind, "/fcc/demand", detail, t, severity=getattr(self._Fault, f"SEVERITY_{severity}"))
 
     def _fcc_state_change(self, before: str, after: str, t: float) -> None:
         """Log and /faults: SAFE (the FCC was lost) is DEGRADED; any other change is part of a normal run."""
