@@ -18,6 +18,7 @@ misses and FCC state changes on ``/faults``.
 """
 from __future__ import annotations
 
+import re
 import sys
 import time
 from collections import deque
@@ -56,6 +57,7 @@ STATUS_MIN_INTERVAL = 0.1
 INTAKE_PER_STEP = 20
 #: when no control step runs (before and between runs): demands taken per INTAKE_IDLE_PERIOD of wall-clock time
 INTAKE_IDLE, INTAKE_IDLE_PERIOD = 500, 0.05
+_NUMBER = re.compile(r"[-+]?\d[\d.e+-]*")
 
 
 class ControllerNode(Node):
@@ -100,6 +102,8 @@ class ControllerNode(Node):
         self._pending: tuple[int, dict, float] | None = None   # demand.lockstep: a step waiting for its demand
         self._status_wall = 0.0
         self._status_due = False
+        self._logged_kinds: dict[str, float] = {}   # kind of rejection -> wall-clock time last logged
+        self._status_kind = ""                     # kind of the last rejection in a published status
         self._inbox: deque[bytes] = deque(maxlen=FCC_DEPTH)   # received demands, not yet taken (raw CDR)
         self._budget = INTAKE_IDLE
         self._stepped = False
@@ -214,9 +218,15 @@ class ControllerNode(Node):
         if fcc.events:
             self._status_soon()
         if why is not None:
-            self.get_logger().warn(f"rejected demand seq {msg.seq} of '{msg.source}': {why}; demand {fcc.value:.6g} m "
-                                   f"stays", throttle_duration_sec=1.0)
-            self._status_soon()
+            # each kind of rejection (the reason without its numbers) in the log at most once a second, and in a
+            # status at once when it differs from the last one published
+            kind = _NUMBER.sub("#", why)
+            now = time.monotonic()
+            if now - self._logged_kinds.get(kind, -1e9) >= 1.0:
+                self._logged_kinds[kind] = now
+                self.get_logger().warn(f"rejected demand seq {msg.seq} of '{msg.source}': {why}; demand "
+                                       f"{fcc.value:.6g} m stays")
+            self._status_soon(force=kind != self._status_kind)
         if self._pending is not None and fcc.has_demand_for(self._pending[0] * 1e-9):
             t_ns, slot, _ = self._pending
             self._pending = None
@@ -429,9 +439,10 @@ class ControllerNode(Node):
         severity = self._Fault.SEVERITY_DEGRADED if after == fcc.SAFE else self._Fault.SEVERITY_INFO
         self._fault("fcc_state", "/fcc/demand", detail, t, severity=severity)
 
-    def _status_soon(self) -> None:
-        """Publish the status now, or at the next timer tick if one went out less than STATUS_MIN_INTERVAL ago."""
-        if time.monotonic() - self._status_wall >= STATUS_MIN_INTERVAL:
+    def _status_soon(self, force: bool = False) -> None:
+        """Publish the status now, or at the next timer tick if one went out less than STATUS_MIN_INTERVAL ago
+        (``force``: less than 10 ms ago, for a new kind of rejection)."""
+        if time.monotonic() - self._status_wall >= (0.01 if force else STATUS_MIN_INTERVAL):
             self._publish_status()
         else:
             self._status_due = True
@@ -443,6 +454,8 @@ class ControllerNode(Node):
     def _publish_status(self) -> None:
         self._status_wall = time.monotonic()
         self._status_due = False
+        if self.sup.fcc is not None:
+            self._status_kind = _NUMBER.sub("#", self.sup.fcc.last_rejection)
         s = self._Status()
         s.header.stamp = to_stamp(round(self.t_now * 1e9))
         s.controller = self.sup.controller.name
