@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -52,3 +54,18 @@ def short_fcc_profile(tmp_path) -> Path:
     path = tmp_path / "short_profile.yaml"
     path.write_text(SHORT_FCC_PROFILE)
     return path
+
+
+def stop_process_groups(procs, grace: float = 10.0) -> None:
+    """SIGINT to each ``(Popen, log file)`` still running (its process group: start_new_session=True), SIGKILL
+    after ``grace`` s; reap all, close the logs."""
+    for p, _ in procs:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGINT)
+    for p, log in procs:
+        try:
+            p.wait(timeout=grace)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+        log.close()

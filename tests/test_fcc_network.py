@@ -13,18 +13,21 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
+from conftest import stop_process_groups
 
-from sync_controller.runner import free_domain_id, loopback_env, resolve_executable
+from sync_controller.runner import RunConfig, RunError, free_domain_id, loopback_env, run_scenario
 
 HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
 def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     return subprocess.run(["ip", *args], capture_output=True, text=True, check=check, timeout=30)
 
@@ -70,62 +73,76 @@ def two_hosts():
         assert not any(ns in left.split() for ns in made), f"namespaces left behind: {left}"
 
 
-def test_fcc_in_another_namespace_completes_its_profile_over_the_veth_only(tmp_path, two_hosts,
-                                                                           short_fcc_profile):
+def readme_two_host_lines(a_sim: str, a_fcc: str, domain: int) -> tuple[str, str]:
+    """The README's two-host block (simulator line, FCC line), its addresses and domain replaced by ours."""
+    from test_readme import README, TWO_HOSTS, commands, sh_blocks
+
+    blocks = [commands(body) for _, body in sh_blocks(README.read_text())]
+    two = [cmds for cmds in blocks if any(TWO_HOSTS in c for c in cmds)]
+    assert len(two) == 1 and len(two[0]) == 2, f"README: expected one two-host block of two lines, found {two}"
+    sim_line, fcc_line = two[0]
+    assert " run " in f" {sim_line.replace('/', ' ')} " and "fcc_emulator" in fcc_line, two[0]
+
+    def ours(line: str) -> str:
+        line = re.sub(r"\b10\.0\.0\.1\b", a_sim, re.sub(r"\b10\.0\.0\.2\b", a_fcc, line))
+        line = line.replace("--domain-id 42", f"--domain-id {domain}").replace("ROS_DOMAIN_ID=42",
+                                                                               f"ROS_DOMAIN_ID={domain}")
+        assert "10.0.0." not in line and " 42" not in line and "=42" not in line, line
+        return line
+
+    return ours(sim_line), ours(fcc_line)
+
+
+def test_fcc_in_another_namespace_completes_its_profile_over_the_veth_only(tmp_path, two_hosts):
+    """The README's two lines, one per namespace; the test adds only where to write (bag, logs, summary)."""
     sim_ns, fcc_ns, a_sim, a_fcc, veth = two_hosts
     domain = free_domain_id()
-    profile = short_fcc_profile
     summary, bag = tmp_path / "fcc_summary.json", tmp_path / "bag"
-
-    def host_env(address: str, peer: str) -> dict[str, str]:
-        base = dict(os.environ, ACTUATION_DDS_ADDRESS=address, ACTUATION_DDS_PEERS=peer)
-        return loopback_env(domain, base)
-
-    sim_env, fcc_env = host_env(a_sim, a_fcc), host_env(a_fcc, a_sim)
-    assert sim_env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
-    assert a_sim in Path(sim_env["FASTRTPS_DEFAULT_PROFILES_FILE"]).read_text()
+    sim_line, fcc_line = readme_two_host_lines(a_sim, a_fcc, domain)
+    sim_line += f" --record {bag} --out-dir {tmp_path}"
+    assert fcc_line.endswith("'"), fcc_line
+    fcc_line = fcc_line[:-1] + f" -p summary:={summary}'"
+    # the shell the README's lines are typed into: this checkout's, after `source scripts/env.sh` (loopback)
+    shell_env = {k: v for k, v in os.environ.items() if not k.startswith(("ACTUATION_DDS_", "ROS_DOMAIN_ID"))}
     sniffed = tmp_path / "sniffed.json"
     procs = []
 
-    def start(ns: str, argv: list[str], env: dict[str, str], name: str) -> subprocess.Popen:
+    def start(ns: str, argv: list[str], name: str) -> subprocess.Popen:
         log = open(tmp_path / f"{name}.log", "wb")
-        p = subprocess.Popen(["ip", "netns", "exec", ns, *argv], env=env, stdout=log, stderr=subprocess.STDOUT,
-                             start_new_session=True)
+        p = subprocess.Popen(["ip", "netns", "exec", ns, *argv], env=shell_env, cwd=ROOT, stdout=log,
+                             stderr=subprocess.STDOUT, start_new_session=True)
         procs.append((p, log))
         return p
 
+    def shell(line: str) -> list[str]:
+        return ["bash", "-c", f"set -eo pipefail\nsource scripts/env.sh\n{line}\n"]
+
     try:
-        sniff = start(sim_ns, [sys.executable, str(HERE / "netns_sniff.py"), veth, str(sniffed)], sim_env, "sniff")
+        start(sim_ns, [sys.executable, str(HERE / "netns_sniff.py"), veth, str(sniffed)], "sniff")
         time.sleep(0.5)
-        emu = start(fcc_ns, [str(resolve_executable("sync_controller", "fcc_emulator")), "--ros-args", "-p",
-                             "use_sim_time:=true", "-p", f"profile:={profile}", "-p", f"summary:={summary}"],
-                    fcc_env, "fcc_emulator")
-        run = start(sim_ns, [str(resolve_executable("sync_controller", "run")), "--scenario", "step", "--duration",
-                             "6", "--pacing", "realtime", "--set", "sync_controller.demand.source=topic",
-                             "--record", str(bag), "--out-dir", str(tmp_path), "--domain-id", str(domain)],
-                    sim_env, "run")
-        assert run.wait(timeout=600) == 0, (tmp_path / "run.log").read_text()
-        assert emu.wait(timeout=60) == 0, (tmp_path / "fcc_emulator.log").read_text()
+        emu = start(fcc_ns, shell(fcc_line), "fcc_emulator")
+        run = start(sim_ns, shell(sim_line), "run")
+        assert run.wait(timeout=900) == 0, (tmp_path / "run.log").read_text()
+        assert emu.wait(timeout=120) == 0, (tmp_path / "fcc_emulator.log").read_text()
     finally:
-        for p, _ in procs:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGINT)
-        for p, log in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-            log.close()
+        stop_process_groups(procs)
     # the FCC on the other host ran its whole profile against the simulator, and every demand was taken
     s = json.loads(summary.read_text())
-    assert s["profile_start_s"] is not None and s["samples"] >= 2000, s
-    # (its 200 demands at 100 Hz; the status it quotes is up to a wall-clock second old)
-    assert s["demands_rejected"] == 0 and s["demands_accepted"] >= 100, s
-    from bags.traces import load_trace
+    assert s["profile_done"] and s["profile_start_s"] is not None, s
+    assert s["demands_rejected"] == 0, s
+    from bags.traces import load_trace, read_columns
 
+    # every demand the FCC sent reached the controller and was accepted (none rejected nor lost)
+    c = read_columns(bag, {"/controller/state": ["demand"]}, "the demand counters", decode=["/controller/status"])
+    last = c["/controller/status"]["messages"][-1]
+    assert last.demands_rejected == 0 and last.demands_lost == 0 and last.demands_accepted >= 500, last
     tr = load_trace(bag)
-    assert max(tr["demand"]) == pytest.approx(0.02)       # the FCC's 20 mm step, from the other host
+    # the example profile (sync_controller/config/fcc_profile.yaml) from the other host: its 20 mm step, its ramp
+    # to -10 mm held 0.5 s, its sweep of 4 mm about -10 mm
+    assert max(tr["demand"]) == pytest.approx(0.02, abs=1e-9), s
+    held = tr["t"][np.abs(tr["demand"] + 0.01) < 1e-9]
+    assert held.size and held[-1] - held[0] >= 0.4, s
+    assert min(tr["demand"]) == pytest.approx(-0.014, abs=2e-4), s
     # every frame on the veth: IPv4 between the two addresses (and their ARP), nothing else
     seen = json.loads(sniffed.read_text())
     pair = {f"{a_sim}>{a_fcc}", f"{a_fcc}>{a_sim}"}
@@ -133,7 +150,7 @@ def test_fcc_in_another_namespace_completes_its_profile_over_the_veth_only(tmp_p
     assert set(seen["arp"]) <= pair and not seen["other"], seen
 
 
-def test_network_mode_variables_are_checked_and_the_profile_keeps_to_them(tmp_path):
+def test_network_mode_variables_are_checked_and_the_profile_keeps_to_them(tmp_path, monkeypatch):
     import xml.etree.ElementTree as ET
 
     from actuation_core.dds import DDSConfigError, network_mode, network_profile
@@ -165,9 +182,13 @@ def test_network_mode_variables_are_checked_and_the_profile_keeps_to_them(tmp_pa
                          env=dict(os.environ, ACTUATION_DDS_ADDRESS="10.0.0.300", ACTUATION_DDS_PEERS="10.0.0.1"),
                          capture_output=True, text=True, timeout=60)
     assert res.returncode != 0 and "ACTUATION_DDS_ADDRESS = '10.0.0.300'" in res.stderr, res
-    res = subprocess.run(["bash", "-c", f"source {root_dir}/scripts/env.sh && echo $ROS_AUTOMATIC_DISCOVERY_RANGE "
-                          f"$FASTRTPS_DEFAULT_PROFILES_FILE"], env=dict(os.environ, **env),
-                         capture_output=True, text=True, timeout=60)
-    assert res.returncode == 0, res.stderr
-    rng, profile = res.stdout.split()
-    assert rng == "SYSTEM_DEFAULT" and "<address>10.0.0.2</address>" in Path(profile).read_text()
+    # an address that is not this host's (Fast DDS would only log "All whitelist interfaces were filtered out" and
+    # discover nothing): env.sh and the runner refuse it, naming it; the namespace test above runs both with an
+    # address of their host
+    res = subprocess.run(["bash", "-c", f"source {root_dir}/scripts/env.sh && echo $ROS_AUTOMATIC_DISCOVERY_RANGE"],
+                         env=dict(os.environ, **env), capture_output=True, text=True, timeout=60)
+    assert res.returncode != 0 and "ACTUATION_DDS_ADDRESS = '10.0.0.2' is not an address of this host" in res.stderr, res
+    monkeypatch.setenv("ACTUATION_DDS_ADDRESS", "10.0.0.2")
+    monkeypatch.setenv("ACTUATION_DDS_PEERS", "10.0.0.1")
+    with pytest.raises(RunError, match="ACTUATION_DDS_ADDRESS = '10.0.0.2' is not an address of this host"):
+        run_scenario(RunConfig(scenario="step", duration=1.0, out_dir=tmp_path, quiet=True))

@@ -8,9 +8,10 @@ commands find ``.venv`` and ``scripts`` where the README says they are, and the 
 (``bags_out/``, ``runs/``, ...) land in the copy. The block runs as one ``bash -e`` script: a
 failing command fails the test, with the block's output.
 
-Skipped, with the reason in the skip message: the two full set-up commands (``scripts/demo``,
-``scripts/test``: they rebuild the venv and run the demo or this very suite, minutes each; CI runs
-``scripts/test`` itself), and a ``ros2 run`` block when ros2cli is not installed (it needs a full ROS 2
+Skipped, with the reason in the skip message: the block for two hosts (network mode: run by
+``tests/test_fcc_network.py`` between two network namespaces), the two full set-up commands
+(``scripts/demo``, ``scripts/test``: they rebuild the venv and run the demo or this very suite,
+minutes each; CI runs ``scripts/test`` itself), and a ``ros2 run`` block when ros2cli is not installed (it needs a full ROS 2
 install, which the project does not depend on; with ``ros2`` on PATH the block runs, each line its
 own process as in its own terminal).
 """
@@ -24,11 +25,15 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import stop_process_groups
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 #: commands that set everything up from scratch (see the module docstring)
 FULL_SETUP = ("scripts/demo", "scripts/test")
+#: a block for two hosts (the network mode of actuation_core.dds): run between two network namespaces by
+#: tests/test_fcc_network.py, never here (its addresses are not this host's)
+TWO_HOSTS = "ACTUATION_DDS_ADDRESS="
 #: entries of the checkout not linked into the copy: what the commands write, and git's own
 NOT_LINKED = {".git", "bags_out", "runs", "study_out"}
 
@@ -83,6 +88,10 @@ def _params():
             marks.append(pytest.mark.skip(
                 reason=f"{', '.join(full)}: full set-up from scratch (rebuilds .venv, then runs the demo or this "
                        f"whole suite, minutes each); CI runs scripts/test itself"))
+        if any(TWO_HOSTS in c for c in cmds):
+            marks.append(pytest.mark.skip(
+                reason=f"README line {line}: two hosts (network mode); tests/test_fcc_network.py runs this block "
+                       f"between two network namespaces joined by a veth pair"))
         out.append(pytest.param(line, cmds, id=label, marks=marks))
     return out
 
@@ -128,16 +137,7 @@ def _run_ros2_block(cmds: list[str], cwd: Path, env: dict[str, str], tmp: Path) 
             pytest.fail("the ros2 run block did not finish 5 s of simulated time in 300 s:\n"
                         + "\n".join(p.read_text(errors="replace")[-2000:] for p in logs))
     finally:
-        for p, log in procs:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGINT)
-        for p, log in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-            log.close()
+        stop_process_groups(procs)
 
 
 @pytest.mark.parametrize("line, cmds", _params())

@@ -9,8 +9,9 @@
   uses that interface only (no loopback, no shared memory, no other interface);
 - ``ACTUATION_DDS_PEERS``: the other hosts' addresses, comma separated.
 
-Discovery is unicast to those addresses (this host's own included, for its other processes) and
-multicast is off, so nothing goes to any other address. :func:`network_profile` writes the Fast
+``ACTUATION_DDS_ADDRESS`` must be an address of this host (:func:`check_local`: ``env.sh`` and the
+runner refuse another, naming it). Discovery is unicast to those addresses (this host's own
+included, for its other processes) and multicast is off, so nothing goes to any other address. :func:`network_profile` writes the Fast
 DDS profile; ``source scripts/env.sh`` (and every process a runner starts, through
 ``actuation_core.ros.loopback_env``) uses it with ``ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT``,
 which leaves discovery to the profile. Every host must use the same ``ROS_DOMAIN_ID``; allow UDP
@@ -24,12 +25,14 @@ from __future__ import annotations
 import hashlib
 import ipaddress
 import os
+import socket
 import sys
 import tempfile
 from pathlib import Path
 from typing import Mapping, Sequence
 
-__all__ = ["ADDRESS_VAR", "PEERS_VAR", "network_mode", "network_profile", "write_network_profile", "DDSConfigError"]
+__all__ = ["ADDRESS_VAR", "PEERS_VAR", "network_mode", "check_local", "network_profile", "write_network_profile",
+           "DDSConfigError"]
 
 ADDRESS_VAR, PEERS_VAR = "ACTUATION_DDS_ADDRESS", "ACTUATION_DDS_PEERS"
 #: DDS participants per host that unicast discovery reaches (Fast DDS's default is 4; a run has 6 to 8)
@@ -62,6 +65,21 @@ def network_mode(env: Mapping[str, str]) -> tuple[str, tuple[str, ...]] | None:
     if not peers:
         raise DDSConfigError(f"{ADDRESS_VAR} is set but {PEERS_VAR} is empty: list the other hosts' addresses")
     return address, peers
+
+
+def check_local(address: str) -> None:
+    """Raise :class:`DDSConfigError` unless ``address`` is an address of one of this host's interfaces.
+
+    Fast DDS given an address that is not this host's only logs "All whitelist interfaces were
+    filtered out" and goes on without a locator (nothing is discovered, no error): refuse before.
+    """
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind((address, 0))
+        except OSError as exc:
+            raise DDSConfigError(f"{ADDRESS_VAR} = {address!r} is not an address of this host ({exc.strerror}): "
+                                 f"set it to this host's own address on the network it shares with "
+                                 f"{PEERS_VAR}") from None
 
 
 def network_profile(address: str, peers: Sequence[str]) -> str:
@@ -122,6 +140,8 @@ def write_network_profile(address: str, peers: Sequence[str], directory: str | o
 def main() -> int:
     try:
         mode = network_mode(os.environ)
+        if mode is not None:
+            check_local(mode[0])
     except DDSConfigError as exc:
         print(f"actuation_core.dds: {exc}", file=sys.stderr)
         return 2

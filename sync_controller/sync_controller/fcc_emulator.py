@@ -201,6 +201,7 @@ class FCCEmulator(Node):
         n = max(1, s["samples"])
         st = self.status
         return {"samples": s["samples"], "demands_sent": self.seq, "profile_start_s": self.t0,
+                "profile_done": self.profile_done,
                 "force_fighting_max_N": s["ef_max"], "force_fighting_rms_N": math.sqrt(s["ef_sq"] / n),
                 "tracking_error_max_m": s["err_max"], "tracking_error_rms_m": math.sqrt(s["err_sq"] / n),
                 "demands_accepted": int(st.demands_accepted) if st else None,

@@ -24,6 +24,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from actuation_core.dds import DDSConfigError, check_local, network_mode
 from actuation_core.params import default_params_file, yaml_value
 from actuation_core.ros import loopback_env
 from actuation_core.topics import RECORDED
@@ -185,7 +186,13 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     logs = Path(cfg.out_dir) / "logs" / f"{cfg.scenario}-{cfg.controller}-{stamp}-d{domain}"
     logs.mkdir(parents=True, exist_ok=True)
-    env = loopback_env(domain)
+    try:  # the network mode (actuation_core.dds): valid variables and an address of this host
+        env = loopback_env(domain)
+        mode = network_mode(env)
+        if mode is not None:
+            check_local(mode[0])
+    except DDSConfigError as exc:
+        raise RunError(str(exc)) from None
     over = _overrides(cfg)
     plan = []
     for node, (pkg, exe) in zip((n for n, _ in PLANT_NODES), PLANT_NODES):
