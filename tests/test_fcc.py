@@ -275,7 +275,13 @@ def test_misbehaving_fcc_is_rejected_and_nothing_is_lost(tmp_path):
     import yaml
 
     topics = yaml.safe_load((bag / "recording_summary.yaml").read_text())["topics"]
-    assert topics["/fcc/demand"]["count"] > 10000   # the flood is in the bag too
+    # the flood is in the bag too, and what its depth-10 writer dropped before the recorder took it is counted
+    # missing by seq, never silently gone (how much it drops depends on the load: 6005 of 20504 in a run of 28 s
+    # of wall time, 11607 in one of 53 s in the full suite)
+    fd = topics["/fcc/demand"]
+    assert fd["first_seq"] == 0 and fd["last_seq"] == report["total"] - 1 and fd["out_of_order"] == 0, fd
+    assert fd["count"] + fd["missing"] == report["total"], fd
+    assert fd["count"] > report["total"] - report["sent"]["flood"], fd
     for name in ("/ha/state", "/eha/state", "/surface/state", "/actuators/command", "/controller/state"):
         assert topics[name]["count"] == 6001 and topics[name]["missing"] == 0, (name, topics[name])
 
