@@ -31,7 +31,7 @@ def distributed(run_dir):
             bag = run_dir / f"{scenario}-{controller}"
             res = run_scenario(RunConfig(scenario=scenario, controller=controller, duration=5.0, record=bag,
                                          out_dir=run_dir, quiet=True))
-            assert res.ok, res.message
+            assert res.verdict == "nominal", res.text()
             cache[key] = bag
         return cache[key]
 
@@ -69,3 +69,16 @@ def stop_process_groups(procs, grace: float = 10.0) -> None:
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
         log.close()
+
+
+def assert_verdict(res, must=(), may=()) -> None:
+    """The verdict of ``res`` (a RunResult): every reason beyond nominal is a ``/faults`` event of a kind in
+    ``must`` or ``may``, or a reason of a kind in ``may`` (e.g. ``deadline_missed``: a realtime run on a loaded
+    machine is degraded as a real-time run); each kind in ``must`` is among them. Without any, nominal."""
+    from actuation_core.verdict import NOMINAL  # noqa: PLC0415
+
+    def kind(r) -> str:
+        return r.detail.split(" ", 1)[0] if r.kind == "fault" else r.kind
+
+    seen = {kind(r) for r in res.unexpected(NOMINAL)}
+    assert seen <= set(must) | set(may) and set(must) <= seen, res.text()

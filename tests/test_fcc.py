@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import assert_verdict
 from sync_controller.demand import FCCDemand
 from sync_controller.fcc_profile import ProfileError, load_profile
 from sync_controller.runner import RunConfig, free_domain_id, loopback_env, resolve_executable, run_scenario
@@ -207,7 +208,7 @@ def test_scripted_run_with_the_fcc_emulator(tmp_path):
         res = run_scenario(RunConfig(scenario="step", duration=7.0, pacing="realtime", domain_id=domain,
                                      out_dir=tmp_path, quiet=True,
                                      extra={"sync_controller": {"demand.source": "topic"}}))
-        assert res.ok, res.message
+        assert not res.unexpected("nominal", allow=("deadline_missed",)), res.text()  # realtime, loaded machine
         emu.wait(timeout=30)
     finally:
         if emu.poll() is None:
@@ -247,7 +248,9 @@ def test_misbehaving_fcc_is_rejected_and_nothing_is_lost(tmp_path):
         if abuser.poll() is None:
             abuser.kill()
         log.close()
-    assert res.ok, res.message                      # every node stayed up to the end
+    # every node stayed up; the wrong-typed publisher is DEGRADED, and so is SAFE if the step at 6 s comes 1 s after
+    # its last accepted demand
+    assert_verdict(res, must=("fcc_wrong_type",), may=("fcc_state", "deadline_missed"))
     assert all(code == 0 for code in res.exit_codes.values()), res.exit_codes
     report = json.loads(out.read_text())
     assert sorted(report["bad_sent"]) == ["inf", "jump", "nan", "stroke"]

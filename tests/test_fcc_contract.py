@@ -30,6 +30,7 @@ import yaml
 
 from bags.traces import load_trace, read_columns
 from sync_controller.demand import FCC_SPECS
+from conftest import assert_verdict
 from sync_controller.runner import RunConfig, free_domain_id, loopback_env, resolve_executable, run_scenario
 
 HERE = Path(__file__).resolve().parent
@@ -39,9 +40,12 @@ OK, HOLD, SAFE = 2, 3, 4
 
 
 def run_with_fccs(tmp_path: Path, clients: list[list[str]], duration: float, pacing: str = "realtime",
-                  controller: dict | None = None, scripts: list[Path] = ()):
+                  controller: dict | None = None, scripts: list[Path] = (), must: tuple[str, ...] = ()):
     """Run the step scenario (no load) with the controller on /fcc/demand, the given FCC clients
-    (tests/fcc_client.py arguments) and further FCC scripts (stopped with SIGINT after the run)."""
+    (tests/fcc_client.py arguments) and further FCC scripts (stopped with SIGINT after the run).
+
+    The run's verdict: nominal but for the /faults events of the kinds ``must`` (all of them there; a realtime
+    run on this loaded machine may also be degraded by ``deadline_missed``)."""
     domain = free_domain_id()
     procs = []
     bag = tmp_path / "bag"
@@ -65,7 +69,7 @@ def run_with_fccs(tmp_path: Path, clients: list[list[str]], duration: float, pac
                 p.kill()
                 p.wait()
             log.close()
-    assert res.ok, res.message
+    assert_verdict(res, must=must, may=("deadline_missed",) if pacing == "realtime" else ())
     for i, (p, _) in enumerate(procs):
         assert p.returncode == 0, (tmp_path / f"fcc{i}.log").read_text()
     reports = [json.loads((tmp_path / f"fcc{i}.json").read_text()) for i in range(len(clients))]
@@ -92,7 +96,8 @@ def test_bad_stamps_are_rejected_with_their_reason_and_never_lock_out(tmp_path):
     # lock-step: on this loaded machine a free-running FCC process lags by more than demand.timeout (0.1 s of
     # simulated time) now and then, and HOLD says so; waiting for it keeps the run independent of the load
     res, (rep,), tr, events, _ = run_with_fccs(tmp_path, [["stamps", "--lockstep", "--windows", "0-1.5"]],
-                                               duration=3.0, pacing="fast", controller={"demand.lockstep": True})
+                                               duration=3.0, pacing="fast", controller={"demand.lockstep": True},
+                                               must=("fcc_state", "fcc_lockstep_miss"))   # SAFE, the miss: DEGRADED
     st = rep["statuses"]
     reasons = {s["last"] for s in st}
     assert any("1e+03 s ahead" in r and "demand.stamp_tolerance" in r for r in reasons), reasons
@@ -124,7 +129,8 @@ def test_a_second_sender_is_rejected_and_reported_until_the_first_is_silent(tmp_
     res, (a, b), tr, events, bag = run_with_fccs(tmp_path, [
         ["sender", "--lockstep", "--source", "fcc_a", "--position", "0.01", "--windows", "0-2.0"],
         ["sender", "--lockstep", "--source", "fcc_b", "--position", "0.03", "--windows", "1.0-1.5,3.5-inf"]],
-        duration=6.0, pacing="fast", controller={"demand.lockstep": True})
+        duration=6.0, pacing="fast", controller={"demand.lockstep": True},
+        must=("fcc_sender_rejected", "fcc_state", "fcc_lockstep_miss"))   # DEGRADED: fcc_b, SAFE, the step at 2 s
     seen = a["statuses"] + b["statuses"]
     rejected = [s for s in seen if s["rejected_source"] == "fcc_b" and s["source"] == "fcc_a"]
     assert rejected and any("'fcc_b' rejected: 'fcc_a' is the FCC in control" in s["last"] for s in rejected)
@@ -145,7 +151,7 @@ def test_a_second_sender_is_rejected_and_reported_until_the_first_is_silent(tmp_
 
 def test_2000_demands_in_one_second_are_all_accounted_for(tmp_path):
     res, (rep,), tr, _, bag = run_with_fccs(tmp_path, [["burst", "--windows", "0.5-3.0", "--count", "2000"]],
-                                            duration=5.0)
+                                            duration=5.0, must=("fcc_state",))   # SAFE after the burst
     last = rep["statuses"][-1]
     # every tenth demand of the burst is NaN: rejected with its reason; none lost, none unaccounted for
     assert last["rejected"] == 200 and "not finite" in last["last"]
@@ -170,7 +176,8 @@ def test_safe_entry_exit_and_a_persistent_jump_follow_the_rate_limits(tmp_path):
     from sync_controller.monolithic import System, simulate
 
     res, (rep,), tr, events, _ = run_with_fccs(tmp_path, [["sender", "--lockstep", "--schedule", SCHEDULE]],
-                                               duration=8.0, pacing="fast", controller={"demand.lockstep": True})
+                                               duration=8.0, pacing="fast", controller={"demand.lockstep": True},
+                                               must=("fcc_state",))   # SAFE: DEGRADED
     t, d = tr["t"], tr["demand"]
     ef = tr["ha_force"] - tr["eha_force"]
     rate = slopes(tr)

@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 from conftest import stop_process_groups
 
+from actuation_core.verdict import DEGRADED, EXIT_CODES, NOMINAL
 from sync_controller.runner import RunConfig, RunError, free_domain_id, loopback_env, run_scenario
 
 HERE = Path(__file__).resolve().parent
@@ -122,7 +123,9 @@ def test_fcc_in_another_namespace_completes_its_profile_over_the_veth_only(tmp_p
         time.sleep(0.5)
         emu = start(fcc_ns, shell(fcc_line), "fcc_emulator")
         run = start(sim_ns, shell(sim_line), "run")
-        assert run.wait(timeout=900) == 0, (tmp_path / "run.log").read_text()
+        # nominal, or degraded as a real-time run only (deadline_missed: this loaded machine), checked below
+        code = run.wait(timeout=900)
+        assert code in (EXIT_CODES[NOMINAL], EXIT_CODES[DEGRADED]), (tmp_path / "run.log").read_text()
         assert emu.wait(timeout=120) == 0, (tmp_path / "fcc_emulator.log").read_text()
     finally:
         stop_process_groups(procs)
@@ -133,7 +136,12 @@ def test_fcc_in_another_namespace_completes_its_profile_over_the_veth_only(tmp_p
     from bags.traces import load_trace, read_columns
 
     # every demand the FCC sent reached the controller and was accepted (none rejected nor lost)
-    c = read_columns(bag, {"/controller/state": ["demand"]}, "the demand counters", decode=["/controller/status"])
+    c = read_columns(bag, {"/controller/state": ["demand"]}, "the demand counters",
+                     decode=["/controller/status", "/run/verdict"])
+    v = c["/run/verdict"]["messages"][-1]
+    beyond = [(k, d) for lvl, k, d in zip(v.reason_level, v.reason_kind, v.reason_detail)
+              if lvl != "info" and k != "deadline_missed"]
+    assert not beyond and v.exit_code == code, (code, list(zip(v.reason_level, v.reason_kind, v.reason_detail)))
     last = c["/controller/status"]["messages"][-1]
     assert last.demands_rejected == 0 and last.demands_lost == 0 and last.demands_accepted >= 500, last
     tr = load_trace(bag)
@@ -187,8 +195,9 @@ def test_network_mode_variables_are_checked_and_the_profile_keeps_to_them(tmp_pa
     # address of their host
     res = subprocess.run(["bash", "-c", f"source {root_dir}/scripts/env.sh && echo $ROS_AUTOMATIC_DISCOVERY_RANGE"],
                          env=dict(os.environ, **env), capture_output=True, text=True, timeout=60)
-    assert res.returncode != 0 and "ACTUATION_DDS_ADDRESS = '10.0.0.2' is not an address of this host" in res.stderr, res
+    not_here = "ACTUATION_DDS_ADDRESS = '10.0.0.2' is not an address of this host"
+    assert res.returncode != 0 and not_here in res.stderr, res
     monkeypatch.setenv("ACTUATION_DDS_ADDRESS", "10.0.0.2")
     monkeypatch.setenv("ACTUATION_DDS_PEERS", "10.0.0.1")
-    with pytest.raises(RunError, match="ACTUATION_DDS_ADDRESS = '10.0.0.2' is not an address of this host"):
+    with pytest.raises(RunError, match=not_here):
         run_scenario(RunConfig(scenario="step", duration=1.0, out_dir=tmp_path, quiet=True))

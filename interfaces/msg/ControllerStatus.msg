@@ -25,3 +25,5 @@ float64 fcc_demand       # its last accepted demand, the target the demand in us
 uint64 demands_lost      # demands never received: gaps in seq, counted from each source's first received demand
 string rejected_source   # last source rejected because another FCC is in control ("" if none)
 uint64 lockstep_misses   # demand.lockstep: control steps that went on without the FCC's demand (HOLD)
+uint64 ha_deadline_misses    # times in this run /ha/state missed its DDS deadline (wall clock): diagnostics (the lock-step waited), never ha_alive
+uint64 eha_deadline_misses   # times in this run /eha/state missed its DDS deadline (wall clock): diagnostics, never eha_alive
