@@ -32,6 +32,7 @@ setup(
             'closed_loop = sync_controller.closed_loop:main',
             'monitor_thresholds = sync_controller.monitor_study:main',
             'study = sync_controller.study:main',
+            'fcc_response = sync_controller.fcc_response:main',
         ],
     },
 )

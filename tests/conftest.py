@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -35,3 +37,48 @@ def distributed(run_dir):
 
     return get
 
+
+#: a 2 s demand profile of the FCC emulator (format: sync_controller/fcc_profile.py): 20 mm step, ramp, chirp
+SHORT_FCC_PROFILE = """rate: 100.0
+segments:
+  - {type: hold, duration: 0.1}
+  - {type: step, position: 0.02, duration: 0.6}
+  - {type: ramp, position: -0.01, duration: 0.5}
+  - {type: sine_sweep, amplitude: 0.004, f0: 1.0, f1: 5.0, duration: 0.8}
+"""
+
+
+@pytest.fixture
+def short_fcc_profile(tmp_path) -> Path:
+    """The path of SHORT_FCC_PROFILE, written for this test."""
+    path = tmp_path / "short_profile.yaml"
+    path.write_text(SHORT_FCC_PROFILE)
+    return path
+
+
+def stop_process_groups(procs, grace: float = 10.0) -> None:
+    """SIGINT to each ``(Popen, log file)`` still running (its process group: start_new_session=True), SIGKILL
+    after ``grace`` s; reap all, close the logs."""
+    for p, _ in procs:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGINT)
+    for p, log in procs:
+        try:
+            p.wait(timeout=grace)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+        log.close()
+
+
+def assert_verdict(res, must=(), may=()) -> None:
+    """The verdict of ``res`` (a RunResult): every reason beyond nominal is a ``/faults`` event of a kind in
+    ``must`` or ``may``, or a reason of a kind in ``may`` (e.g. ``deadline_missed``: a realtime run on a loaded
+    machine is degraded as a real-time run); each kind in ``must`` is among them. Without any, nominal."""
+    from actuation_core.verdict import NOMINAL  # noqa: PLC0415
+
+    def kind(r) -> str:
+        return r.detail.split(" ", 1)[0] if r.kind == "fault" else r.kind
+
+    seen = {kind(r) for r in res.unexpected(NOMINAL)}
+    assert seen <= set(must) | set(may) and set(must) <= seen, res.text()

@@ -10,17 +10,24 @@ from sync_controller.runner import RunConfig, run_scenario
 WALL_CLOCK_TOPICS = {"/sim/status", "/controller/status", "/recorder/status", "/run/verdict"}
 
 
-def contents(bag, run_id: int):
-    """Per topic, (log time, CDR bytes) of every message; the run id (random at every start, in every lock-step
-    message) is blanked: everything else must be the same to the byte."""
+def contents(bag, run_id: int | None = None):
+    """Every message's log time and bytes per topic (but WALL_CLOCK_TOPICS), with the run's id zeroed: a run id
+    is random (actuation_core.integrity), one per run, in every lock-step message and /faults event. Without
+    ``run_id``, the bag's /run/verdict gives it."""
+    from bags.traces import read_columns  # noqa: PLC0415
+
+    if run_id is None:
+        verdicts = read_columns(bag, {"/controller/state": ["demand"]}, "the run id", decode=["/run/verdict"])
+        run_id = int(verdicts["/run/verdict"]["messages"][-1].run_id)
+    assert run_id, f"{bag}: no run id"
+    rid = run_id.to_bytes(8, "little")   # CDR, little endian
     out = {}
     mcap = next(bag.glob("*.mcap"))
-    rid = run_id.to_bytes(8, "little")
-    assert run_id
     with open(mcap, "rb") as f:
         for _, channel, message in make_reader(f).iter_messages():
             if channel.topic not in WALL_CLOCK_TOPICS:
-                out.setdefault(channel.topic, []).append((message.log_time, bytes(message.data).replace(rid, bytes(8))))
+                data = bytes(message.data).replace(rid, bytes(8))
+                out.setdefault(channel.topic, []).append((message.log_time, data))
     return {topic: sorted(msgs) for topic, msgs in out.items()}
 
 

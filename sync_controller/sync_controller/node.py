@@ -7,12 +7,16 @@ computes the commands of the selected controller and publishes them on
 with every component on ``/controller/state``.
 
 Demands come from the built-in scenario profile or, with
-``demand.source: topic``, from an external FCC on ``/fcc/demand`` (validated:
-see :class:`sync_controller.demand.FCCDemand`). Operator services:
+``demand.source: topic``, from an external FCC on ``/fcc/demand`` (sender,
+seq, stamp and value checks, deadlines and rate limits: see
+:class:`sync_controller.demand.FCCDemand`; with ``demand.lockstep`` every
+control step waits for the FCC's demand of that step). Operator services:
 ``/controller/select`` and ``/controller/set_mode``. Status (controller,
-mode, FCC state, rejected demands) on ``/controller/status``. The fault
-monitor (:mod:`sync_controller.monitor`, run by the Supervisor) reports what
-it detects on ``/faults``.
+mode, FCC state and sender, demand counters, actuator health on simulated
+time) on ``/controller/status``; sender changes, rejected senders, lock-step
+misses and FCC state changes on ``/faults``. The fault monitor
+(:mod:`sync_controller.monitor`, run by the Supervisor) reports what it
+detects on ``/faults``.
 
 Samples are taken only from the current run (its id adopted from the first samples of a run, seq 0 at
 t = 0, under the rules of :mod:`actuation_core.integrity`), for the step the controller is at (stamp
@@ -24,16 +28,19 @@ own maths) is reported on ``/faults`` as ``non_finite`` and not sent: the master
 from __future__ import annotations
 
 import math
+import re
 import sys
 import time
+from collections import deque
 
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 
 from actuation_core.integrity import RUN_SPECS, non_finite, refuse_start, run_text
 from actuation_core.params import Spec, positive
-from actuation_core.topics import by_name
+from actuation_core.topics import FCC_DEPTH, by_name
 from actuation_core.ros import Guard, declare_and_validate, from_stamp, qos, run, to_stamp
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
 from eha_plant.model import SPECS as EHA_SPECS, EHAParams
@@ -52,6 +59,17 @@ NODE_SPECS = (
 )
 
 FCC_STATE = {"internal": 0, "waiting": 1, "ok": 2, "hold": 3, "safe": 4}
+#: shortest wall-clock time between two status messages triggered by rejected demands (a flood of bad
+#: demands must not become a flood of status messages); the next timer tick publishes what is left
+STATUS_MIN_INTERVAL = 0.1
+#: demands taken from the intake per control step at most (20 per step: 20 kHz of simulated time at 1 kHz), so
+#: a flooding FCC cannot starve the lock-step; what it sends beyond waits in the intake (FCC_DEPTH demands,
+#: then the oldest go and count as lost by their seq). Taking one costs its deserialisation and checks
+#: (tens of microseconds); queueing it costs a few.
+INTAKE_PER_STEP = 20
+#: when no control step runs (before and between runs): demands taken per INTAKE_IDLE_PERIOD of wall-clock time
+INTAKE_IDLE, INTAKE_IDLE_PERIOD = 500, 0.05
+_NUMBER = re.compile(r"[-+]?\d[\d.e+-]*")
 
 
 class ControllerNode(Node):
@@ -63,6 +81,7 @@ class ControllerNode(Node):
 
         self._Cmd, self._CState, self._Status, self._AState = ActuatorCommand, ControllerState, ControllerStatus, \
             ActuatorState
+        self._Demand = Demand
         v = declare_and_validate(self, NODE_SPECS + DEMAND_SPECS + FCC_SPECS + LIMIT_SPECS + PID_SPECS
                                  + controller_specs() + WATCHDOG_SPECS + INPUT_FAULT_SPECS + RUN_SPECS
                                  + MONITOR_SPECS)
@@ -83,6 +102,7 @@ class ControllerNode(Node):
         self.exit_code = 0
         self.seq = 0
         self.t_now = 0.0
+        self.t_next = 0.0   # the next control step: what a demand received now is used for
         self.dt_ns = round(self.dt * 1e9)
         self.run_id = self.previous_run = 0
         self.past_runs: set[int] = set()
@@ -97,8 +117,17 @@ class ControllerNode(Node):
         self.guard = Guard(self, FaultEvent, self.pub_fault, lambda: round(self.t_now * 1e9))
         self.last_controlled = -1
         self.lost: set[str] = set()
-        self.silent: set[str] = set()      # actuators whose DDS deadline or liveliness was missed
+        self.silent: set[str] = set()      # actuators whose DDS deadline or liveliness was missed (log only)
+        self.deadline_misses = {"ha": 0, "eha": 0}   # times in this run (status: diagnostics, never alive)
         self._last_sample_wall = 0.0
+        self._pending: tuple[int, dict, float] | None = None   # demand.lockstep: a step waiting for its demand
+        self._status_wall = 0.0
+        self._status_due = False
+        self._logged_kinds: dict[str, float] = {}   # kind of rejection -> wall-clock time last logged
+        self._status_kind = ""                     # kind of the last rejection in a published status
+        self._inbox: deque[bytes] = deque(maxlen=FCC_DEPTH)   # received demands, not yet taken (raw CDR)
+        self._budget = INTAKE_IDLE
+        self._stepped = False
         for topic, typ in (("/ha/state", ActuatorState), ("/eha/state", ActuatorState),
                            ("/surface/state", SurfaceState)):
             key = topic.split("/")[1]
@@ -109,17 +138,24 @@ class ControllerNode(Node):
                                      event_callbacks=watch)
         events = SubscriptionEventCallbacks(incompatible_type=self._on_incompatible_type,
                                             incompatible_qos=self._on_incompatible_qos)
-        self.create_subscription(Demand, "/fcc/demand", self._on_demand, qos("/fcc/demand"),
+        self.create_subscription(Demand, "/fcc/demand", self._on_demand_raw, qos("/fcc/demand"), raw=True,
                                  event_callbacks=events)
         self.create_service(SelectController, "/controller/select", self._on_select)
         self.create_service(SetMode, "/controller/set_mode", self._on_set_mode)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(1.0, self._publish_status, clock=wall)
+        self.create_timer(STATUS_MIN_INTERVAL, self._on_status_timer, clock=wall)
+        if self.sup.fcc is not None:
+            self.create_timer(INTAKE_IDLE_PERIOD, self._on_intake_timer, clock=wall)
+        if self.sup.fcc is not None and self.sup.fcc.lockstep:
+            self.create_timer(0.02, self._check_lockstep, clock=wall)
         self._wrong_publishers: set[bytes] = set()
         self.create_timer(0.2, self._check_demand_publishers, clock=wall)
-        self._last_fcc = None
+        self._last_fcc = None if self.sup.fcc is None else "waiting"
+        source = "the scenario"
+        if self.sup.fcc is not None:
+            source = "/fcc/demand" + (" in lock-step" if self.sup.fcc.lockstep else "")
         self.get_logger().info(f"controller '{self.sup.controller.name}' at {v['control_rate']:g} Hz, mode "
-                               f"{self.sup.mode}, demand from {'/fcc/demand' if self.sup.fcc else 'the scenario'}")
+                               f"{self.sup.mode}, demand from {source}")
 
     # -- inputs -----------------------------------------------------------------------------------
     def _on_sample(self, key: str, msg) -> None:
@@ -173,7 +209,7 @@ class ControllerNode(Node):
         if len(self.slot) == 3:
             slot, self.slot = self.slot, {}
             self.last_controlled = t_ns
-            self._control(t_ns, slot)
+            self._step_when_ready(t_ns, slot)
 
     def _new_run(self, run_id: int) -> None:
         """The first samples of a new run: forget the last one."""
@@ -187,9 +223,11 @@ class ControllerNode(Node):
         self.sup.reset()
         self.sup.set_mode(self.initial_mode, 0.0, "start")
         self.seq = 0
-        self.t_now = 0.0
+        self.t_now = self.t_next = 0.0
         self.last_controlled = -1
+        self._pending = None
         self.lost = set()
+        self.deadline_misses = {"ha": 0, "eha": 0}
         self.input_fault.reset()
         self.watchdog.reset()
         self.used = {}
@@ -228,39 +266,109 @@ class ControllerNode(Node):
     def _fault(self, kind: str, target: str, detail: str, t: float | None = None, *, severity: int) -> None:
         self.guard.fault(kind, target, detail, severity, round((self.t_now if t is None else t) * 1e9))
 
+    def _now(self) -> float:
+        """The controller's simulated time for a demand received now: the next control step, which uses it [s].
+
+        Deterministic: a demand the FCC sends on seeing the samples or /clock at t_k can only arrive
+        after the command of step k-1, so it is received at t_k (the lock-step FCC's demand too).
+        """
+        return self.t_next
+
+    def _on_demand_raw(self, data: bytes) -> None:
+        """Queue a demand (cheap), then take what the intake budget allows."""
+        if self.sup.fcc is None:
+            return
+        self._inbox.append(data)
+        self._take_demands()
+
+    def _take_demands(self) -> None:
+        """Offer queued demands: up to INTAKE_PER_STEP per control step, all while a lock-step step waits."""
+        while self._inbox and (self._budget > 0 or self._pending is not None):
+            self._budget -= 1
+            self._on_demand(deserialize_message(self._inbox.popleft(), self._Demand))
+
+    def _on_intake_timer(self) -> None:
+        if not self._stepped:  # no control step since the last tick: not running
+            self._budget = INTAKE_IDLE
+            self._take_demands()
+        self._stepped = False
+
     def _on_demand(self, msg) -> None:
         fcc = self.sup.fcc
-        if fcc is None:
-            return
-        why = fcc.offer(float(msg.position), from_stamp(msg.header.stamp) * 1e-9, self.t_now)
+        why = fcc.offer(float(msg.position), from_stamp(msg.header.stamp) * 1e-9, self._now(), msg.source,
+                        int(msg.seq))
+        if fcc.events:
+            self._status_soon()
         if why is not None:
-            self.get_logger().warn(f"rejected demand seq {msg.seq}: {why}; holding {fcc.value:.6g} m",
-                                   throttle_duration_sec=1.0)
-            self._publish_status()
+            # each kind of rejection (the reason without its numbers) in the log at most once a second, and in a
+            # status at once when it differs from the last one published
+            kind = _NUMBER.sub("#", why)
+            now = time.monotonic()
+            if now - self._logged_kinds.get(kind, -1e9) >= 1.0:
+                self._logged_kinds[kind] = now
+                self.get_logger().warn(f"rejected demand seq {msg.seq} of '{msg.source}': {why}; demand "
+                                       f"{fcc.value:.6g} m stays")
+            self._status_soon(force=kind != self._status_kind)
+        if self._pending is not None and fcc.has_demand_for(self._pending[0] * 1e-9):
+            t_ns, slot, _ = self._pending
+            self._pending = None
+            self._control(t_ns, slot)
+
+    # -- demand.lockstep: each control step waits for the FCC's demand of that step ------------------
+    def _step_when_ready(self, t_ns: int, slot: dict) -> None:
+        fcc = self.sup.fcc
+        if fcc is not None and fcc.lockstep:
+            t = t_ns * 1e-9
+            if fcc.lockstep_resumed(t):
+                self.get_logger().info(f"lock-step: the FCC's demands reach t = {t:.6f} s again: waiting for them "
+                                       f"at every step")
+                self._fault("fcc_lockstep", "/fcc/demand", f"lock-step resumed at t = {t:.6f} s", t,
+                            severity=self._Fault.SEVERITY_INFO)
+            if not fcc.has_demand_for(t):
+                self._pending = (t_ns, slot, time.monotonic())
+                return
+        self._control(t_ns, slot)
+
+    def _check_lockstep(self) -> None:
+        """Wall-clock timer: a step that waited demand.lockstep_timeout goes on without the FCC (HOLD)."""
+        if self._pending is None:
+            return
+        t_ns, slot, since = self._pending
+        fcc = self.sup.fcc
+        if time.monotonic() - since < fcc.lockstep_timeout:
+            return
+        self._pending = None
+        why = fcc.lockstep_missed(t_ns * 1e-9)
+        self.get_logger().warn(why)
+        self._fault("fcc_lockstep_miss", "/fcc/demand", why, t_ns * 1e-9, severity=self._Fault.SEVERITY_DEGRADED)
+        self._control(t_ns, slot)
 
     # -- DDS watchdogs (wall clock): they tell why the lock-step stalls; the sim-time watchdog acts --
     def _running(self) -> bool:
         return self.last_controlled >= 0 and time.monotonic() - self._last_sample_wall < 5.0
 
     def _on_deadline(self, key: str, event) -> None:
+        """Diagnostics only: the alive flags and the A/P fallback follow the sim-time watchdog."""
         if self._running() and key not in self.silent:
             self.silent.add(key)
+            self.deadline_misses[key] += 1
+            self._status_soon()
             self.get_logger().warn(f"{key}_plant: no /{key}/state sample for {by_name(f'/{key}/state').deadline:g} s "
-                                   f"(DDS deadline missed {event.total_count} times): the lock-step waits for it")
-            self._publish_status()
+                                   f"of wall-clock time (DDS deadline missed {event.total_count} times): the "
+                                   f"lock-step waits for it")
 
     def _on_liveliness(self, key: str, event) -> None:
+        """Diagnostics only, like :meth:`_on_deadline`."""
         if event.alive_count == 0 and event.not_alive_count_change > 0:
             self.get_logger().warn(f"{key}_plant lost its DDS liveliness (lease expired): its process may be gone")
             self.silent.add(key)
-            self._publish_status()
 
     def _on_incompatible_type(self, event=None, who: str = "a publisher") -> None:
         why = f"{who} on /fcc/demand has another message type than interfaces/msg/Demand: ignored"
         self.get_logger().error(why)
-        if self.sup.fcc is not None:
-            self.sup.fcc.rejected += 1
+        if self.sup.fcc is not None:  # not a demand: reported, not counted
             self.sup.fcc.last_rejection = why
+        self._fault("fcc_wrong_type", "/fcc/demand", why, severity=self._Fault.SEVERITY_DEGRADED)
         self._publish_status()
 
     def _check_demand_publishers(self) -> None:
@@ -339,7 +447,13 @@ class ControllerNode(Node):
                                         f"periods at t = {t:.3f} s (watchdog.periods)")
 
     def _control(self, t_ns: int, s: dict) -> None:
+        if self.sup.fcc is not None:  # the demands that arrived for this step (received at t_next = t_k)
+            self._stepped = True
+            self._budget = INTAKE_PER_STEP
+            self._take_demands()
+            self._report_sender_events(t_ns * 1e-9)
         t = self.t_now = t_ns * 1e-9
+        self.t_next = t + self.dt
         u = self._inputs(t, s)
         ha, eha, sf = u["ha"], u["eha"], u["surface"]
         m = Measurement(t=t, demand=0.0, ha_position=ha.position, ha_velocity=ha.velocity,
@@ -389,10 +503,48 @@ class ControllerNode(Node):
             fcc_state = self.sup.fcc.state(t)
             if fcc_state != self._last_fcc:
                 if self._last_fcc is not None:
-                    self.get_logger().warn(f"FCC demand state {self._last_fcc} -> {fcc_state} at t = {t:.3f} s")
+                    self._fcc_state_change(self._last_fcc, fcc_state, t)
                 self._last_fcc = fcc_state
                 self._publish_status()
 
+    def _report_sender_events(self, t: float) -> None:
+        """Sender events (log, /faults) at the step that uses the demands: a new run's reset drops those of the
+        demands it replays, so a run reports each once (deterministic in lock-step)."""
+        for kind, severity, detail in self.sup.fcc.pop_events():
+            if severity == "INFO":  # one call site per severity: rclpy refuses a changing one
+                self.get_logger().info(detail)
+            else:
+                self.get_logger().warn(detail)
+            self._fault(kind, "/fcc/demand", detail, t, severity=getattr(self._Fault, f"SEVERITY_{severity}"))
+
+    def _fcc_state_change(self, before: str, after: str, t: float) -> None:
+        """Log and /faults: SAFE (the FCC was lost) is DEGRADED; any other change is part of a normal run."""
+        fcc = self.sup.fcc
+        detail = f"FCC demand state {before} -> {after} at t = {t:.3f} s"
+        if after == fcc.SAFE:
+            detail += (f": no valid demand for {t - fcc.last_arrival:.3f} s (demand.safe_timeout = "
+                       f"{fcc.safe_timeout:g} s); the demand ramps to {fcc.safe_position:g} m at "
+                       f"demand.safe_rate = {fcc.safe_rate:g} m/s")
+        elif after == fcc.HOLD:
+            detail += f": holding {fcc.value:.6g} m"
+        if after in (fcc.HOLD, fcc.SAFE):
+            self.get_logger().warn(detail)
+        else:
+            self.get_logger().info(detail)
+        severity = self._Fault.SEVERITY_DEGRADED if after == fcc.SAFE else self._Fault.SEVERITY_INFO
+        self._fault("fcc_state", "/fcc/demand", detail, t, severity=severity)
+
+    def _status_soon(self, force: bool = False) -> None:
+        """Publish the status now, or at the next timer tick if one went out less than STATUS_MIN_INTERVAL ago
+        (``force``: less than 10 ms ago, for a new kind of rejection)."""
+        if time.monotonic() - self._status_wall >= (0.01 if force else STATUS_MIN_INTERVAL):
+            self._publish_status()
+        else:
+            self._status_due = True
+
+    def _on_status_timer(self) -> None:
+        if self._status_due or time.monotonic() - self._status_wall >= 1.0:
+            self._publish_status()
     def close(self) -> None:
         """At shutdown: log what the last run rejected or ignored (actuation_core.ros.run calls it)."""
         self.guard.end_of_run()
@@ -410,6 +562,10 @@ class ControllerNode(Node):
         self.halted = True
 
     def _publish_status(self) -> None:
+        self._status_wall = time.monotonic()
+        self._status_due = False
+        if self.sup.fcc is not None:
+            self._status_kind = _NUMBER.sub("#", self.sup.fcc.last_rejection)
         s = self._Status()
         s.header.stamp = to_stamp(round(self.t_now * 1e9))
         s.controller = self.sup.controller.name
@@ -422,8 +578,12 @@ class ControllerNode(Node):
         if fcc is not None:
             s.demands_accepted, s.demands_rejected, s.last_rejection = fcc.accepted, fcc.rejected, \
                 fcc.last_rejection
-        s.ha_alive = not ({"ha"} & (self.lost | self.silent))
-        s.eha_alive = not ({"eha"} & (self.lost | self.silent))
+            s.fcc_source, s.fcc_seq, s.fcc_demand = fcc.sender or "", fcc.sender_seq, fcc.value
+            s.demands_lost, s.rejected_source, s.lockstep_misses = fcc.lost, fcc.rejected_sender, \
+                fcc.lockstep_misses
+        s.ha_alive = "ha" not in self.lost
+        s.eha_alive = "eha" not in self.lost
+        s.ha_deadline_misses, s.eha_deadline_misses = self.deadline_misses["ha"], self.deadline_misses["eha"]
         self.pub_status.publish(s)
 
 
