@@ -62,6 +62,15 @@ FAULT_KINDS: dict[str, tuple[str, str, str]] = {
     "sensor_<kind>": ("DEGRADED", "sync_controller", "an injected sensor-path fault (fault.input.*) starts acting"),
     "<fault.kind>": ("DEGRADED", "ha_plant, eha_plant", "an injected plant fault (valve_jam, supply_loss, "
                                                         "torque_loss) starts"),
+    "fault_detected": ("DEGRADED", "sync_controller",
+                       "the fault monitor detected and isolated a plant fault (sync_controller.monitor); "
+                       "the mode_change to active/passive follows"),
+    "fcc_state": ("DEGRADED or INFO", "sync_controller",
+                  "the FCC demand state changed: SAFE (DEGRADED), FCC_OK or HOLD (INFO)"),
+    "fcc_lockstep": ("INFO", "sync_controller", "demand.lockstep: the FCC's demands came back in lock-step"),
+    "fcc_lockstep_miss": ("DEGRADED", "sync_controller",
+                          "demand.lockstep: the FCC's demand of a control step did not come in time"),
+    "fcc_wrong_type": ("DEGRADED", "sync_controller", "a publisher of another message type on /fcc/demand"),
 }
 
 
