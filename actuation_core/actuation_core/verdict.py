@@ -81,7 +81,8 @@ REASONS: dict[str, tuple[str, str, str]] = {
     "not_started": (FAILED, "runner", "not every node was connected within --start-timeout"),
     "interrupted": (FAILED, "runner", "the runner got SIGINT, SIGTERM or SIGHUP and stopped every process"),
     "deadline_missed": ("info/degraded", "runner",
-                        "sync_controller reported an actuator's DDS deadline (0.25 s wall) or liveliness missed: "
+                        "sync_controller counted an actuator's DDS deadline (0.25 s wall) missed (ControllerStatus "
+                        "ha/eha_deadline_misses): "
                         "the lock-step waited for it. Informational with fast pacing (simulated time does not "
                         "depend on the wall clock), degraded with realtime pacing"),
     "record_lost": (INVALID, "runner, analyze",

@@ -37,6 +37,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
+from actuation_core.dds import ADDRESS_VAR, DDSConfigError, check_local, network_mode
 from actuation_core.integrity import MASTER_SPEC, new_master_id
 from actuation_core.params import ParameterError, default_params_file, yaml_value
 from actuation_core.ros import loopback_env
@@ -174,9 +175,11 @@ def free_domain_id() -> int:
 
 
 def _loopback_here() -> None:
-    """The runner's own participant: on loopback, like its children."""
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", loopback_env(0)["FASTRTPS_DEFAULT_PROFILES_FILE"])
+    """The runner's own participant talks as its children do: on loopback, or in the network mode of
+    :mod:`actuation_core.dds` (``ACTUATION_DDS_ADDRESS``: then its nodes are on that address only)."""
+    env = loopback_env(0)
+    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")})
+    os.environ.pop("ROS_STATIC_PEERS", None)
 
 
 # ---------------------------------------------------------------------------------------- options
@@ -449,6 +452,12 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     params = Path(cfg.params_file) if cfg.params_file else default_params_file()
     if not params.is_file():
         raise RunError(f"parameter file {params} does not exist")
+    try:  # the network mode (actuation_core.dds): valid variables and an address of this host
+        mode = network_mode(os.environ)
+        if mode is not None:
+            check_local(mode[0])
+    except DDSConfigError as exc:
+        raise RunError(str(exc)) from None
     say = (lambda *_: None) if cfg.quiet else (lambda msg: print(f"run: {msg}", file=sys.stderr, flush=True))
     t_wall0 = time.monotonic()
     with _Signals() as sigs:
@@ -520,6 +529,8 @@ class _Run:
                     "use_sim_time:=true", "-p", f"profile:={Path(cfg.fcc_profile).resolve()}"]
             if cfg.fcc_summary is not None:
                 argv += ["-p", f"summary:={Path(cfg.fcc_summary).resolve()}"]
+            if over["sync_controller"].get("demand.lockstep") is True:  # the controller waits for each step's demand
+                argv += ["-p", "lockstep:=true"]
             plan.append(("fcc_emulator", argv))
         plan = [step for step in plan if step[0] not in cfg.omit]
         if cfg.reverse:
@@ -564,8 +575,9 @@ class _Run:
         try:
             self.logs = self._logs()
             env = loopback_env(self.domain)
+            where = f"network mode, {env[ADDRESS_VAR]} only" if ADDRESS_VAR in env else "loopback only"
             self.say(f"{cfg.scenario} / {cfg.controller}: {len(plan)} processes on ROS_DOMAIN_ID={self.domain} "
-                     f"(loopback only), logs in {self.logs}")
+                     f"({where}), logs in {self.logs}")
             for name, argv in plan:
                 if self.sigs.got:
                     break
@@ -624,6 +636,11 @@ class _Run:
             if cfg.domain_id is None:
                 self._check_foreign(node, expected)
             if time.monotonic() > deadline:
+                from actuation_core.ros import missing_lockstep_peers  # noqa: PLC0415
+
+                missing = missing_lockstep_peers(node)
+                if missing and "waiting for:" not in last_reason:  # surface_plant's answer already names them
+                    last_reason += "; not seen in the ROS graph: " + ", ".join(missing)
                 self.verdict.add(FAILED, "not_started", f"not ready after {cfg.start_timeout:g} s: {last_reason}")
                 return
             if cfg.record is not None:
@@ -791,8 +808,9 @@ class _Run:
         if not self.started or self.finished is not None:
             return
         t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        for key, alive in (("ha", msg.ha_alive), ("eha", msg.eha_alive)):
-            if not alive and key not in self.silent:
+        # the DDS deadline misses it counts (wall clock), not its alive flags (sim-time watchdog: a lost actuator)
+        for key, misses in (("ha", msg.ha_deadline_misses), ("eha", msg.eha_deadline_misses)):
+            if misses and key not in self.silent:
                 self.silent[key] = t
 
     def _on_clock(self, msg) -> None:
