@@ -59,6 +59,10 @@ FAULT_KINDS: dict[str, tuple[str, str, str]] = {
     "mode_change": ("DEGRADED or INFO", "sync_controller",
                     "active/passive switch after a lost actuator (DEGRADED), or an operator's mode change (INFO)"),
     "stopped_early": ("DEGRADED", "surface_plant", "the run was stopped by /sim/stop before its end"),
+    "realtime_lag": ("DEGRADED or INFO", "surface_plant",
+                     "realtime pacing: simulated time fell behind wall-clock time x sim.speed by more than "
+                     "sim.max_lag (once per run, when it first passes): INFO with sim.on_lag = warn, DEGRADED with "
+                     "degrade, DEGRADED and the run stopped there with stop (actuation_core.pacing)"),
     "sensor_<kind>": ("DEGRADED", "sync_controller", "an injected sensor-path fault (fault.input.*) starts acting"),
     "<fault.kind>": ("DEGRADED", "ha_plant, eha_plant", "an injected plant fault (valve_jam, supply_loss, "
                                                         "torque_loss) starts"),

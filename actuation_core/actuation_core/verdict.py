@@ -80,11 +80,12 @@ REASONS: dict[str, tuple[str, str, str]] = {
                                       "or cut off (the master publishes one every second)"),
     "not_started": (FAILED, "runner", "not every node was connected within --start-timeout"),
     "interrupted": (FAILED, "runner", "the runner got SIGINT, SIGTERM or SIGHUP and stopped every process"),
-    "deadline_missed": ("info/degraded", "runner",
+    "deadline_missed": (INFO, "runner",
                         "sync_controller counted an actuator's DDS deadline (0.25 s wall) missed (ControllerStatus "
-                        "ha/eha_deadline_misses): "
-                        "the lock-step waited for it. Informational with fast pacing (simulated time does not "
-                        "depend on the wall clock), degraded with realtime pacing"),
+                        "ha/eha_deadline_misses): the lock-step waited for it. Informational: with fast pacing "
+                        "simulated time does not depend on the wall clock; with realtime pacing how far the run "
+                        "fell behind the wall clock is judged by the lag policy (sim.max_lag, sim.on_lag: the "
+                        "realtime_lag /faults event)"),
     "record_lost": (INVALID, "runner, analyze",
                     "the bag misses lock-step samples: seq gaps on a topic of the system's nodes (counted by the "
                     "recorder during the run; by analyze in the bag), or samples missing at the start"),

@@ -5,7 +5,11 @@ publishes ``/clock``, starts the run on ``/sim/start`` once every peer is
 connected, and closes each exchange step by solving the coupled interface
 from the two actuators' force maps (see :mod:`actuation_core.coupling`).
 Two pacings: ``fast`` (as fast as the exchange allows) and ``realtime``
-(simulated time follows wall-clock time scaled by ``sim.speed``).
+(simulated time follows wall-clock time scaled by ``sim.speed``). With realtime pacing the lag
+(simulated time behind wall-clock time x speed) is reported in ``/sim/status``, and a lag past
+``sim.max_lag`` is a ``realtime_lag`` event on ``/faults`` whose effect ``sim.on_lag`` chooses (warn,
+degrade, stop: :mod:`actuation_core.pacing`). ``/sim/status`` also carries the step-time statistics
+of the run (median, p99, max wall-clock time of one exchange step).
 
 Run control (``/sim/start``, ``/sim/stop``, ``/sim/reset``): a start draws a new run id
 (:mod:`actuation_core.integrity`) and begins a run at t = 0 in any state but RUNNING (also after
@@ -27,6 +31,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from actuation_core.coupling import InterfaceMap, SurfaceCoupling
+from actuation_core.pacing import LAG_POLICIES, LagPolicy, RealtimePacer, StepStats
 from actuation_core.integrity import MAX_NODES, MAX_STEP, RUN_SPECS, new_master_id, new_run_id, non_finite, run_text
 from actuation_core.params import MAX_SIM_TIME, Spec, positive
 from actuation_core.ros import (Guard, declare_and_validate, float_array, from_stamp, missing_lockstep_peers, qos, run,
@@ -46,6 +51,11 @@ SIM_SPECS = (
     Spec("sim.pacing", "-", "'fast': as fast as possible; 'realtime': simulated time follows wall time", kind=str,
          choices=("fast", "realtime"), default="fast"),
     positive("sim.speed", "-", "realtime pacing: simulated seconds per wall-clock second", default=1.0, high=100.0),
+    positive("sim.max_lag", "s", "realtime pacing: the largest lag (simulated time behind wall-clock time x "
+             "sim.speed) the run may have; past it, sim.on_lag decides", default=0.05, high=MAX_SIM_TIME),
+    Spec("sim.on_lag", "-", "realtime pacing, a lag past sim.max_lag: 'warn' (log, an INFO realtime_lag event: "
+         "the verdict stays nominal), 'degrade' (a DEGRADED realtime_lag event: the run ends degraded), 'stop' "
+         "(the same, and the run is stopped there)", kind=str, choices=LAG_POLICIES, default="degrade"),
     Spec("sim.autostart", "-", "start by itself once every peer is connected (else wait for /sim/start)",
          kind=bool, default=False),
     positive("sim.stall_timeout", "s", "wall-clock time without progress after which the run is declared failed",
@@ -89,6 +99,9 @@ class SurfaceNode(Node):
         self.duration_param = self.duration = v["sim.duration"]
         self.pacing, self.speed = v["sim.pacing"], v["sim.speed"]
         self.stall_timeout = v["sim.stall_timeout"]
+        self.pacer = RealtimePacer(self.h, self.speed)
+        self.lag_policy = LagPolicy(v["sim.max_lag"], v["sim.on_lag"])
+        self.step_stats = StepStats()
         self.coupling = SurfaceCoupling(self.model, self.h, self.nodes)
         self.done = False
         self.exit_code = 0
@@ -137,7 +150,9 @@ class SurfaceNode(Node):
         self.maps: dict[str, object] = {}        # this step's force map of each actuator
         self.command: tuple[float, float] | None = None   # this step's command
         self.wall_start = 0.0
-        self.last_progress = time.monotonic()
+        self.last_progress = self.step_begun = time.monotonic()
+        self.step_stats.reset()
+        self.lag_policy.new_run()
         self.substitutes: dict[str, Substitute] = {}
         self.stood_in: list[str] = []            # in the order they were taken over, sent in every trajectory
         self.gains: dict[str, np.ndarray] = {}
@@ -220,9 +235,13 @@ class SurfaceNode(Node):
         self.steps = max(1, round(self.duration / self.h))
         self.state_code = self._msgs["status"].STATE_RUNNING
         self.message = "running"
-        self.wall_start = time.monotonic()
-        self.get_logger().info(f"start of run {run_text(self.run_id)}: {self.steps} steps of {self.h * 1e3:g} ms")
+        self.pacer.start()
+        self.wall_start = self.pacer.wall_start
+        self.get_logger().info(f"start of run {run_text(self.run_id)}: {self.steps} steps of {self.h * 1e3:g} ms"
+                               + (f", realtime at speed {self.speed:g}, sim.max_lag {self.lag_policy.max_lag:g} s, "
+                                  f"sim.on_lag {self.lag_policy.on_lag}" if self.pacing == "realtime" else ""))
         self._publish_time_and_state(0, np.zeros(self.nodes), next_nodes=self.nodes, start=True)
+        self.step_begun = time.monotonic()
         self._publish_status()
 
     def _end_run(self) -> None:
@@ -351,21 +370,49 @@ class SurfaceNode(Node):
         self.force_h, self.force_e = float(sol.ha_forces[-1]), float(sol.eha_forces[-1])
         self.k += 1
         self.last_progress = time.monotonic()
-        if self.pacing == "realtime":
-            delay = self.wall_start + self.k * self.h / self.speed - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+        self.step_stats.add(self.last_progress - self.step_begun)
+        lag = self.pacer.hold(self.k) if self.pacing == "realtime" else 0.0
         final = self.k >= self.steps
         self._publish_time_and_state(self.k * self.h_ns, sol.positions, next_nodes=0 if final else self.nodes,
                                      load=load)
+        self.step_begun = time.monotonic()
         for w in self.substitutes:
             self._publish_standin_state(w)
+        if self.pacing == "realtime" and self._check_lag(lag):
+            return
         if final:
             self._end_run()
             self.state_code = self._msgs["status"].STATE_FINISHED
             self.message = f"finished {self.k * self.h:g} s"
-            self.get_logger().info(f"{self.message}: real-time factor {self._rtf():.2f}")
+            self.get_logger().info(f"{self.message}: real-time factor {self._rtf():.2f}; {self._timing_text()}")
             self._publish_status()
+
+    # -- realtime honesty -------------------------------------------------------------------------
+    def _timing_text(self) -> str:
+        """The run's step-time statistics (and, realtime, its lag) in one line."""
+        lag = (f"; lag max {self.pacer.lag_max * 1e3:.1f} ms at t = {self.pacer.lag_max_at:.3f} s (sim.max_lag "
+               f"{self.lag_policy.max_lag * 1e3:g} ms)" if self.pacing == "realtime" else "")
+        return self.step_stats.text() + lag
+
+    def _check_lag(self, lag: float) -> bool:
+        """Apply sim.on_lag to a lag [s] (realtime pacing): once per run, when it first passes sim.max_lag.
+        True when the run was stopped."""
+        ev = self.lag_policy.check(lag, self.k * self.h, self.speed)
+        if ev is None:
+            return False
+        self.get_logger().warn(ev.detail)
+        self.guard.fault("realtime_lag", "sim.max_lag", ev.detail,
+                         self._Fault.SEVERITY_INFO if ev.severity == "INFO" else self._Fault.SEVERITY_DEGRADED)
+        if not ev.stop:
+            self._publish_status()
+            return False
+        self._end_run()
+        self.state_code = self._msgs["status"].STATE_FINISHED
+        self.message = (f"stopped at t = {self.k * self.h:.3f} s of {self.duration:g} s: lag {lag * 1e3:.1f} ms past "
+                        f"sim.max_lag = {self.lag_policy.max_lag * 1e3:g} ms (sim.on_lag = stop)")
+        self.get_logger().warn(f"{self.message}; {self._timing_text()}")
+        self._publish_status()
+        return True
 
     def _publish_time_and_state(self, t_ns: int, positions: np.ndarray, next_nodes: int, start: bool = False,
                                 load: float = 0.0) -> None:
@@ -480,8 +527,12 @@ class SurfaceNode(Node):
         s.duration = float(self.duration)
         running = self.state_code == s.STATE_RUNNING
         s.real_time_factor = self._rtf() if self.state_code in (s.STATE_RUNNING, s.STATE_FINISHED) else 0.0
-        s.lag = max(0.0, (time.monotonic() - self.wall_start) * self.speed - self.k * self.h) \
-            if running and self.pacing == "realtime" else 0.0
+        if self.pacing == "realtime":
+            s.lag = self.pacer.lag(self.k * self.h) if running else 0.0
+            s.lag_max, s.max_lag, s.on_lag = self.pacer.lag_max, self.lag_policy.max_lag, self.lag_policy.on_lag
+        st = self.step_stats
+        s.steps = st.n
+        s.step_time_median, s.step_time_p99, s.step_time_max = st.median(), st.p99(), st.max
         s.message = self.message
         self.pub_status.publish(s)
 
@@ -493,6 +544,8 @@ class SurfaceNode(Node):
             if not missing and self.autostart:
                 self.duration = self.duration_param
                 self._start()
+        elif self._running() and self.pacing == "realtime" and self._check_lag(self.pacer.lag(self.k * self.h)):
+            return  # a stalled exchange lags too: the policy acts without waiting for the next step
         elif self._running() and time.monotonic() - self.last_progress > self.stall_timeout:
             t_ns = self.k * self.h_ns
             waiting = [name for name, ok in (("sync_controller command", self.command is not None),

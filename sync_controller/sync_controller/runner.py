@@ -292,6 +292,11 @@ class RunResult:
     run_id: int = 0
     duration: float = 0.0                 # simulated time asked for [s]
     reached: float = 0.0                  # simulated time reached [s]
+    steps: int = 0                        # exchange steps done (surface_plant's last /sim/status)
+    step_time_median: float = 0.0         # wall-clock time of one exchange step [s] (SimStatus.step_time_*)
+    step_time_p99: float = 0.0
+    step_time_max: float = 0.0
+    lag_max: float = 0.0                  # realtime pacing: the run's largest lag [s] (SimStatus.lag_max)
 
     @property
     def ok(self) -> bool:
@@ -307,11 +312,13 @@ class RunResult:
 
     def unexpected(self, verdict: str, allow: Iterable[str] = ()) -> list[Reason]:
         """Reasons that make the run worse than ``verdict``, but for those of the kinds in ``allow``; a test
-        that expects ``verdict`` asserts this is empty (e.g. ``allow=("deadline_missed",)`` for a realtime
-        run on a loaded machine, where a missed DDS deadline makes it degraded as a real-time run)."""
+        that expects ``verdict`` asserts this is empty (e.g. ``allow=("realtime_lag",)`` for a realtime run on
+        a loaded machine, where the lag past ``sim.max_lag`` makes it degraded as a real-time run). A kind in
+        ``allow`` matches a reason of that kind or a ``/faults`` event of that kind (reason kind ``fault``)."""
         rank = LEVELS.index(INFO if verdict == NOMINAL else verdict)
         allow = set(allow)
-        return [r for r in self.reasons if LEVELS.index(r.level) > rank and r.kind not in allow]
+        return [r for r in self.reasons if LEVELS.index(r.level) > rank and r.kind not in allow
+                and not (r.kind == "fault" and r.detail.split(" ", 1)[0] in allow)]
 
     def kinds(self, level: str | None = None) -> list[str]:
         """Kinds of the reasons (of one level)."""
@@ -692,6 +699,7 @@ class _Run:
                 self.finished = msg
                 self.say(f"finished: {msg.message}, real-time factor {msg.real_time_factor:.2f} "
                          f"({time.monotonic() - t_start:.1f} s wall)")
+                self.say(_timing_text(msg))
                 break
             if self._interrupted() or self._dead_node():
                 return
@@ -704,7 +712,8 @@ class _Run:
                 return
             if now - last_print >= 2.0 and msg is not None:
                 last_print = now
-                lag = f", lag {msg.lag * 1e3:.0f} ms" if msg.pacing == "realtime" else ""
+                lag = (f", lag {msg.lag * 1e3:.0f} ms (max {msg.lag_max * 1e3:.0f} ms, sim.max_lag "
+                       f"{msg.max_lag * 1e3:g} ms)" if msg.pacing == "realtime" else "")
                 self.say(f"t = {_sim_s(msg):6.2f} / {cfg.duration:g} s, real-time factor "
                          f"{msg.real_time_factor:.2f}{lag}")
         # 3. the record: wait until the recorder holds the run's last samples
@@ -889,11 +898,11 @@ class _Run:
             name = f"{key}_plant"
             if name in self.lost:
                 continue  # the loss itself is the reason
-            v.add(DEGRADED if realtime else INFO, "deadline_missed",
+            v.add(INFO, "deadline_missed",
                   f"sync_controller reported no /{key}/state sample within the DDS deadline "
                   f"({by_name(f'/{key}/state').deadline:g} s wall) around t = {t:.3f} s: the lock-step waited"
-                  + ("; with realtime pacing the run fell behind the wall clock" if realtime
-                     else " (fast pacing: simulated time is not affected)"), "sync_controller")
+                  + ("; how far the run fell behind the wall clock is judged by sim.max_lag (realtime_lag)"
+                     if realtime else " (fast pacing: simulated time is not affected)"), "sync_controller")
         for name, when in self.kills:
             v.add(INFO, "kill_not_done", f"--kill {name}@{when:g}: the run ended at t = "
                   f"{_sim_s(self.finished or self.status):.3f} s, before that time")
@@ -1051,10 +1060,25 @@ class _Run:
                         domain=self.domain, run_id=self.run_id, duration=float(self.cfg.duration),
                         reached=_sim_s(msg) if msg is not None and self.started else 0.0,
                         real_time_factor=float(getattr(self.finished, "real_time_factor", 0.0) or 0.0))
+        if msg is not None and self.started:
+            res.steps = int(msg.steps)
+            res.step_time_median, res.step_time_p99, res.step_time_max = (
+                float(msg.step_time_median), float(msg.step_time_p99), float(msg.step_time_max))
+            res.lag_max = float(msg.lag_max)
         res.exit_codes = {p.name: p.p.returncode for p in self.procs}
         worst = res.reasons[0] if res.reasons and v.verdict != NOMINAL else None
         res.message = ("finished" if worst is None else f"{v.verdict}: {worst.kind}: {worst.detail}")
         return res
+
+
+def _timing_text(msg) -> str:
+    """The step-time statistics (and, realtime, the lag) of a /sim/status in one line."""
+    line = (f"timing: {msg.steps} exchange steps, step time median {msg.step_time_median * 1e3:.3f} ms, p99 "
+            f"{msg.step_time_p99 * 1e3:.3f} ms, max {msg.step_time_max * 1e3:.3f} ms")
+    if msg.pacing == "realtime":
+        line += (f"; realtime lag max {msg.lag_max * 1e3:.1f} ms (sim.max_lag {msg.max_lag * 1e3:g} ms, "
+                 f"sim.on_lag {msg.on_lag})")
+    return line
 
 
 def _sim_ns(msg) -> int:
