@@ -73,8 +73,8 @@ def stop_process_groups(procs, grace: float = 10.0) -> None:
 
 def assert_verdict(res, must=(), may=()) -> None:
     """The verdict of ``res`` (a RunResult): every reason beyond nominal is a ``/faults`` event of a kind in
-    ``must`` or ``may``, or a reason of a kind in ``may`` (e.g. ``deadline_missed``: a realtime run on a loaded
-    machine is degraded as a real-time run); each kind in ``must`` is among them. Without any, nominal."""
+    ``must`` or ``may``, or a reason of a kind in ``may`` (e.g. ``realtime_lag``: a realtime run on a loaded
+    machine lags past sim.max_lag and is degraded as a real-time run); each kind in ``must`` is among them. Without any, nominal."""
     from actuation_core.verdict import NOMINAL  # noqa: PLC0415
 
     def kind(r) -> str:

@@ -99,8 +99,8 @@ def test_surface_stays_near_the_demand_and_the_bag_is_whole(killed_run):
 def _run(tmp, name, verdict="nominal", **kw):
     bag = tmp / name
     res = run_scenario(RunConfig(duration=5.0, record=bag, out_dir=tmp, quiet=True, **kw))
-    # a realtime run on a loaded machine may miss a DDS deadline (degraded as a real-time run): not this test's
-    assert not res.unexpected(verdict, allow=("deadline_missed",) if kw.get("pacing") == "realtime" else ()), \
+    # a realtime run on a loaded machine may lag past sim.max_lag (degraded as a real-time run): not this test's
+    assert not res.unexpected(verdict, allow=("realtime_lag",) if kw.get("pacing") == "realtime" else ()), \
         res.text()
     assert verdict == "nominal" or res.verdict == verdict, res.text()
     return bag
@@ -247,7 +247,7 @@ def test_controller_switch_through_the_service_is_bumpless(tmp_path):
 
     res, bag, calls = _operated_run(tmp_path, ["1.5:/controller/select:integrated_fuzzy",
                                                "2.0:/controller/select:nonsense"], scenario="step")
-    assert not res.unexpected("nominal", allow=("deadline_missed",)), res.text()  # realtime, loaded machine
+    assert not res.unexpected("nominal", allow=("realtime_lag",)), res.text()  # realtime, loaded machine
     assert [c["success"] for c in calls] == [True, False]
     assert "expected one of pid, integrated_fuzzy" in calls[1]["message"]
     names = [(stamp(m), m.controller) for m in read(bag, "/controller/state")]

@@ -208,7 +208,7 @@ def test_scripted_run_with_the_fcc_emulator(tmp_path):
         res = run_scenario(RunConfig(scenario="step", duration=7.0, pacing="realtime", domain_id=domain,
                                      out_dir=tmp_path, quiet=True,
                                      extra={"sync_controller": {"demand.source": "topic"}}))
-        assert not res.unexpected("nominal", allow=("deadline_missed",)), res.text()  # realtime, loaded machine
+        assert not res.unexpected("nominal", allow=("realtime_lag",)), res.text()  # realtime, loaded machine
         emu.wait(timeout=30)
     finally:
         if emu.poll() is None:
@@ -250,7 +250,7 @@ def test_misbehaving_fcc_is_rejected_and_nothing_is_lost(tmp_path):
         log.close()
     # every node stayed up; the wrong-typed publisher is DEGRADED, and so is SAFE if the step at 6 s comes 1 s after
     # its last accepted demand
-    assert_verdict(res, must=("fcc_wrong_type",), may=("fcc_state", "deadline_missed"))
+    assert_verdict(res, must=("fcc_wrong_type",), may=("fcc_state", "realtime_lag"))
     assert all(code == 0 for code in res.exit_codes.values()), res.exit_codes
     report = json.loads(out.read_text())
     assert sorted(report["bad_sent"]) == ["inf", "jump", "nan", "stroke"]

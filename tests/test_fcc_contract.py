@@ -45,7 +45,7 @@ def run_with_fccs(tmp_path: Path, clients: list[list[str]], duration: float, pac
     (tests/fcc_client.py arguments) and further FCC scripts (stopped with SIGINT after the run).
 
     The run's verdict: nominal but for the /faults events of the kinds ``must`` (all of them there; a realtime
-    run on this loaded machine may also be degraded by ``deadline_missed``)."""
+    run on this loaded machine may also be degraded by a lag past ``sim.max_lag``: ``realtime_lag``)."""
     domain = free_domain_id()
     procs = []
     bag = tmp_path / "bag"
@@ -69,7 +69,7 @@ def run_with_fccs(tmp_path: Path, clients: list[list[str]], duration: float, pac
                 p.kill()
                 p.wait()
             log.close()
-    assert_verdict(res, must=must, may=("deadline_missed",) if pacing == "realtime" else ())
+    assert_verdict(res, must=must, may=("realtime_lag",) if pacing == "realtime" else ())
     for i, (p, _) in enumerate(procs):
         assert p.returncode == 0, (tmp_path / f"fcc{i}.log").read_text()
     reports = [json.loads((tmp_path / f"fcc{i}.json").read_text()) for i in range(len(clients))]

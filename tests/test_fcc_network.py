@@ -123,7 +123,7 @@ def test_fcc_in_another_namespace_completes_its_profile_over_the_veth_only(tmp_p
         time.sleep(0.5)
         emu = start(fcc_ns, shell(fcc_line), "fcc_emulator")
         run = start(sim_ns, shell(sim_line), "run")
-        # nominal, or degraded as a real-time run only (deadline_missed: this loaded machine), checked below
+        # nominal, or degraded as a real-time run only (realtime_lag: this loaded machine), checked below
         code = run.wait(timeout=900)
         assert code in (EXIT_CODES[NOMINAL], EXIT_CODES[DEGRADED]), (tmp_path / "run.log").read_text()
         assert emu.wait(timeout=120) == 0, (tmp_path / "fcc_emulator.log").read_text()
@@ -140,7 +140,7 @@ def test_fcc_in_another_namespace_completes_its_profile_over_the_veth_only(tmp_p
                      decode=["/controller/status", "/run/verdict"])
     v = c["/run/verdict"]["messages"][-1]
     beyond = [(k, d) for lvl, k, d in zip(v.reason_level, v.reason_kind, v.reason_detail)
-              if lvl != "info" and k != "deadline_missed"]
+              if lvl != "info" and not (k == "fault" and d.startswith("realtime_lag"))]
     assert not beyond and v.exit_code == code, (code, list(zip(v.reason_level, v.reason_kind, v.reason_detail)))
     last = c["/controller/status"]["messages"][-1]
     assert last.demands_rejected == 0 and last.demands_lost == 0 and last.demands_accepted >= 500, last
