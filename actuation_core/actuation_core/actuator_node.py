@@ -36,6 +36,7 @@ from actuation_core.integrity import MAX_NODES, MAX_STEP, RUN_SPECS, finite, non
 from actuation_core.lti import LinearModel
 from actuation_core.params import Spec
 from actuation_core.plant_fault import VALVE_JAM, PlantFault, fault_specs
+from actuation_core.steptrace import StepTrace
 from actuation_core.ros import Guard, declare_and_validate, float_array, from_stamp, qos, to_stamp
 
 __all__ = ["ActuatorSpec", "ActuatorNode"]
@@ -67,6 +68,7 @@ class ActuatorNode(Node):
 
         self._State, self._Map, self._Fault = ActuatorState, InterfaceMap, FaultEvent
         self.spec = spec
+        self.trace = StepTrace.from_env(self.get_name())
         values = declare_and_validate(self, spec.specs, prefix=f"{spec.name}.")
         values.update(declare_and_validate(self, fault_specs(spec.faults)))
         values.update(declare_and_validate(self, RUN_SPECS))
@@ -230,6 +232,8 @@ class ActuatorNode(Node):
         if traj is None or self._command is None:
             return
         self._trajectory = None
+        if self.trace is not None:
+            self.trace.mark("in", self._k + 1)
         u, self._next_mode = self._command
         self._command = None
         if self._jammed is not None:  # the spool is stuck where it was: the current has no effect
@@ -312,6 +316,8 @@ class ActuatorNode(Node):
             return
         self._pub_state.publish(st)
         self._seq_state += 1
+        if self.trace is not None:
+            self.trace.mark("out", self._k)
         m = self._Map()
         m.header.stamp = stamp
         m.header.frame_id = self.spec.name

@@ -318,6 +318,9 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
             close = getattr(proc.node, "close", None)
             if close is not None:
                 close()
+            trace = getattr(proc.node, "trace", None)  # actuation_core.steptrace (benchmarks): on when asked
+            if trace is not None:
+                trace.write()
             proc.node.destroy_node()
         rclpy.try_shutdown()
         # leaving: Python resets its own handlers to the default at finalisation, and a SIGINT then (a runner

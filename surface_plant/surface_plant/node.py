@@ -31,6 +31,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from actuation_core.coupling import InterfaceMap, SurfaceCoupling
+from actuation_core.steptrace import StepTrace
 from actuation_core.pacing import LAG_POLICIES, LagPolicy, RealtimePacer, StepStats
 from actuation_core.integrity import MAX_NODES, MAX_STEP, RUN_SPECS, new_master_id, new_run_id, non_finite, run_text
 from actuation_core.params import MAX_SIM_TIME, Spec, positive
@@ -102,6 +103,7 @@ class SurfaceNode(Node):
         self.pacer = RealtimePacer(self.h, self.speed)
         self.lag_policy = LagPolicy(v["sim.max_lag"], v["sim.on_lag"])
         self.step_stats = StepStats()
+        self.trace = StepTrace.from_env(self.get_name())
         self.coupling = SurfaceCoupling(self.model, self.h, self.nodes)
         self.done = False
         self.exit_code = 0
@@ -339,6 +341,8 @@ class SurfaceNode(Node):
                                                               if w not in self.substitutes):
             return
         t_ns = self.k * self.h_ns
+        if self.trace is not None:
+            self.trace.mark("in", self.k)
         uh, ue = self.command
         self.command = None
         xd0 = float(self.xs[0])
@@ -430,6 +434,8 @@ class SurfaceNode(Node):
         if self.stood_in:
             tr.stood_in = self.stood_in
         self.pub_traj.publish(tr)
+        if self.trace is not None:
+            self.trace.mark("out", self.k)
         st = self._msgs["state"]()
         st.header.stamp = stamp
         st.seq = self.k

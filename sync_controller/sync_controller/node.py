@@ -41,6 +41,7 @@ from rclpy.serialization import deserialize_message
 from actuation_core.integrity import RUN_SPECS, non_finite, refuse_start, run_text
 from actuation_core.params import Spec, positive
 from actuation_core.topics import FCC_DEPTH, by_name
+from actuation_core.steptrace import StepTrace
 from actuation_core.ros import Guard, declare_and_validate, from_stamp, qos, run, to_stamp
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
 from eha_plant.model import SPECS as EHA_SPECS, EHAParams
@@ -82,6 +83,7 @@ class ControllerNode(Node):
         self._Cmd, self._CState, self._Status, self._AState = ActuatorCommand, ControllerState, ControllerStatus, \
             ActuatorState
         self._Demand = Demand
+        self.trace = StepTrace.from_env(self.get_name())
         v = declare_and_validate(self, NODE_SPECS + DEMAND_SPECS + FCC_SPECS + LIMIT_SPECS + PID_SPECS
                                  + controller_specs() + WATCHDOG_SPECS + INPUT_FAULT_SPECS + RUN_SPECS
                                  + MONITOR_SPECS)
@@ -447,6 +449,8 @@ class ControllerNode(Node):
                                         f"periods at t = {t:.3f} s (watchdog.periods)")
 
     def _control(self, t_ns: int, s: dict) -> None:
+        if self.trace is not None:
+            self.trace.mark("in", self.seq)
         if self.sup.fcc is not None:  # the demands that arrived for this step (received at t_next = t_k)
             self._stepped = True
             self._budget = INTAKE_PER_STEP
@@ -483,6 +487,8 @@ class ControllerNode(Node):
         cmd.ha_mode = damping if d.ha_mode == "damping" else active
         cmd.eha_mode = damping if d.eha_mode == "damping" else active
         self.pub_cmd.publish(cmd)
+        if self.trace is not None:
+            self.trace.mark("out", self.seq)
         st = self._CState()
         st.header.stamp = stamp
         st.seq = self.seq

@@ -1,0 +1,181 @@
+"""The transport floor of the lock-step: the same processes, hops, topics, QoS, executor and message sizes as the
+distributed run, without any physics (bench only; run by bench/bench_floor.py).
+
+    python bench/floor_node.py ROLE STEPS        # ROLE: surface_plant, ha_plant, eha_plant, sync_controller
+
+Per exchange step, as the real nodes do: surface_plant publishes the trajectory (M = 10 positions), its state,
+``/clock`` and the load; each actuator, holding the trajectory and the command of the step before, publishes
+its state and its force map (M offsets, M command gains, its model state; the M x M surface gains in its first
+map only); the controller, holding the three states, publishes the command and its state; surface_plant,
+holding both maps and the command, closes the step. Messages are built once and only restamped: what is left is
+the cost of rclpy, the executor and DDS. Every process marks its steps (actuation_core.steptrace) when
+ACTUATION_STEP_TRACE is set, and the nodes are named like the real ones, so one breakdown serves both.
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from actuation_core.ros import float_array, qos, run, to_stamp
+from actuation_core.steptrace import StepTrace
+
+M, H_NS = 10, 1_000_000
+
+
+class Floor(Node):
+    def __init__(self, role: str, steps: int) -> None:
+        sim_time = [] if role == "surface_plant" else [Parameter("use_sim_time", value=True)]
+        super().__init__(role, parameter_overrides=sim_time)
+        from interfaces.msg import (ActuatorCommand, ActuatorState, ControllerState, InterfaceMap,  # noqa: PLC0415
+                                    InterfaceTrajectory, Load, SurfaceState)
+        from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: PLC0415
+
+        self.role, self.steps, self.k, self.done, self.final = role, steps, 0, False, False
+        self.trace = StepTrace.from_env(role)
+        self.last = 0.0  # time.monotonic() of the last message (0: none yet)
+        self.wall = Clock(clock_type=ClockType.STEADY_TIME)  # timers on wall time: /clock stops with the run
+        self.create_timer(0.5, self._idle, clock=self.wall)
+        self.have: dict[str, int] = {}
+        pub = lambda typ, topic: self.create_publisher(typ, topic, qos(topic))  # noqa: E731
+        sub = lambda typ, topic, key: self.create_subscription(  # noqa: E731
+            typ, topic, lambda m: self._on(key, m), qos(topic))
+        if role == "surface_plant":
+            self.p = [pub(InterfaceTrajectory, "/surface/interface_trajectory"), pub(SurfaceState, "/surface/state"),
+                      pub(ClockMsg, "/clock"), pub(Load, "/surface/load")]
+            self.traj, self.state, self.clock, self.load = InterfaceTrajectory(), SurfaceState(), ClockMsg(), Load()
+            self.traj.step, self.traj.nodes, self.traj.next_step, self.traj.next_nodes = 1e-3, M, 1e-3, M
+            self.traj.position = float_array(np.linspace(0, 1e-3, M))
+            self.load.profile = "square"
+            self.need = {"ha": "map", "eha": "map", "cmd": "cmd"}
+            sub(InterfaceMap, "/ha/interface_map", "ha")
+            sub(InterfaceMap, "/eha/interface_map", "eha")
+            sub(ActuatorCommand, "/actuators/command", "cmd")
+            self.started = False
+            self.create_timer(0.05, self._try_start, clock=self.wall)
+        elif role in ("ha_plant", "eha_plant"):
+            w = role.split("_")[0]
+            self.p = [pub(ActuatorState, f"/{w}/state"), pub(InterfaceMap, f"/{w}/interface_map")]
+            self.state, self.map = ActuatorState(), InterfaceMap()
+            self.state.header.frame_id = self.map.header.frame_id = w
+            self.map.step, self.map.nodes = 1e-3, M
+            self.offset, self.gain = float_array(np.ones(M)), float_array(np.ones(M))
+            self.x = float_array(np.ones(3 if w == "ha" else 4))
+            self.first_gain = float_array(np.ones(M * M))
+            sub(InterfaceTrajectory, "/surface/interface_trajectory", "traj")
+            sub(ActuatorCommand, "/actuators/command", "cmd")
+        else:
+            self.p = [pub(ActuatorCommand, "/actuators/command"), pub(ControllerState, "/controller/state")]
+            self.cmd, self.cstate = ActuatorCommand(), ControllerState()
+            self.cmd.step = 1e-3
+            self.cstate.controller, self.cstate.mode = "pid", "active_active"
+            sub(ActuatorState, "/ha/state", "ha")
+            sub(ActuatorState, "/eha/state", "eha")
+            sub(SurfaceState, "/surface/state", "surface")
+
+    # -- surface_plant -------------------------------------------------------------------------------
+    def _try_start(self) -> None:
+        if self.started:
+            return
+        p = self.p
+        if p[0].get_subscription_count() >= 2 and p[1].get_subscription_count() >= 1 and \
+                all(self.count_publishers(t) >= 1 for t in ("/ha/interface_map", "/eha/interface_map",
+                                                            "/actuators/command")):
+            self.started = True
+            self._publish_surface(start=True)
+
+    def _publish_surface(self, start: bool = False) -> None:
+        stamp = to_stamp(self.k * H_NS)
+        tr = self.traj
+        tr.header.stamp, tr.seq = stamp, self.k
+        tr.nodes = 0 if start else M
+        final = self.k >= self.steps
+        tr.next_nodes = 0 if final else M
+        self.p[0].publish(tr)
+        if self.trace is not None:
+            self.trace.mark("out", self.k)
+        self.state.header.stamp, self.state.seq = stamp, self.k
+        self.p[1].publish(self.state)
+        self.clock.clock = stamp
+        self.p[2].publish(self.clock)
+        if not final:
+            self.load.header.stamp, self.load.seq = stamp, self.k
+            self.p[3].publish(self.load)
+        if final:
+            self._finish()
+
+    # -- every role ----------------------------------------------------------------------------------
+    def _idle(self) -> None:
+        """Leave 3 s after the last message (the run is over even if its last sample did not come)."""
+        if self.last and time.monotonic() - self.last > 3.0:
+            self.done = True
+
+    def _on(self, key: str, msg) -> None:
+        j = msg.seq
+        self.last = time.monotonic()
+        if self.role == "surface_plant":
+            self.have[key] = j
+            if all(self.have.get(n) == self.k for n in ("ha", "eha", "cmd")):
+                if self.trace is not None:
+                    self.trace.mark("in", self.k)
+                self.k += 1
+                self._publish_surface()
+        elif self.role in ("ha_plant", "eha_plant"):
+            if key == "traj":
+                self.have["traj"], self.final = j, msg.next_nodes == 0
+            else:
+                self.have["cmd"] = j
+            # step k: the trajectory ending at t_k (seq k) and the command of the step before (seq k - 1)
+            if self.have.get("traj") == self.k and (self.k == 0 or self.have.get("cmd") == self.k - 1):
+                self._publish_actuator(self.k)
+        else:
+            self.have[key] = j
+            if all(self.have.get(n) == self.k for n in ("ha", "eha", "surface")):
+                if self.trace is not None:
+                    self.trace.mark("in", self.k)
+                stamp = to_stamp(self.k * H_NS)
+                self.cmd.header.stamp, self.cmd.seq = stamp, self.k
+                self.p[0].publish(self.cmd)
+                if self.trace is not None:
+                    self.trace.mark("out", self.k)
+                self.cstate.header.stamp, self.cstate.seq = stamp, self.k
+                self.p[1].publish(self.cstate)
+                self.k += 1
+                if self.k > self.steps:
+                    self._finish()
+
+    def _finish(self) -> None:
+        """Done: leave in a second (the reliable samples just published still reach their readers)."""
+        self.create_timer(2.0, lambda: setattr(self, "done", True), clock=self.wall)
+
+    def _publish_actuator(self, t: int) -> None:
+        if self.trace is not None and t > 0:
+            self.trace.mark("in", t)
+        stamp = to_stamp(t * H_NS)
+        st, m = self.state, self.map
+        st.header.stamp, st.seq = stamp, t
+        self.p[0].publish(st)
+        if self.trace is not None and not self.final:
+            self.trace.mark("out", t)
+        if self.final:
+            self.k = t + 1
+            self._finish()
+            return
+        m.header.stamp, m.seq = stamp, t
+        m.offset, m.command_gain, m.state = self.offset, self.gain, self.x
+        m.surface_gain = self.first_gain if t == 0 else float_array([])
+        self.p[1].publish(m)
+        self.k = t + 1
+
+
+def main() -> int:
+    role, steps = sys.argv[1], int(sys.argv[2])
+    return run(lambda: Floor(role, steps), args=[])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
