@@ -180,6 +180,11 @@ def test_network_mode_variables_are_checked_and_the_profile_keeps_to_them(tmp_pa
     assert [a.text for a in root.iterfind(".//d:metatrafficUnicastLocatorList//d:address", ns)] == ["10.0.0.2"]
     assert root.find(".//d:metatrafficMulticastLocatorList", ns) is None
     assert root.find(".//d:useBuiltinTransports", ns).text == "false"     # no shared memory, no other UDP
+    # reliable writers heartbeat every 50 ms in both profiles (a missed sample repaired at once, not in 3 s)
+    loop = ET.parse(HERE.parent / "actuation_core" / "config" / "fastdds_loopback.xml").getroot()
+    for profile in (root, loop):
+        w = profile.find(".//d:data_writer[@is_default_profile='true']/d:times/d:heartbeatPeriod", ns)
+        assert (w.find("d:sec", ns).text, w.find("d:nanosec", ns).text) == ("0", "50000000")
     # the runner's environment follows the variables; env.sh refuses bad ones with the reason
     run_env = loopback_env(7, dict(os.environ, **env))
     assert run_env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"

@@ -110,8 +110,8 @@ def test_the_same_stall_within_a_generous_bound_is_nominal_and_its_lag_is_report
     assert p.returncode == 0, p.stderr[-3000:]
     assert "verdict: nominal" in p.stderr and "fault: realtime_lag" not in p.stderr
     tm = timing(p.stderr)
-    # the 2 s pause at speed 0.1 put simulated time about 0.2 s behind (or more: samples the paused process could
-    # not take in are repaired by DDS at the writers' next heartbeat, seconds later; seen: 0.53 s)
+    # the 2 s pause at speed 0.1 put simulated time about 0.2 s behind (measured 0.203 s; 0.50 s with Fast DDS's
+    # default heartbeat period of 3 s, before the profile set 50 ms: the repair after the pause took 3 s more)
     assert tm["lag_max"] > 0.1, tm
     assert tm["steps"] == round(DURATION * 1000) and tm["max_lag"] == 10.0 and tm["on_lag"] == "degrade"
     # the step that waited for the paused controller is the longest; the median is a normal step

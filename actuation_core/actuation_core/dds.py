@@ -119,6 +119,15 @@ def network_profile(address: str, peers: Sequence[str]) -> str:
         </builtin>
       </rtps>
     </participant>
+    <!-- heartbeats every 50 ms, as in fastdds_loopback.xml (a missed sample is repaired at once, not in 3 s) -->
+    <data_writer profile_name="lockstep_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod>
+          <sec>0</sec>
+          <nanosec>50000000</nanosec>
+        </heartbeatPeriod>
+      </times>
+    </data_writer>
   </profiles>
 </dds>
 """

@@ -22,5 +22,16 @@
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
     </participant>
+    <!-- Reliable writers announce what they hold every 50 ms (Fast DDS's default: every 3 s), so a sample a
+         reader missed (a paused or overloaded process) is repaired within a step or two of the pause, not
+         seconds later: measured, a 2 s SIGSTOP of the controller held the lock-step 5.1 s with the default. -->
+    <data_writer profile_name="lockstep_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod>
+          <sec>0</sec>
+          <nanosec>50000000</nanosec>
+        </heartbeatPeriod>
+      </times>
+    </data_writer>
   </profiles>
 </dds>
