@@ -25,8 +25,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'recorder = bags.recorder:main',
-            'play = bags.play:main',
+            'recorder = actuation_core.entry:recorder',
+            'play = actuation_core.entry:play',
             'analyze = bags.analyze:main',
             'recover = bags.recover:main',
         ],

@@ -25,7 +25,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'eha_plant = eha_plant.node:main',
+            'eha_plant = actuation_core.entry:eha_plant',
         ],
     },
 )

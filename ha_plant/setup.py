@@ -25,7 +25,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'ha_plant = ha_plant.node:main',
+            'ha_plant = actuation_core.entry:ha_plant',
         ],
     },
 )

@@ -25,7 +25,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'surface_plant = surface_plant.node:main',
+            'surface_plant = actuation_core.entry:surface_plant',
         ],
     },
 )

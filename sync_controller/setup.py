@@ -25,8 +25,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'sync_controller = sync_controller.node:main',
-            'fcc_emulator = sync_controller.fcc_emulator:main',
+            'sync_controller = actuation_core.entry:sync_controller',
+            'fcc_emulator = actuation_core.entry:fcc_emulator',
             'run = sync_controller.runner:main',
             'monolithic = sync_controller.monolithic:main',
             'study = sync_controller.study:main',

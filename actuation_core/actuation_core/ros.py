@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import array
 import faulthandler
+import gc
 import math
 import os
-import signal
 import sys
 import threading
 import time
@@ -25,6 +25,7 @@ from rclpy.parameter import Parameter
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
+from actuation_core import stop
 from actuation_core.params import ParameterError, Spec, default_params_file, validate
 from actuation_core.topics import Topic, by_name
 
@@ -136,7 +137,7 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     Exit codes: 0 clean stop (SIGINT/SIGTERM/SIGHUP or the node finished), 2 bad
     parameter (the message names it and its accepted range), 1 any other error.
 
-    A signal only sets a flag: the spin loop leaves at the next turn (within
+    A signal only sets a flag (:mod:`actuation_core.stop`): the spin loop leaves at the next turn (within
     ``SPIN_PERIOD``), then the node is closed and destroyed while its context is
     still valid. rclpy's own handlers would shut the context down under a running
     callback, which then fails ("context is invalid") and ends the process with 1.
@@ -147,11 +148,13 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
 
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     proc = _Exit()
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, proc.on_signal)
     threading.Thread(target=proc.watch, name="exit-watchdog", daemon=True).start()
     try:
         proc.node = make_node()
+        # what start-up built lives until the end: out of the collector's way (cheaper collections while
+        # running, none of it traversed again at exit)
+        gc.freeze()
+        stop.arm()  # from here on a signal only sets the flag: the loop below leaves, the node is destroyed
         executor = _executor()
         executor.add_node(proc.node)
         while proc.running():
@@ -163,7 +166,7 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         proc.code = getattr(proc.node, "exit_code", 0)
     finally:
-        proc.stopping.set()
+        stop.STOP.set()
         if proc.node is not None:
             close = getattr(proc.node, "close", None)
             if close is not None:
@@ -191,13 +194,9 @@ class _Exit:
     def __init__(self) -> None:
         self.node: Node | None = None
         self.code = 0
-        self.stopping = threading.Event()
-
-    def on_signal(self, signum: int, frame: Any) -> None:  # noqa: ARG002
-        self.stopping.set()
 
     def running(self) -> bool:
-        return not self.stopping.is_set() and rclpy.ok() and not getattr(self.node, "done", False)
+        return not stop.STOP.is_set() and rclpy.ok() and not getattr(self.node, "done", False)
 
     def watch(self) -> None:
         while self.running():

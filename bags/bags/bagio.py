@@ -18,8 +18,9 @@ receive time in ``log_time`` and the publisher's source time stamp in
 """
 from __future__ import annotations
 
-
+import heapq
 import os
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator, Sequence
@@ -60,10 +61,20 @@ class BagWriter:
         compression, what rosbag2 does with ``--storage-preset-profile``/storage config; the
         metadata's ``compression_mode`` stays empty so every reader sees a plain MCAP file).
     chunk_size : uncompressed bytes per chunk before it is written out.
+    reorder_window : log time [ns] a message is held back before it is written, so that messages
+        which arrive out of log-time order (other publishers, reliable repairs) are written in
+        order: a message goes out once a message with a log time ``reorder_window`` later has come,
+        or when nothing has come for ``reorder_hold`` s of wall-clock time, or at :meth:`close`.
+        0 (default): written as they come. A message older than one already written cannot be
+        placed in order: it is written all the same (never dropped) and counted in
+        :attr:`order_violations`; :attr:`max_lateness_ns` is the largest lateness seen (how far a
+        message's log time was behind the latest one when it came), what the window is sized from.
+    reorder_hold : wall-clock seconds without a new message after which everything held is written.
     """
 
     def __init__(self, path: str | os.PathLike[str], *, compression: str = "none",
-                 chunk_size: int = 1 << 20, library: str = "bags") -> None:
+                 chunk_size: int = 1 << 20, library: str = "bags", reorder_window: int = 0,
+                 reorder_hold: float = 2.0) -> None:
         from mcap.writer import CompressionType, IndexType, Writer
 
         self.path = Path(path)
@@ -96,6 +107,15 @@ class BagWriter:
         self.count = 0
         self.closed = False
         self._add = self._w.add_message
+        self.reorder_window = max(0, int(reorder_window))
+        self.reorder_hold = float(reorder_hold)
+        self._held: list[tuple[int, int, int, bytes, int, int]] = []  # heap: (log_time, n, channel, data, pub, seq)
+        self._n_in = 0
+        self._latest_in = -1          # largest log time received
+        self._latest_out = -1         # largest log time written
+        self._last_in_wall = 0.0
+        self.max_lateness_ns = 0
+        self.order_violations = 0
 
     # -- writing ----------------------------------------------------------------------------
     def add_topic(self, name: str, msgtype: str, *, definition: str, type_hash: str,
@@ -116,19 +136,57 @@ class BagWriter:
         return cid
 
     def write(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
-        """Append one serialized message (times in ns)."""
+        """Append one serialized message (times in ns); held back by the reorder window, if any."""
         if log_time < 0:
             log_time = 0
-        self._add(channel_id, log_time, data, publish_time if publish_time >= 0 else 0, sequence & 0xFFFFFFFF)
+        if log_time < self._latest_in:
+            late = self._latest_in - log_time
+            if late > self.max_lateness_ns:
+                self.max_lateness_ns = late
+        else:
+            self._latest_in = log_time
         self._by_id[channel_id].count += 1
         if self.start_ns is None or log_time < self.start_ns:
             self.start_ns = log_time
         if log_time > self.end_ns:
             self.end_ns = log_time
         self.count += 1
+        pub = publish_time if publish_time >= 0 else 0
+        if not self.reorder_window:
+            self._emit(log_time, channel_id, data, pub, sequence)
+            return
+        self._n_in += 1
+        self._last_in_wall = time.monotonic()
+        heapq.heappush(self._held, (log_time, self._n_in, channel_id, data, pub, sequence))
+        self._release(self._latest_in - self.reorder_window)
+
+    def _emit(self, log_time: int, channel_id: int, data: bytes, pub: int, sequence: int) -> None:
+        if log_time < self._latest_out:
+            self.order_violations += 1
+        else:
+            self._latest_out = log_time
+        self._add(channel_id, log_time, data, pub, sequence & 0xFFFFFFFF)
+
+    def _release(self, upto: int) -> None:
+        """Write every held message with a log time <= ``upto``, in log-time order."""
+        held, pop, emit = self._held, heapq.heappop, self._emit
+        while held and held[0][0] <= upto:
+            t, _, cid, data, pub, seq = pop(held)
+            emit(t, cid, data, pub, seq)
+
+    @property
+    def held(self) -> int:
+        """Messages received but not written yet (reorder window)."""
+        return len(self._held)
 
     def flush(self) -> None:
-        """Write the pending chunk out now (bounds what a crash can lose)."""
+        """Write the pending chunk out now (bounds what a crash can lose).
+
+        Messages inside the reorder window stay held unless nothing came for ``reorder_hold`` s
+        (the stream stopped, e.g. at the end of a run): then they are written too.
+        """
+        if self._held and time.monotonic() - self._last_in_wall >= self.reorder_hold:
+            self._release(self._latest_in)
         self._w.flush()
 
     # -- closing ----------------------------------------------------------------------------
@@ -161,6 +219,8 @@ class BagWriter:
         if self.closed:
             return self.path
         self.closed = True
+        if self._held:
+            self._release(self._latest_in)
         info = self.metadata(custom_data)
         self._w.add_metadata("rosbag2", {"serialized_metadata": yaml.safe_dump(info, sort_keys=False)})
         self._w.finish()

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import importlib
 import os
-import signal
 import struct
 import sys
 from typing import Any, Callable, NoReturn
@@ -170,16 +169,11 @@ def check_env(prog: str) -> None:
               "DDS discovery may leave this machine", file=sys.stderr)
 
 
-def stop_flag() -> list[bool]:
-    """Install SIGINT/SIGTERM handlers that only set a flag; returns it (``[False]`` until a signal).
+def stop_flag() -> "threading.Event":
+    """The process's stop flag (actuation_core.stop), armed: SIGINT/SIGTERM/SIGHUP only set it.
 
     The commands check the flag between two messages, so a signal never interrupts a write or a send.
     """
-    stop = [False]
+    from actuation_core.stop import arm  # noqa: PLC0415
 
-    def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
-        stop[0] = True
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    return stop
+    return arm()

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import gc
 import os
-import signal
 import sys
 import time
 from pathlib import Path
@@ -162,7 +161,7 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
         if a.wait_subscribers:
             deadline = time.monotonic() + a.wait_timeout
             while any(p.get_subscription_count() < a.wait_subscribers for p in pubs.values()):
-                if stop[0]:
+                if stop.is_set():
                     return 130
                 if time.monotonic() > deadline:
                     lack = [t for t, p in pubs.items() if p.get_subscription_count() < a.wait_subscribers]
@@ -181,7 +180,7 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
             pubs_of = {t: pubs[t] for t in topics}
             preload = [(pubs_of[c.topic], ts, raw) for c, ts, raw in iter_raw(reader, topics) if ts >= first_ns]
         pass_no = 0
-        while not stop[0]:
+        while not stop.is_set():
             pass_no += 1
             t_first = None
             n_pass = 0
@@ -202,7 +201,7 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
                         time.sleep(ahead - SPIN_S)
                     while time.perf_counter() < target:
                         pass
-                if stop[0]:
+                if stop.is_set():
                     break
                 pub.publish(raw)
                 late = time.perf_counter() - target  # how late the message went out
@@ -214,7 +213,7 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
                 total += 1
                 n_pass += 1
                 last_ns = ts
-            if not a.loop or stop[0] or n_pass == 0:
+            if not a.loop or stop.is_set() or n_pass == 0:
                 break
             # the next pass starts one bag "step" after the last message of this one
             time.sleep(min(1.0, max(0.0, (last_ns - (t_first or last_ns)) / 1e9 / rate / max(n_pass, 1))))
@@ -223,7 +222,6 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
         # give reliable readers a moment to fetch the last samples before the writers go away
         time.sleep(0.3)
     finally:
-        signal.signal(signal.SIGINT, signal.SIG_DFL)
         rclpy.try_shutdown()
     wall = time.perf_counter() - t_wall0
     if not a.quiet:
@@ -231,7 +229,7 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
               f"(rate x{a.rate:g}); sent late vs the bag's timing: mean "
               f"{(late_sum / total * 1e3) if total else 0:.3f} ms, max {late_max * 1e3:.2f} ms, "
               f"{late_1ms} more than 1 ms late", file=sys.stderr)
-    return 130 if stop[0] else 0
+    return 130 if stop.is_set() else 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -57,7 +57,7 @@ def _run(argv: list[str] | None = None) -> int:
         by_ptr = {s.handle.pointer: (s, t) for s, t in subs}
         t_end = time.monotonic() + a.timeout
         last_rx = None
-        while not stop[0] and time.monotonic() < t_end and not (a.count and len(rows) >= a.count):
+        while not stop.is_set() and time.monotonic() < t_end and not (a.count and len(rows) >= a.count):
             if a.idle and last_rx is not None and time.monotonic() - last_rx > a.idle:
                 break
             ws.clear_entities()

@@ -22,6 +22,13 @@ executor : ``drain`` (default) or ``single``
     subscription in one go (measured: twice the lossless rate of ``single``, rclpy's
     SingleThreadedExecutor, which takes one message per subscription and wait).
 summary : bool (default true) -- print per-topic counts and seq gaps at the end
+reorder_window : float, seconds of log time (default 1.0)
+    Messages come out of log-time order (from different publishers, and reliable DDS repairs a lost
+    sample only at the next heartbeat): each one is held until a message ``reorder_window`` later in
+    log time has come (or nothing came for 2 s wall, or at the end), so the file is in log-time
+    order, as ``mcap doctor --strict-message-order`` wants. The summary reports the largest
+    lateness seen (``max_lateness_s``) and messages that still came later than the window
+    (``order_violations``: written all the same, never dropped). A SIGKILL loses what is held.
 
 Readiness: it publishes on ``/recorder/status`` (std_msgs/String, JSON, transient_local, on every
 change, checked every 50 ms) how many publishers each of its subscriptions has matched. DDS
@@ -58,6 +65,8 @@ _WALL_JUMP_NS = 60 * 1_000_000_000
 _MAX_GAPS_LISTED = 20
 #: minimum history depth of the recorder's subscriptions
 RECORDER_DEPTH = 1000
+#: default reorder window [s of log time]: see the module docstring for how it was sized
+REORDER_WINDOW = 1.0
 #: std_msgs/String (JSON, transient_local): {"node", "bag", "matched_publishers": {topic: n}, "messages"}
 STATUS_TOPIC = "/recorder/status"
 
@@ -223,6 +232,12 @@ class Recorder:
             "messages_lost": sum(s.missing for s in self.stats.values()),
             # seq starts at 0 by definition: a first seq of N means N messages before the recording
             "missed_at_start": sum(s.first_seq or 0 for s in self.stats.values()),
+            # log-time order of the file: how late (behind the latest log time) a message came at the
+            # most, the window that held messages back to write them in order, and how many still could
+            # not be placed in order (later than the window: written all the same)
+            "reorder_window_s": w.reorder_window / 1e9,
+            "max_lateness_s": w.max_lateness_ns / 1e9,
+            "order_violations": w.order_violations,
         }
 
 
@@ -231,6 +246,11 @@ def format_summary(s: dict[str, Any]) -> str:
     lines = [f"{PROG}: bag {s['bag']}: {s['messages']} messages, log time {t0:.3f} .. {t1:.3f} s "
              f"({s['time_base']}), {s['messages_lost']} lost by seq gaps, "
              f"{s['missed_at_start']} before the first recorded seq"]
+    if "order_violations" in s:
+        lines.append(f"  log-time order: messages came up to {s['max_lateness_s'] * 1e3:.1f} ms late, reorder "
+                     f"window {s['reorder_window_s'] * 1e3:.0f} ms, "
+                     + (f"{s['order_violations']} WRITTEN OUT OF ORDER (later than the window: raise "
+                        f"reorder_window)" if s["order_violations"] else "file in log-time order"))
     lines.append(f"  {'topic':32s} {'count':>8s} {'seq first..last':>19s} {'missing':>8s} {'reord':>6s}  gaps")
     for name, d in s["topics"].items():
         if "first_seq" in d:
@@ -279,7 +299,7 @@ def _drain_all(subs: list[tuple[Any, Any]]) -> int:
 
 
 def _spin_drain(node: Any, subs: list[tuple[Any, Any]], rec: Recorder, chunk_interval: float,
-                stop: list[bool]) -> None:
+                stop: Any) -> None:
     """Wait on the subscriptions directly; take everything queued of each ready one."""
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
@@ -292,7 +312,7 @@ def _spin_drain(node: Any, subs: list[tuple[Any, Any]], rec: Recorder, chunk_int
     pending = [s for s, _ in subs]  # subscriptions whose topic has no channel in the bag yet
     all_subs = list(pending)
     next_discover = 0.0
-    while not stop[0] and ctx.ok():
+    while not stop.is_set() and ctx.ok():
         ws.clear_entities()
         for h in handles:
             ws.add_subscription(h)
@@ -338,6 +358,7 @@ def run(argv: list[str] | None = None) -> int:
         chunk_interval = float(_param(node, "chunk_interval", 0.5))
         executor = str(_param(node, "executor", "drain"))
         show = bool(_param(node, "summary", True))
+        reorder_window = float(_param(node, "reorder_window", REORDER_WINDOW))
         if not output:
             fail("parameter 'output' is required: the bag directory to create "
                  "(--ros-args -p output:=DIR)")
@@ -353,6 +374,8 @@ def run(argv: list[str] | None = None) -> int:
             fail(f"parameter 'chunk_size' = {chunk_size}; expected 1024 .. {1 << 30} bytes")
         if not 0.01 <= chunk_interval <= 3600:
             fail(f"parameter 'chunk_interval' = {chunk_interval}; expected 0.01 .. 3600 s")
+        if not 0.0 <= reorder_window <= 60.0:
+            fail(f"parameter 'reorder_window' = {reorder_window}; expected 0 .. 60 s of log time")
         try:
             topics = [by_name(n) for n in names] if names else list(RECORDED)
         except KeyError as exc:
@@ -365,7 +388,7 @@ def run(argv: list[str] | None = None) -> int:
             fail(str(exc))
 
         writer = BagWriter(output, compression=compression, chunk_size=chunk_size,
-                           library="bags.recorder (mcap-python)")
+                           library="bags.recorder (mcap-python)", reorder_window=round(reorder_window * 1e9))
         rec = Recorder(node, topics, writer, time_base)
         subs = []
         for t in topics:
@@ -402,7 +425,7 @@ def run(argv: list[str] | None = None) -> int:
                 ex.add_node(node)
                 node.create_timer(chunk_interval, writer.flush)
                 node.create_timer(0.05, lambda: rec.publish_status([s for s, _ in subs]))
-                while not stop[0] and node.context.ok():
+                while not stop.is_set() and node.context.ok():
                     ex.spin_once(timeout_sec=0.1)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass

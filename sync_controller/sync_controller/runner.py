@@ -200,6 +200,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
             raise RunError(f"bag directory {cfg.record} already exists; choose a new one")
         argv = [str(resolve_executable("bags", "recorder")), "--ros-args", "-p", f"output:={cfg.record}",
                 "-p", "use_sim_time:=true"]
+        for key, value in over.get("recorder", {}).items():
+            argv += ["-p", f"{key}:={_ros_value(value)}"]
         plan.insert(0, ("recorder", argv))
     if cfg.fcc_profile is not None:
         argv = [str(resolve_executable("sync_controller", "fcc_emulator")), "--ros-args", "-p", "use_sim_time:=true",
