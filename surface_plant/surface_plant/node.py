@@ -35,7 +35,8 @@ SIM_SPECS = (
     Spec("sim.pacing", "-", "'fast': as fast as possible; 'realtime': simulated time follows wall time", kind=str,
          choices=("fast", "realtime"), default="fast"),
     positive("sim.speed", "-", "realtime pacing: simulated seconds per wall-clock second", default=1.0, high=100.0),
-    Spec("sim.autostart", "-", "start by itself once every peer is connected (else wait for /sim/start)",
+    Spec("sim.autostart", "-", "start the first run by itself once every peer is connected (else, and after /sim/reset, wait "
+         "for /sim/start)",
          kind=bool, default=False),
     positive("sim.stall_timeout", "s", "wall-clock time without progress after which the run is declared failed",
              default=10.0),
@@ -121,6 +122,7 @@ class SurfaceNode(Node):
         self.commands: dict[int, tuple[float, float, float]] = {}
         self.seq = 0
         self.wall_start = 0.0
+        self.wall_end: float | None = None       # wall clock at the end of the run (FINISHED/stopped/FAILED)
         self.last_progress = time.monotonic()
         self.substitutes: dict[str, Substitute] = {}
         self.gains: dict[str, np.ndarray] = {}
@@ -156,6 +158,7 @@ class SurfaceNode(Node):
             response.success, response.message = False, "not running"
             return response
         self.state_code = S.STATE_FINISHED
+        self.wall_end = time.monotonic()
         self.message = f"stopped by request at t = {self.k * self.h:.3f} s"
         self.get_logger().info(self.message)
         self._publish_status()
@@ -240,6 +243,7 @@ class SurfaceNode(Node):
             self._publish_standin_state(w)
         if final:
             self.state_code = self._msgs["status"].STATE_FINISHED
+            self.wall_end = time.monotonic()
             self.message = f"finished {self.k * self.h:g} s"
             self.get_logger().info(f"{self.message}: real-time factor {self._rtf():.2f}")
             self._publish_status()
@@ -339,7 +343,9 @@ class SurfaceNode(Node):
 
     # -- status -----------------------------------------------------------------------------------
     def _rtf(self) -> float:
-        wall = time.monotonic() - self.wall_start
+        """Simulated over wall time of the run so far; frozen at the end of the run (not diluted by idle time)."""
+        end = self.wall_end if self.wall_end is not None else time.monotonic()
+        wall = end - self.wall_start
         return self.k * self.h / wall if wall > 0 else 0.0
 
     def _publish_status(self) -> None:
@@ -361,6 +367,8 @@ class SurfaceNode(Node):
             missing = self.missing_peers()
             self.message = ("waiting for: " + ", ".join(missing)) if missing else "ready: waiting for /sim/start"
             if not missing and self.autostart:
+                # sim.autostart starts the first run only: after /sim/reset the next run waits for /sim/start
+                self.autostart = False
                 self._start()
         elif self.state_code == S.STATE_RUNNING and time.monotonic() - self.last_progress > self.stall_timeout:
             t_ns = self.k * self.h_ns
@@ -374,6 +382,8 @@ class SurfaceNode(Node):
 
     def _fail(self, why: str) -> None:
         self.get_logger().fatal(why)
+        if self.wall_end is None:
+            self.wall_end = time.monotonic()
         self.state_code = self._msgs["status"].STATE_FAILED
         self.message = why
         self._publish_status()

@@ -46,7 +46,7 @@ class ControllerNode(Node):
     def __init__(self):
         super().__init__("sync_controller")
         from interfaces.msg import (ActuatorCommand, ActuatorState, ControllerState,  # noqa: PLC0415
-                                    ControllerStatus, Demand, FaultEvent, SurfaceState)
+                                    ControllerStatus, Demand, FaultEvent, SimStatus, SurfaceState)
         from interfaces.srv import SelectController, SetMode  # noqa: PLC0415
 
         self._Cmd, self._CState, self._Status, self._AState = ActuatorCommand, ControllerState, ControllerStatus, \
@@ -79,6 +79,11 @@ class ControllerNode(Node):
         self.lost: set[str] = set()
         self.silent: set[str] = set()      # actuators whose DDS deadline or liveliness was missed
         self._last_sample_wall = 0.0
+        # the master's run state: the DDS watchdogs only speak while a run is going on (after a finished
+        # run no sample comes, by design)
+        self._SimStatus = SimStatus
+        self._sim_state: int | None = None
+        self.create_subscription(SimStatus, "/sim/status", self._on_sim_status, qos("/sim/status"))
         for topic, typ in (("/ha/state", ActuatorState), ("/eha/state", ActuatorState),
                            ("/surface/state", SurfaceState)):
             key = topic.split("/")[1]
@@ -158,7 +163,12 @@ class ControllerNode(Node):
             self._publish_status()
 
     # -- DDS watchdogs (wall clock): they tell why the lock-step stalls; the sim-time watchdog acts --
+    def _on_sim_status(self, msg) -> None:
+        self._sim_state = msg.state
+
     def _running(self) -> bool:
+        if self._sim_state is not None and self._sim_state != self._SimStatus.STATE_RUNNING:
+            return False
         return self.last_controlled >= 0 and time.monotonic() - self._last_sample_wall < 5.0
 
     def _on_deadline(self, key: str, event) -> None:
