@@ -64,6 +64,10 @@ set(srv_files
   "srv/SelectController.srv"
   "srv/SetMode.srv"
   "srv/Start.srv"
+  "srv/SetRate.srv"
+  "srv/Seek.srv"
+  "srv/Burst.srv"
+  "srv/PlayerState.srv"
 )
 
 rosidl_generate_interfaces(${PROJECT_NAME}

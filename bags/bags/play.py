@@ -1,6 +1,7 @@
-"""play: republish a bag's topics with their recorded timing, raw (never deserialised).
+"""play: republish a bag's topics with their recorded timing, raw (never deserialised), under control.
 
-    play BAG [--rate R] [--start-offset S] [--loop] [--topics /a,/b] [--no-clock]
+    play BAG [--rate R] [--start-offset S] [--playback-duration D] [--start-paused] [--loop]
+             [--topics /a,/b] [--no-clock] [--remap FROM:=TO ...] [--qos-profile-overrides-path FILE]
              [--wait-subscribers N] [--delay D]
 
 Messages go out in bag-time order (MCAP log time: simulation time for bags of our recorder,
@@ -8,15 +9,27 @@ receive time for ``ros2 bag record`` bags), message k at ``wall_start + (t_k - t
 The recorded ``/clock`` is republished with the rest (so nodes with ``use_sim_time`` follow the
 bag), also when ``--topics`` names other topics (``--no-clock`` to leave it out). Publishers use
 the topic table's QoS for the system's topics and the QoS the bag recorded as offered for any
-other (``--qos recorded``: the recorded offer for all, as ``ros2 bag play``). Publishing needs the message types installed (type support);
-decoding does not happen. Ctrl-C stops.
+other (``--qos recorded``: the recorded offer for all, as ``ros2 bag play``); a
+``--qos-profile-overrides-path`` YAML file (``topic: {reliability, durability, history, depth}``,
+as rosbag2's) overrides per topic. Publishing needs the message types installed (type support);
+decoding does not happen.
+
+Control, as rosbag2's player (node ``bag_player``): services ``/bag_player/pause``, ``resume``,
+``toggle_paused``, ``play_next`` (std_srvs/srv/Trigger), ``set_rate`` (interfaces/srv/SetRate),
+``seek`` (interfaces/srv/Seek), ``burst`` (interfaces/srv/Burst), ``get_state``
+(interfaces/srv/PlayerState). While paused nothing is published but ``/clock``, which stays at the
+paused time (republished every 0.1 s); after a seek ``/clock`` jumps to the last recorded clock at
+or before the seek time. On a terminal: space pauses/resumes, right arrow plays the next message,
+up/down arrows change the rate by 10 %. Ctrl-C stops (exit 130).
 """
 from __future__ import annotations
 
 import argparse
+import bisect
 import gc
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -59,8 +72,17 @@ def _run(argv: list[str] | None = None) -> int:
     ap.add_argument("--preload-max", type=int, default=2_000_000, metavar="N",
                     help="read the selected messages into memory first when there are at most N (default "
                          "2000000); larger bags are streamed")
+    ap.add_argument("--playback-duration", type=float, default=0.0, metavar="D",
+                    help="play only D seconds of bag time from the start (after --start-offset); 0: to the end")
+    ap.add_argument("--start-paused", action="store_true", help="start paused (resume with the service or space)")
+    ap.add_argument("--remap", nargs="+", action="extend", default=[], metavar="FROM:=TO",
+                    help="publish topic FROM as TO (repeatable)")
+    ap.add_argument("--qos-profile-overrides-path", type=Path, metavar="FILE",
+                    help="YAML: topic -> {reliability, durability, history, depth} for its publisher")
     ap.add_argument("--quiet", "-q", action="store_true", help="no summary at the end")
     a = ap.parse_args(argv)
+    if not (a.playback_duration >= 0):
+        fail(f"--playback-duration {a.playback_duration:g} must be >= 0 s")
     if not (0 < a.rate <= 1000):
         fail(f"--rate {a.rate:g} must be in (0, 1000]")
     if not (a.start_offset >= 0):
@@ -84,16 +106,55 @@ def _run(argv: list[str] | None = None) -> int:
         if not topics:
             fail(f"nothing to play: bag {str(path)!r} has no topics")
         classes = {t: import_msg_type(conns[t].msgtype) for t in topics}
+        a.remap_of = _remaps(a.remap, topics)
+        a.overrides = _qos_overrides(a.qos_profile_overrides_path, topics)
         start_ns = reader.start_time
         return _play(a, reader, path, topics, conns, classes, start_ns)
     finally:
         reader.close()
 
 
-def _chain(first: Any, rest: Any) -> Any:
-    if first is not None:
-        yield first
-        yield from rest
+def _remaps(items: list[str], topics: list[str]) -> dict[str, str]:
+    """``--remap FROM:=TO`` as {bag topic: published name}; FROM must be a played topic."""
+    out: dict[str, str] = {}
+    for item in items:
+        src, sep, dst = item.partition(":=")
+        if not sep or not src.startswith("/") or not dst.startswith("/") or " " in dst:
+            fail(f"--remap {item!r}: expected /FROM:=/TO (absolute topic names)")
+        if src not in topics:
+            fail(f"--remap {item!r}: {src} is not a played topic (played: {', '.join(topics)})")
+        out[src] = dst
+    return out
+
+
+def _qos_overrides(path: Path | None, topics: list[str]) -> dict[str, dict[str, Any]]:
+    """rosbag2's QoS override file: ``topic: {reliability, durability, history, depth}``."""
+    if path is None:
+        return {}
+    import yaml  # noqa: PLC0415
+
+    try:
+        doc = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        fail(f"--qos-profile-overrides-path {str(path)!r}: cannot be read: {str(exc).splitlines()[0]}")
+    if not isinstance(doc, dict):
+        fail(f"--qos-profile-overrides-path {str(path)!r}: expected a mapping of topic names")
+    keys = {"history", "depth", "reliability", "durability"}
+    values = {"history": {"keep_last", "keep_all"}, "reliability": {"reliable", "best_effort"},
+              "durability": {"volatile", "transient_local"}}
+    for topic, prof in doc.items():
+        if topic not in topics:
+            fail(f"--qos-profile-overrides-path: topic {topic!r} is not played (played: {', '.join(topics)})")
+        if not isinstance(prof, dict) or not set(prof) <= keys:
+            fail(f"--qos-profile-overrides-path: {topic}: expected a mapping with keys among "
+                 f"{', '.join(sorted(keys))}")
+        for k, allowed in values.items():
+            if k in prof and str(prof[k]).lower() not in allowed:
+                fail(f"--qos-profile-overrides-path: {topic}: {k} {prof[k]!r}; expected one of "
+                     f"{', '.join(sorted(allowed))}")
+        if "depth" in prof and not (isinstance(prof["depth"], int) and 1 <= prof["depth"] <= 100000):
+            fail(f"--qos-profile-overrides-path: {topic}: depth {prof['depth']!r}; expected 1 .. 100000")
+    return doc
 
 
 def _raise_priority() -> None:
@@ -139,25 +200,233 @@ def _qos_for(topic: str, conn: Any, mode: str = "auto") -> Any:
     return prof
 
 
+class _Cursor:
+    """Position in the selected messages: (publisher topic, log time, raw) in log-time order, seekable.
+
+    Preloaded (a list, bisected on log time) or streamed from the reader (a seek restarts the read).
+    """
+
+    def __init__(self, reader: Any, topics: list[str], first_ns: int, end_ns: int | None, preload: bool) -> None:
+        self.reader, self.topics, self.first_ns, self.end_ns = reader, topics, first_ns, end_ns
+        self.items: list[tuple[str, int, bytes]] | None = None
+        if preload:
+            self.items = [(c.topic, ts, raw) for c, ts, raw in iter_raw(reader, topics)
+                          if ts >= first_ns and (end_ns is None or ts <= end_ns)]
+            self.times = [ts for _, ts, _ in self.items]
+        self.seek(first_ns)
+
+    def seek(self, t_ns: int) -> None:
+        t_ns = max(t_ns, self.first_ns)
+        if self.items is not None:
+            self.i = bisect.bisect_left(self.times, t_ns)
+            return
+        self._it = ((c.topic, ts, raw) for c, ts, raw in iter_raw(self.reader, self.topics)
+                    if ts >= t_ns and (self.end_ns is None or ts <= self.end_ns))
+        self._next = next(self._it, None)
+
+    def peek(self) -> tuple[str, int, bytes] | None:
+        if self.items is not None:
+            return self.items[self.i] if self.i < len(self.items) else None
+        return self._next
+
+    def advance(self) -> None:
+        if self.items is not None:
+            self.i += 1
+        else:
+            self._next = next(self._it, None)
+
+    def last_before(self, topic: str, t_ns: int) -> bytes | None:
+        """The last message on ``topic`` at or before ``t_ns`` (preloaded only), e.g. the clock after a seek."""
+        if self.items is None:
+            return None
+        for k in range(min(bisect.bisect_right(self.times, t_ns), len(self.items)) - 1, -1, -1):
+            if self.items[k][0] == topic:
+                return self.items[k][2]
+        return None
+
+
+class _Transport:
+    """What the services and the keyboard ask for, read by the timing loop; one condition guards it all."""
+
+    def __init__(self, rate: float, paused: bool) -> None:
+        self.cond = threading.Condition()
+        self.rate = rate
+        self.paused = paused
+        self.seek_to: int | None = None
+        self.changed = False          # rate, pause or seek changed: the loop re-anchors its timing
+        self.step_request = 0         # messages to publish at once while paused (play_next, burst); -1: all left
+        self.step_done: int | None = None
+        self.position_ns = 0          # bag time of the next message
+        self.published = 0
+
+    # -- requests (service / keyboard threads) ---------------------------------------------------
+    def set_paused(self, paused: bool) -> str:
+        with self.cond:
+            was, self.paused = self.paused, paused
+            self.changed = True
+            self.cond.notify_all()
+        return ("paused" if paused else "playing") + (" (already)" if was == paused else "")
+
+    def toggle(self) -> str:
+        with self.cond:
+            paused = not self.paused
+        return self.set_paused(paused)
+
+    def set_rate(self, rate: float) -> tuple[bool, str]:
+        if not (0 < rate <= 1000) or rate != rate:
+            return False, f"rate {rate!r} refused: expected (0, 1000]"
+        with self.cond:
+            self.rate = rate
+            self.changed = True
+            self.cond.notify_all()
+        return True, f"rate {rate:g}"
+
+    def seek(self, t_ns: int) -> None:
+        with self.cond:
+            self.seek_to = t_ns
+            self.changed = True
+            self.cond.notify_all()
+
+    def step(self, n: int, timeout: float = 10.0) -> int:
+        """Publish ``n`` messages now (-1: all that are left) if paused; returns how many went out."""
+        with self.cond:
+            if not self.paused:
+                return 0
+            self.step_request, self.step_done = n, None
+            self.cond.notify_all()
+            self.cond.wait_for(lambda: self.step_done is not None, timeout)
+            done, self.step_done, self.step_request = self.step_done or 0, None, 0
+            return done
+
+
+def _services(node: Any, tr: _Transport, end_ns: int) -> None:
+    from builtin_interfaces.msg import Time  # noqa: PLC0415
+    from interfaces.srv import Burst, PlayerState, Seek, SetRate  # noqa: PLC0415
+    from std_srvs.srv import Trigger  # noqa: PLC0415
+
+    def trigger(act):
+        def cb(request, response):
+            response.success, response.message = act()
+            return response
+        return cb
+
+    def play_next():
+        n = tr.step(1)
+        return n == 1, ("published the next message" if n else
+                        ("not paused" if not tr.paused else "at the end of the bag"))
+
+    def set_rate(request, response):
+        response.success, response.message = tr.set_rate(float(request.rate))
+        return response
+
+    def seek(request, response):
+        t = request.time.sec * 1_000_000_000 + request.time.nanosec
+        if t > end_ns:
+            response.success = False
+            response.message = f"seek to {t / 1e9:.3f} s refused: the bag ends at {end_ns / 1e9:.3f} s"
+        else:
+            tr.seek(t)
+            response.success, response.message = True, f"continuing from {t / 1e9:.3f} s"
+        return response
+
+    def burst(request, response):
+        n = int(request.num_messages)
+        response.actually_burst = tr.step(n if n > 0 else -1)
+        response.message = "not paused" if not tr.paused else f"published {response.actually_burst} messages"
+        return response
+
+    def state(request, response):
+        with tr.cond:
+            response.paused, response.rate, response.published = tr.paused, tr.rate, tr.published
+            response.time = Time(sec=tr.position_ns // 1_000_000_000, nanosec=tr.position_ns % 1_000_000_000)
+        return response
+
+    node.create_service(Trigger, "~/pause", trigger(lambda: (True, tr.set_paused(True))))
+    node.create_service(Trigger, "~/resume", trigger(lambda: (True, tr.set_paused(False))))
+    node.create_service(Trigger, "~/toggle_paused", trigger(lambda: (True, tr.toggle())))
+    node.create_service(Trigger, "~/play_next", trigger(play_next))
+    node.create_service(SetRate, "~/set_rate", set_rate)
+    node.create_service(Seek, "~/seek", seek)
+    node.create_service(Burst, "~/burst", burst)
+    node.create_service(PlayerState, "~/get_state", state)
+
+
+def _keyboard(tr: _Transport, stop: Any) -> Any:
+    """Space: pause/resume; right arrow: play next; up/down arrow: rate +/- 10 %. Only on a terminal."""
+    if not sys.stdin.isatty():
+        return None
+    import termios  # noqa: PLC0415
+    import tty  # noqa: PLC0415
+
+    fd = sys.stdin.fileno()
+    try:
+        saved = termios.tcgetattr(fd)
+        tty.setcbreak(fd)
+    except termios.error:
+        return None
+    print(f"{PROG}: keys: space pause/resume, right arrow next message, up/down arrow rate +/- 10 %",
+          file=sys.stderr, flush=True)
+
+    def loop() -> None:
+        import select  # noqa: PLC0415
+
+        buf = b""
+        while not stop.is_set():
+            if not select.select([fd], [], [], 0.1)[0]:
+                continue
+            buf += os.read(fd, 16)
+            while buf:
+                if buf.startswith(b" "):
+                    print(f"{PROG}: {tr.toggle()}", file=sys.stderr, flush=True)
+                    buf = buf[1:]
+                elif buf.startswith((b"\x1b[C", b"\x1b[A", b"\x1b[B")):
+                    key, buf = buf[:3], buf[3:]
+                    if key == b"\x1b[C":
+                        tr.step(1)
+                    else:
+                        ok, msg = tr.set_rate(tr.rate * (1.1 if key == b"\x1b[A" else 1 / 1.1))
+                        print(f"{PROG}: {msg}", file=sys.stderr, flush=True)
+                elif buf.startswith(b"\x1b") and len(buf) < 3:
+                    break  # the rest of an escape sequence is still to come
+                else:
+                    buf = buf[1:]
+
+    threading.Thread(target=loop, name="keyboard", daemon=True).start()
+    return lambda: termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+
+
 def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, classes: dict, start_ns: int) -> int:
     import rclpy
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     check_env(PROG)
-    rclpy.init(args=None, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=[sys.argv[0]], signal_handler_options=SignalHandlerOptions.NO)  # our options are no ROS args
     stop = stop_flag()
     if a.priority:
         _raise_priority()
-    gc.collect()
-    gc.freeze()  # no collection pauses of the long-lived objects during playback
-    total = 0
-    late_max = 0.0
-    late_sum = 0.0
-    late_1ms = 0
+    total = late_1ms = 0
+    late_max = late_sum = 0.0
     t_wall0 = time.perf_counter()
+    node = executor = restore_tty = spinner = None
+    first_ns = start_ns + int(round(a.start_offset * 1e9))
+    end_ns = first_ns + int(round(a.playback_duration * 1e9)) if a.playback_duration > 0 else None
+    bag_end = reader.end_time if end_ns is None else min(end_ns, reader.end_time)
     try:
         node = rclpy.create_node("bag_player")
-        pubs = {t: node.create_publisher(classes[t], t, _qos_for(t, conns[t], a.qos)) for t in topics}
+        pubs = {}
+        for t in topics:
+            prof = _qos_for(t, conns[t], a.qos)
+            if t in a.overrides:
+                prof = qos_from_dict(a.overrides[t], prof)
+            pubs[t] = node.create_publisher(classes[t], a.remap_of.get(t, t), prof)
+        tr = _Transport(a.rate, a.start_paused)
+        _services(node, tr, bag_end)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        spinner = threading.Thread(target=lambda: _spin(executor, stop), name="services", daemon=True)
+        spinner.start()
+        restore_tty = _keyboard(tr, stop)
         if a.wait_subscribers:
             deadline = time.monotonic() + a.wait_timeout
             while any(p.get_subscription_count() < a.wait_subscribers for p in pubs.values()):
@@ -170,66 +439,125 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
                 time.sleep(0.02)
         if a.delay:
             time.sleep(a.delay)
-        first_ns = start_ns + int(round(a.start_offset * 1e9))
-        rate = a.rate
+        # Small enough bags are read into memory first: reading a chunk takes milliseconds, which would
+        # delay the messages due meanwhile. Larger ones stream (lateness at chunk borders; seek re-reads).
         n_sel = sum(conns[t].msgcount for t in topics)
-        # Small enough bags are read into memory first: reading a chunk takes milliseconds, which
-        # would delay the messages due meanwhile. Larger ones stream (lateness at chunk borders).
-        preload = None
-        if n_sel <= a.preload_max:
-            pubs_of = {t: pubs[t] for t in topics}
-            preload = [(pubs_of[c.topic], ts, raw) for c, ts, raw in iter_raw(reader, topics) if ts >= first_ns]
-        pass_no = 0
-        while not stop.is_set():
-            pass_no += 1
-            t_first = None
-            n_pass = 0
-            last_ns = first_ns
-            source = iter(preload) if preload is not None else \
-                ((pubs[c.topic], ts, raw) for c, ts, raw in iter_raw(reader, topics) if ts >= first_ns)
-            first = next(source, None)  # the first read (a chunk) happens before the clock starts
-            wall0 = time.perf_counter() + 0.002
-            for pub, ts, raw in _chain(first, source):
-                if t_first is None:
-                    t_first = ts
-                target = wall0 + (ts - t_first) / 1e9 / rate
-                ahead = target - time.perf_counter()
-                if ahead > 0:
-                    # sleep, then spin the last SPIN_S only: a long busy wait on a loaded 2-core box
-                    # would delay the very processes that receive
-                    if ahead > SPIN_S:
-                        time.sleep(ahead - SPIN_S)
-                    while time.perf_counter() < target:
-                        pass
-                if stop.is_set():
-                    break
-                pub.publish(raw)
-                late = time.perf_counter() - target  # how late the message went out
-                late_sum += late
-                if late > late_max:
-                    late_max = late
-                if late > 1e-3:
-                    late_1ms += 1
-                total += 1
-                n_pass += 1
-                last_ns = ts
-            if not a.loop or stop.is_set() or n_pass == 0:
-                break
-            # the next pass starts one bag "step" after the last message of this one
-            time.sleep(min(1.0, max(0.0, (last_ns - (t_first or last_ns)) / 1e9 / rate / max(n_pass, 1))))
-        if n_pass == 0 and pass_no == 1:
+        cur = _Cursor(reader, topics, first_ns, end_ns, preload=n_sel <= a.preload_max)
+        if cur.peek() is None:
             fail(f"nothing to play: --start-offset {a.start_offset:g} s is past the end of bag {str(path)!r}")
+        clock_pub = pubs.get("/clock")
+        gc.collect()
+        gc.freeze()  # no collection pauses of the long-lived objects during playback
+        last_clock: bytes | None = None
+        next_clock_repeat = 0.0
+        tr.changed = True
+        tr.position_ns = cur.peek()[1]
+        anchor_wall = anchor_bag = 0.0
+        while not stop.is_set():
+            with tr.cond:
+                if tr.seek_to is not None:
+                    cur.seek(tr.seek_to)
+                    raw = cur.last_before("/clock", tr.seek_to) if clock_pub is not None else None
+                    if raw is not None:
+                        clock_pub.publish(raw)
+                        last_clock = raw
+                    tr.position_ns, tr.seek_to = max(tr.seek_to, first_ns), None
+                item = cur.peek()
+                if tr.changed:  # re-anchor: the bag position now plays from this wall-clock instant
+                    anchor_wall, anchor_bag, rate = time.perf_counter() + 0.002, tr.position_ns, tr.rate
+                    tr.changed = False
+                if tr.paused:
+                    if tr.step_request:
+                        n = 0
+                        while (tr.step_request < 0 or n < tr.step_request) and (item := cur.peek()) is not None:
+                            pubs[item[0]].publish(item[2])
+                            last_clock = item[2] if item[0] == "/clock" else last_clock
+                            cur.advance()
+                            n += 1
+                        tr.published += n
+                        total += n
+                        nxt = cur.peek()
+                        tr.position_ns = nxt[1] if nxt is not None else tr.position_ns
+                        tr.step_done, tr.step_request = n, 0
+                        tr.changed = True
+                        tr.cond.notify_all()
+                        continue
+                    now = time.perf_counter()
+                    if last_clock is not None and now >= next_clock_repeat:  # /clock stays at the paused time
+                        clock_pub.publish(last_clock)
+                        next_clock_repeat = now + 0.1
+                    tr.cond.wait(0.1)
+                    continue
+            if item is None:
+                if not a.loop:
+                    break
+                with tr.cond:
+                    cur.seek(first_ns)
+                    tr.position_ns, tr.changed = first_ns, True
+                time.sleep(0.001)
+                continue
+            topic, ts, raw = item
+            target = anchor_wall + (ts - anchor_bag) / 1e9 / rate
+            ahead = target - time.perf_counter()
+            if ahead > SPIN_S:
+                # sleep (woken early by a pause, seek or rate change), then spin the last SPIN_S only:
+                # a long busy wait on a loaded 2-core box would delay the very processes that receive
+                with tr.cond:
+                    if not (tr.changed or tr.seek_to is not None or tr.paused):
+                        tr.cond.wait(ahead - SPIN_S)
+                continue  # look again: something changed, or the message is due within SPIN_S
+            while time.perf_counter() < target:
+                pass
+            if stop.is_set():
+                break
+            pubs[topic].publish(raw)
+            if topic == "/clock":
+                last_clock = raw
+            late = time.perf_counter() - target  # how late the message went out
+            late_sum += late
+            late_max = max(late_max, late)
+            late_1ms += late > 1e-3
+            total += 1
+            with tr.cond:
+                cur.advance()
+                tr.published += 1
+                nxt = cur.peek()
+                tr.position_ns = nxt[1] if nxt is not None else ts
         # give reliable readers a moment to fetch the last samples before the writers go away
         time.sleep(0.3)
     finally:
+        stop.set()
+        if restore_tty is not None:
+            restore_tty()
+        if spinner is not None:
+            spinner.join(2.0)  # out of spin_once before the executor goes away
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
     wall = time.perf_counter() - t_wall0
     if not a.quiet:
+        timed = max(1, total)
         print(f"{PROG}: published {total} messages on {len(topics)} topics in {wall:.2f} s wall "
               f"(rate x{a.rate:g}); sent late vs the bag's timing: mean "
-              f"{(late_sum / total * 1e3) if total else 0:.3f} ms, max {late_max * 1e3:.2f} ms, "
+              f"{(late_sum / timed * 1e3) if total else 0:.3f} ms, max {late_max * 1e3:.2f} ms, "
               f"{late_1ms} more than 1 ms late", file=sys.stderr)
-    return 130 if stop.is_set() else 0
+    return 130 if stop_flag_signalled() else 0
+
+
+def _spin(executor: Any, stop: Any) -> None:
+    while not stop.is_set():
+        try:
+            executor.spin_once(timeout_sec=0.1)
+        except Exception:  # shut down under us at the end
+            return
+
+
+def stop_flag_signalled() -> bool:
+    from actuation_core.stop import received  # noqa: PLC0415
+
+    return bool(received[0])
 
 
 def main(argv: list[str] | None = None) -> int:
