@@ -11,6 +11,9 @@ data_files = [
 config_files = sorted(glob('config/*.yaml') + glob('config/*.xml'))
 if config_files:
     data_files.append(('share/' + package_name + '/config', config_files))
+scenario_files = sorted(glob('config/scenarios/*.yaml'))
+if scenario_files:
+    data_files.append(('share/' + package_name + '/config/scenarios', scenario_files))
 
 setup(
     name=package_name,

@@ -150,8 +150,9 @@ def test_readme_block_runs(line, cmds, tmp_path):
         if probe.returncode != 0:
             pytest.skip(f"README line {line}: the ros2 block needs ros2cli (a full ROS 2 install; the project "
                         f"does not depend on it, and it is not on PATH here)")
-        setup = [c for c in cmds if not c.startswith("ros2 run")]
-        runs = [" && ".join(setup + [c]) for c in cmds if c.startswith("ros2 run")]
+        started = ("ros2 run", "ros2 launch")  # each its own terminal, until the run has finished
+        setup = [c for c in cmds if not c.startswith(started)]
+        runs = [" && ".join(setup + [c]) for c in cmds if c.startswith(started)]
         _run_ros2_block(runs, cwd, env, tmp_path)
         return
     # no `set -u`: users type these into interactive shells, and colcon's install/setup.bash reads unset variables

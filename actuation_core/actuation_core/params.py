@@ -171,11 +171,11 @@ def yaml_value(text: str) -> Any:
     return yaml.load(text, Loader=_Loader)  # noqa: S506 - safe loader subclass
 
 
-def load_section(path: str | Path, node: str) -> dict[str, Any]:
+def load_section(path: str | Path, node: str, shared: bool = True) -> dict[str, Any]:
     """Read the ``ros__parameters`` of ``node`` from a ROS 2 parameter file.
 
     Entries under ``/**`` apply to every node and are overridden by the
-    node's own section.
+    node's own section (``shared=False``: the node's own section only).
     """
     path = Path(path)
     try:
@@ -185,7 +185,7 @@ def load_section(path: str | Path, node: str) -> dict[str, Any]:
     if not isinstance(doc, Mapping):
         raise ParameterError(f"parameter file {path}: expected a mapping of node names, got {type(doc).__name__}")
     values: dict[str, Any] = {}
-    for key in ("/**", node, "/" + node):
+    for key in (("/**",) if shared else ()) + (node, "/" + node):
         section = doc.get(key)
         if section is None:
             continue

@@ -1,31 +1,38 @@
 """The scenarios of Section 4 as parameter overrides per node (no ROS imports).
 
-A scenario is a 30 mm step demand at t = 0 plus an air-load profile; the
-runner passes these values to the nodes as ROS parameters and the monolithic
-run reads the same values, so both see one definition.
+A scenario is a 30 mm step demand at t = 0 plus an air-load profile. Each is one ROS 2 parameter file,
+``actuation_core/config/scenarios/<name>.yaml`` (installed to ``share/actuation_core/config/scenarios``),
+layered on top of ``system.yaml``: the launch files of ``actuation_bringup`` pass it to the nodes as a
+``--params-file``, the runner passes its values as ``-p`` overrides, and the monolithic run reads the
+same values, so all see one definition.
 """
 from __future__ import annotations
 
-__all__ = ["SCENARIOS", "scenario_overrides"]
+from pathlib import Path
 
-SCENARIOS: dict[str, dict[str, dict[str, object]]] = {
-    # Sec. 4.1: 15 kN square wave, period 2 s, 1 s delay, 50 % duty, acting from 1 s to 5 s
-    "square": {"surface_plant": {"load.profile": "square", "load.amplitude": 15000.0, "load.period": 2.0,
-                                 "load.start": 1.0, "load.stop": 5.0, "load.duty": 0.5}},
-    # Sec. 4.2: 15 kN amplitude sine, period 2 s, from 1 s
-    "sine": {"surface_plant": {"load.profile": "sine", "load.amplitude": 15000.0, "load.period": 2.0,
-                               "load.start": 1.0, "load.stop": 0.0}},
-    # the step demand alone
-    "step": {"surface_plant": {"load.profile": "none"}},
-}
+from actuation_core.params import default_params_file, load_section
 
-DEMAND = {"demand.profile": "step", "demand.amplitude": 0.03, "demand.time": 0.0}
+__all__ = ["SCENARIOS", "scenario_file", "scenario_overrides"]
+
+#: the nodes a scenario file sets parameters of
+_NODES = ("surface_plant", "sync_controller")
+
+
+def _scenario_dir() -> Path:
+    return default_params_file().parent / "scenarios"
+
+
+SCENARIOS: tuple[str, ...] = tuple(sorted(p.stem for p in _scenario_dir().glob("*.yaml")))
+
+
+def scenario_file(name: str) -> Path:
+    """The parameter file of scenario ``name``."""
+    if name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; choose one of: {', '.join(SCENARIOS)}")
+    return _scenario_dir() / f"{name}.yaml"
 
 
 def scenario_overrides(name: str) -> dict[str, dict[str, object]]:
     """Parameter overrides per node name for scenario ``name``."""
-    if name not in SCENARIOS:
-        raise ValueError(f"unknown scenario {name!r}; choose one of: {', '.join(SCENARIOS)}")
-    out = {node: dict(values) for node, values in SCENARIOS[name].items()}
-    out.setdefault("sync_controller", {}).update(DEMAND)
-    return out
+    path = scenario_file(name)
+    return {node: load_section(path, node, shared=False) for node in _NODES}
