@@ -10,6 +10,7 @@ import faulthandler
 import gc
 import math
 import os
+import re
 import signal
 import sys
 import threading
@@ -19,7 +20,7 @@ from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -27,7 +28,7 @@ from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
 from actuation_core import stop
-from actuation_core.params import ParameterError, Spec, default_params_file, validate
+from actuation_core.params import ParameterError, Spec, default_params_file, validate, yaml_value
 from actuation_core.topics import Topic, by_name
 
 __all__ = ["qos", "declare_and_validate", "float_array", "to_stamp", "from_stamp", "fault_event", "loopback_env",
@@ -52,28 +53,151 @@ def qos(topic: Topic | str) -> QoSProfile:
     return profile
 
 
-def _descriptor(spec: Spec, name: str) -> ParameterDescriptor:
-    d = ParameterDescriptor(name=name, description=f"{spec.description} [{spec.unit}]; accepted {spec.range_text()}")
-    if spec.kind is float and math.isfinite(spec.low) and math.isfinite(spec.high):
-        d.floating_point_range = [FloatingPointRange(from_value=spec.low, to_value=spec.high, step=0.0)]
-    d.dynamic_typing = True  # type and range are checked by validate(), with a message naming the limit
+_ROS_TYPE = {float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER, bool: Parameter.Type.BOOL,
+             str: Parameter.Type.STRING, list: Parameter.Type.DOUBLE_ARRAY}
+
+
+def _descriptor(spec: Spec, name: str, read_only: bool) -> ParameterDescriptor:
+    """Type, machine-readable range and read-only flag of ``spec``, as ``ros2 param describe`` shows them.
+
+    No dynamic typing: a value of another type is refused by rclpy. Open bounds (``(0, ...]``) cannot be
+    said by a ROS range (its bounds are inclusive): the on-set check refuses the bound with a reason.
+    """
+    when = "applies only at start (read-only)" if read_only else "can be changed while running"
+    d = ParameterDescriptor(name=name, type=_ROS_TYPE[spec.kind].value, read_only=read_only,
+                            description=f"{spec.description} [{spec.unit}]; accepted {spec.range_text()}; {when}")
+    finite = math.isfinite(spec.low) and math.isfinite(spec.high)
+    if spec.kind in (float, list) and finite:
+        d.floating_point_range = [FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
+    elif spec.kind is int and finite:
+        d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)]
+    if spec.kind is str and spec.choices:
+        d.additional_constraints = "one of: " + ", ".join(spec.choices)
+    if spec.kind is list and read_only:
+        # an optional list that is not given has no value (an empty array has no ROS type): a statically
+        # typed parameter without a value makes get_parameters, and so `ros2 param dump`, fail
+        d.type, d.dynamic_typing = Parameter.Type.NOT_SET.value, True
     return d
 
 
-def declare_and_validate(node: Node, specs: Iterable[Spec], prefix: str = "") -> dict[str, Any]:
+def _command_line_params() -> dict[str, str]:
+    """``-p name:=value`` (``--param``) items of this process's ``--ros-args``, as written."""
+    out: dict[str, str] = {}
+    argv, inside = sys.argv[1:], False
+    for i, a in enumerate(argv):
+        if a == "--ros-args":
+            inside = True
+        elif a == "--":
+            inside = False
+        elif inside and a in ("-p", "--param") and i + 1 < len(argv):
+            name, sep, value = argv[i + 1].partition(":=")
+            if sep:
+                out[name] = value
+    return out
+
+
+class _Registry:
+    """The specs of a node's parameters and what applies a change live; behind its on-set callback."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.specs: dict[str, Spec] = {}
+        self.live: dict[str, Callable[[str, Any], None]] = {}
+        self.declaring = False
+        node.add_on_set_parameters_callback(self.on_set)
+
+    def on_set(self, params: list[Parameter]):
+        from rcl_interfaces.msg import SetParametersResult  # noqa: PLC0415
+
+        if self.declaring:  # declare_parameter runs the callbacks too: those values were checked before
+            return SetParametersResult(successful=True)
+        owner = self.node.get_name()
+        checked = []
+        for p in params:
+            spec = self.specs.get(p.name)
+            if spec is None:  # e.g. use_sim_time: rclpy's own
+                continue
+            try:
+                value = spec.check(p.value, owner)
+            except ParameterError as exc:
+                return SetParametersResult(successful=False, reason=str(exc).replace(
+                    f"parameter '{spec.name}'", f"parameter '{p.name}'", 1))
+            apply = self.live.get(p.name)
+            if apply is None:
+                return SetParametersResult(successful=False, reason=f"{owner}: parameter '{p.name}' applies only at "
+                                                                    f"start: restart the node with the new value")
+            checked.append((apply, p.name, value))
+        for apply, name, value in checked:
+            try:
+                apply(name, value)
+            except ValueError as exc:
+                return SetParametersResult(successful=False, reason=f"{owner}: parameter '{name}': {exc}")
+            self.node.get_logger().info(f"parameter '{name}' set to {value!r} (applied live)")
+        return SetParametersResult(successful=True)
+
+
+def _registry(node: Node) -> _Registry:
+    reg = getattr(node, "_actuation_params", None)
+    if reg is None:
+        reg = node._actuation_params = _Registry(node)  # noqa: SLF001
+    return reg
+
+
+def declare_and_validate(node: Node, specs: Iterable[Spec], prefix: str = "",
+                         live: Mapping[str, Callable[[str, Any], None]] | None = None) -> dict[str, Any]:
     """Declare ``specs`` as ROS parameters ``prefix + name`` of ``node``; return the validated values.
 
     The returned keys are the specs' names, without ``prefix``.
     Required parameters (no default) must come from a parameter file or the
-    command line; :class:`ParameterError` names the first one missing or out
-    of range.
+    command line; :class:`ParameterError` names the first one missing, of the wrong type or out
+    of range. ``live`` maps the names (without prefix) that may change while the node runs to what
+    applies a new value (``apply(full_name, value)``, raising ValueError to refuse it); every other
+    parameter is read-only. Every later change (``ros2 param set``, a parameter service) is checked
+    with the same spec and refused with the reason when it is out of range or not live.
     """
+    reg = _registry(node)
+    live = live or {}
     values: dict[str, Any] = {}
     specs = tuple(specs)
+    overrides = getattr(node, "_parameter_overrides", {})
+    cli = _command_line_params()
     for spec in specs:
         name = prefix + spec.name
+        if name in cli:  # rcl keeps a parameter file's value over a -p of another type: the -p is what was meant
+            given_text = cli[name]
+            try:
+                spec.check(yaml_value(given_text), node.get_name())
+            except ParameterError as exc:
+                raise ParameterError(str(exc).replace(f"parameter '{spec.name}'", f"parameter '{name}'", 1)) from None
+        given = overrides.get(name)
+        if given is not None and spec.kind is list and given.value == "null":
+            # `ros2 param dump` writes a list that was never set as null, which rcl reads as the string
+            # 'null': the dump reloads as it is
+            del overrides[name]
+            given = None
+        if given is not None:
+            value = given.value
+            try:
+                checked = spec.check(value, node.get_name())
+            except ParameterError as exc:
+                raise ParameterError(str(exc).replace(f"parameter '{spec.name}'", f"parameter '{name}'", 1)) from None
+            if spec.kind is float or spec.kind is list:  # 5 for a double: as the user meant it, not a type error
+                overrides[name] = Parameter(name, _ROS_TYPE[spec.kind], list(checked) if spec.kind is list else checked)
         default = spec.default if spec.kind is not list else None  # an empty list has no ROS type
-        param = node.declare_parameter(name, default, _descriptor(spec, name))
+        if spec.kind is list and spec.default:
+            default = [float(v) for v in spec.default]
+        if spec.kind is list and name in overrides and default is None:
+            default = list(overrides[name].value)
+        reg.specs[name] = spec
+        if spec.name in live:
+            reg.live[name] = live[spec.name]
+        reg.declaring = True
+        try:
+            desc = _descriptor(spec, name, read_only=spec.name not in live)
+            typed = desc.type != Parameter.Type.NOT_SET.value
+            param = node.declare_parameter(name, _ROS_TYPE[spec.kind] if default is None and typed else default, desc)
+        finally:
+            reg.declaring = False
         values[spec.name] = None if param.type_ == Parameter.Type.NOT_SET else param.value
     try:
         return validate(specs, values, node.get_name())
@@ -150,7 +274,11 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     """
     from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
 
-    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rcl refuses the command line or a parameter file (not a mapping, anchors, ...)
+        print(f"[FATAL] {_rcl_reason(exc)}", file=sys.stderr, flush=True)
+        return 2
     proc = _Exit()
     faulthandler.register(STACKS_SIGNAL, all_threads=True)
     threading.Thread(target=proc.watch, name="exit-watchdog", daemon=True).start()
@@ -182,6 +310,13 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
             proc.node.destroy_node()
         rclpy.try_shutdown()
     return proc.code
+
+
+def _rcl_reason(exc: Exception) -> str:
+    """rcl's error as one line, without its source locations (``, at /project/src/parse.c:835``)."""
+    text = " ".join(str(exc).split())
+    text = re.sub(r",? at /\S+:\d+", "", text)
+    return text.replace("failed to initialize rcl: ", "")
 
 
 #: signal on which a node prints the stacks of all its threads (C level: works while the GIL is held)

@@ -61,7 +61,11 @@ class SurfaceNode(Node):
 
         self._msgs = dict(traj=InterfaceTrajectory, load=Load, status=SimStatus, state=SurfaceState, clock=ClockMsg,
                           astate=ActuatorState, fault=FaultEvent)
-        v = declare_and_validate(self, SPECS + LOAD_SPECS + SIM_SPECS)
+        live = {"sim.speed": self._set_pacing, "sim.pacing": self._set_pacing, "sim.duration": self._set_duration,
+                "sim.autostart": lambda n, v: setattr(self, "autostart", v),
+                "sim.stall_timeout": lambda n, v: setattr(self, "stall_timeout", v),
+                "sim.peer_timeout": lambda n, v: setattr(self, "peer_timeout", v)}
+        v = declare_and_validate(self, SPECS + LOAD_SPECS + SIM_SPECS, live=live)
         # the actuators' own models, to stand in for a lost one (same /** values as the actuators use)
         hp = HAParams.from_values(declare_and_validate(self, HA_SPECS, prefix="ha."))
         ep = EHAParams.from_values(declare_and_validate(self, EHA_SPECS, prefix="eha."))
@@ -111,6 +115,26 @@ class SurfaceNode(Node):
         self.get_logger().info(
             f"surface ready: step {self.h * 1e3:g} ms, {self.nodes} interface nodes, {self.duration:g} s, "
             f"load '{self.load.profile}', pacing {self.pacing}")
+        self._publish_status()
+
+    # -- parameters changed while running ---------------------------------------------------------
+    def _set_pacing(self, name: str, value) -> None:
+        """sim.pacing / sim.speed: from the current step on (the wall-clock anchor moves with it)."""
+        if name == "sim.pacing":
+            self.pacing = value
+        else:
+            self.speed = value
+        self.wall_anchor = (time.monotonic(), self.k)
+        self._publish_status()
+
+    def _set_duration(self, name: str, value: float) -> None:
+        S = self._msgs["status"]
+        if self.state_code == S.STATE_RUNNING:
+            steps = max(1, round(value / self.h))
+            if steps <= self.k:
+                raise ValueError(f"{value:g} s is not after the current time {self.k * self.h:.3f} s of the running run")
+            self.steps = steps
+        self.duration = value
         self._publish_status()
 
     # -- run control ------------------------------------------------------------------------------
@@ -180,6 +204,7 @@ class SurfaceNode(Node):
         self.state_code = self._msgs["status"].STATE_RUNNING
         self.message = "running"
         self.wall_start = time.monotonic()
+        self.wall_anchor = (self.wall_start, 0)  # realtime pacing: step k0 at wall time w0
         self.get_logger().info(f"start: {self.steps} steps of {self.h * 1e3:g} ms")
         self._publish_time_and_state(0, np.zeros(self.nodes), next_nodes=self.nodes, start=True)
         self._publish_status()
@@ -233,7 +258,8 @@ class SurfaceNode(Node):
         self.k += 1
         self.last_progress = time.monotonic()
         if self.pacing == "realtime":
-            delay = self.wall_start + self.k * self.h / self.speed - time.monotonic()
+            w0, k0 = self.wall_anchor
+            delay = w0 + (self.k - k0) * self.h / self.speed - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
         final = self.k >= self.steps
@@ -356,7 +382,8 @@ class SurfaceNode(Node):
         s.duration = float(self.duration)
         running = self.state_code == s.STATE_RUNNING
         s.real_time_factor = self._rtf() if self.state_code in (s.STATE_RUNNING, s.STATE_FINISHED) else 0.0
-        s.lag = max(0.0, (time.monotonic() - self.wall_start) * self.speed - self.k * self.h) \
+        w0, k0 = getattr(self, "wall_anchor", (self.wall_start, 0))
+        s.lag = max(0.0, (time.monotonic() - w0) * self.speed - (self.k - k0) * self.h) \
             if running and self.pacing == "realtime" else 0.0
         s.message = self.message
         self.pub_status.publish(s)

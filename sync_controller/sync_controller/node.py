@@ -51,8 +51,11 @@ class ControllerNode(Node):
 
         self._Cmd, self._CState, self._Status, self._AState = ActuatorCommand, ControllerState, ControllerStatus, \
             ActuatorState
+        # changed while running (ros2 param set): the strategy, the mode and every gain; the rest at start
+        live = {"controller": lambda n, v: self.sup.select(v), "mode": lambda n, v: self._set_mode(v)}
+        live.update({spec.name: self._retune for spec in PID_SPECS + controller_specs()})
         v = declare_and_validate(self, NODE_SPECS + DEMAND_SPECS + FCC_SPECS + LIMIT_SPECS + PID_SPECS
-                                 + controller_specs() + WATCHDOG_SPECS + INPUT_FAULT_SPECS)
+                                 + controller_specs() + WATCHDOG_SPECS + INPUT_FAULT_SPECS, live=live)
         self.input_fault = InputFault(v)
         self.watchdog = Watchdog(v)
         self.used: dict[str, Sample] = {}
@@ -210,6 +213,12 @@ class ControllerNode(Node):
 
     def _on_set_mode(self, request, response):
         return self._answer("set mode", response, lambda: self._set_mode(request.mode))
+
+    def _retune(self, name: str, value) -> None:
+        values = dict(self.sup.values)
+        values[name] = value
+        self.sup.retune(values)
+        self._publish_status()
 
     def _set_mode(self, mode: str) -> str:
         needs = {"active_active": {"ha", "eha"}, "ha_active": {"ha"}, "eha_active": {"eha"}}.get(mode, set())

@@ -79,6 +79,13 @@ class Supervisor:
         self._realign = self.last is not None
         return f"controller '{name}' selected"
 
+    def retune(self, values: Mapping[str, Any]) -> str:
+        """New parameter values (gains) for the active controller, rebuilt and aligned (bumpless)."""
+        self.values = values
+        self.controller = self._build(self.controller.name)
+        self._realign = self.last is not None
+        return f"controller '{self.controller.name}' retuned"
+
     def set_mode(self, mode: str, t: float, reason: str = "operator") -> str:
         """Change the operating mode (bumpless); raises ValueError for an unknown mode."""
         if mode not in MODES:

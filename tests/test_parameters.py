@@ -1,0 +1,207 @@
+"""Parameters as ROS 2 means them, through the nodes' parameter services (what ``ros2 param`` uses).
+
+Before: ``ros2 param set`` answered "successful" to -1.0, nan and abc on ha.cylinder.area, to a
+controller or mode that then changed nothing; ``describe`` had empty constraints; a dump of
+surface_plant did not reload ('load.table.time' = 'null'); a parameter file that is not a mapping or
+uses anchors gave a traceback.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from actuation_core.params import default_params_file
+from actuation_core.ros import loopback_env, qos
+from sync_controller.runner import free_domain_id, resolve_executable
+
+
+def start(node: str, domain: int, log: Path, *extra: str, params: Path | None = None) -> subprocess.Popen:
+    fh = open(log, "wb")  # noqa: SIM115
+    p = subprocess.Popen([str(resolve_executable(node, node)), "--ros-args", "--params-file",
+                          str(params or default_params_file()), *extra], env=loopback_env(domain), stdout=fh,
+                         stderr=subprocess.STDOUT, start_new_session=True)
+    p._fh = fh  # type: ignore[attr-defined]
+    return p
+
+
+def stop(p: subprocess.Popen) -> int:
+    if p.poll() is None:
+        p.send_signal(signal.SIGINT)
+    try:
+        return p.wait(20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+        p._fh.close()  # type: ignore[attr-defined]
+
+
+class Params:
+    """rclpy's parameter client, as ros2 param uses the services."""
+
+    def __init__(self, domain: int):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain, args=[])
+        self.node = Node("param_client", context=self.ctx)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+
+    def client(self, target: str):
+        from rclpy.parameter_client import AsyncParameterClient
+
+        c = AsyncParameterClient(self.node, target)
+        assert c.wait_for_services(timeout_sec=60.0), f"{target}: parameter services not available"
+        return c
+
+    def wait(self, fut, timeout: float = 30.0):
+        end = time.monotonic() + timeout
+        while not fut.done() and time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.05)
+        assert fut.done(), "no answer"
+        return fut.result()
+
+    def set(self, target: str, name: str, value):
+        from rclpy.parameter import Parameter
+
+        res = self.wait(self.client(target).set_parameters([Parameter(name, value=value)]))
+        return res.results[0]
+
+    def close(self):
+        import rclpy
+
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+@pytest.fixture
+def nodes(tmp_path):
+    domain = free_domain_id()
+    procs = {n: start(n, domain, tmp_path / f"{n}.log") for n in ("ha_plant", "sync_controller", "surface_plant")}
+    c = Params(domain)
+    try:
+        yield c, procs, tmp_path, domain
+    finally:
+        c.close()
+        for p in procs.values():
+            stop(p)
+
+
+def test_set_is_checked_applied_live_or_refused_with_the_reason(nodes):
+    c, procs, logs, _ = nodes
+    for value in (-1.0, math.nan, "abc", 1.0e-3):
+        r = c.set("/ha_plant", "ha.cylinder.area", value)
+        assert not r.successful, f"{value!r} accepted"
+        assert r.reason, "a reason"
+    assert "read-only" in c.set("/ha_plant", "ha.cylinder.area", 1.0e-3).reason  # applies only at start
+    # live on the controller: strategy, mode, gains
+    r = c.set("/sync_controller", "controller", "integrated_fuzzy")
+    assert r.successful, r.reason
+    r = c.set("/sync_controller", "controller", "bogus")
+    assert not r.successful and "integrated_fuzzy" in r.reason  # names the accepted values
+    r = c.set("/sync_controller", "mode", "ha_active")
+    assert r.successful, r.reason
+    assert not c.set("/sync_controller", "pid.ha.kp", -1.0).successful
+    assert not c.set("/sync_controller", "pid.ha.kp", "abc").successful  # no dynamic typing
+    assert c.set("/sync_controller", "pid.ha.kp", 1.0).successful
+    from interfaces.msg import ControllerStatus
+
+    seen: list = []
+    c.node.create_subscription(ControllerStatus, "/controller/status", seen.append, qos("/controller/status"))
+    end = time.monotonic() + 30
+    while not (seen and seen[-1].controller == "integrated_fuzzy" and seen[-1].mode == "ha_active") \
+            and time.monotonic() < end:
+        c.ex.spin_once(timeout_sec=0.1)
+    assert seen and seen[-1].controller == "integrated_fuzzy" and seen[-1].mode == "ha_active", \
+        "the change acted: /controller/status says so"
+    # live on the master: speed and pacing; an open bound refused with the reason
+    assert c.set("/surface_plant", "sim.speed", 2.0).successful
+    r = c.set("/surface_plant", "sim.speed", 0.0)
+    assert not r.successful and "out of range" in r.reason and "(0," in r.reason
+    assert c.set("/surface_plant", "sim.pacing", "realtime").successful
+    assert not c.set("/surface_plant", "sim.pacing", "slow").successful
+    assert not c.set("/surface_plant", "exchange.nodes", 20).successful  # read-only
+    assert all(p.poll() is None for p in procs.values())
+
+
+def test_describe_shows_type_range_and_read_only(nodes):
+    from rcl_interfaces.msg import ParameterType
+
+    c, _, _, _ = nodes
+    d = {x.name: x for x in c.wait(c.client("/surface_plant").describe_parameters(
+        ["sim.speed", "exchange.nodes", "sim.pacing", "surface.mass"])).descriptors}
+    assert d["sim.speed"].type == ParameterType.PARAMETER_DOUBLE and not d["sim.speed"].read_only
+    rng = d["sim.speed"].floating_point_range[0]
+    assert rng.from_value == 0.0 and rng.to_value == 100.0
+    assert d["exchange.nodes"].type == ParameterType.PARAMETER_INTEGER and d["exchange.nodes"].read_only
+    assert d["exchange.nodes"].integer_range[0].from_value == 1 and d["exchange.nodes"].integer_range[0].to_value == 100
+    assert "fast" in d["sim.pacing"].additional_constraints
+    assert not d["surface.mass"].dynamic_typing and d["surface.mass"].read_only
+
+
+def dump(c: Params, target: str) -> dict:
+    """What ``ros2 param dump`` writes: every parameter, nested by dots, under the node's name."""
+    cli = c.client(target)
+    end = time.monotonic() + 30
+    names: list = []
+    while not names and time.monotonic() < end:  # the node may still be building when its services appear
+        names = list(c.wait(cli.list_parameters()).result.names)
+    values = c.wait(cli.get_parameters(names)).values
+    from rclpy.parameter import parameter_value_to_python
+
+    tree: dict = {}
+    for name, v in zip(names, values):
+        node = tree
+        *path, leaf = name.split(".")
+        for part in path:
+            node = node.setdefault(part, {})
+        node[leaf] = parameter_value_to_python(v)
+    return {target: {"ros__parameters": tree}}
+
+
+def test_dump_reloads_as_it_is(nodes):
+    c, _, logs, domain = nodes
+    doc = dump(c, "/surface_plant")
+    path = logs / "dump.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    p = start("surface_plant", free_domain_id(), logs / "reloaded.log", params=path)
+    try:
+        end = time.monotonic() + 60
+        while "surface ready" not in (logs / "reloaded.log").read_text() and time.monotonic() < end:
+            assert p.poll() is None, (logs / "reloaded.log").read_text()
+            time.sleep(0.1)
+        assert "surface ready" in (logs / "reloaded.log").read_text()
+    finally:
+        assert stop(p) == 0, (logs / "reloaded.log").read_text()
+
+
+@pytest.mark.parametrize("text, words", [
+    ("- a\n- b\n", "Sequences cannot be key"),
+    ("a: &x\n  ros__parameters: {b: 1}\nha_plant: *x\n", "aliasing"),
+])
+def test_bad_yaml_file_is_one_line_and_exit_2(tmp_path, text, words):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text)
+    p = subprocess.run([str(resolve_executable("ha_plant", "ha_plant")), "--ros-args", "--params-file", str(bad)],
+                       env=loopback_env(free_domain_id()), capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stderr
+    fatal = [line for line in p.stderr.splitlines() if line.startswith("[FATAL]")]
+    assert len(fatal) == 1 and words in fatal[0] and str(bad) in fatal[0], p.stderr
+    assert "Traceback" not in p.stderr
+
+
+def test_an_integer_for_a_double_is_taken_and_a_wrong_type_named(tmp_path):
+    exe = str(resolve_executable("ha_plant", "ha_plant"))
+    p = subprocess.run([exe, "--ros-args", "--params-file", str(default_params_file()),
+                        "-p", "ha.servo_valve.flow_gain:=abc"], env=loopback_env(free_domain_id()),
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "ha.servo_valve.flow_gain" in p.stderr and "not a number" in p.stderr, p.stderr
