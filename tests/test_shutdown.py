@@ -95,7 +95,7 @@ def test_sigint_after_a_long_run_every_node_leaves_clean(tmp_path):
     bag = tmp_path / "bag"
     procs = start_system(tmp_path, free_domain_id(), duration=100000.0, record=bag)
     try:
-        wait_for(procs["surface_plant"][2], "start:", procs, 120.0)
+        wait_for(procs["surface_plant"][2], "start of run", procs, 120.0)
         time.sleep(60.0)
         alive = {n: p.poll() for n, (p, _, _) in procs.items()}
         assert all(v is None for v in alive.values()), alive
@@ -157,7 +157,7 @@ def test_sigint_at_any_moment(tmp_path, attempt):
             time.sleep(rng.uniform(0.0, 1.5))
             when = "while building the nodes or discovering"
         else:
-            wait_for(procs["surface_plant"][2], "start:", procs, 120.0)
+            wait_for(procs["surface_plant"][2], "start of run", procs, 120.0)
             time.sleep(rng.uniform(0.05, 4.0))
             when = "mid-run"
             assert "finished" not in procs["surface_plant"][2].read_text()

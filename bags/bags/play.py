@@ -39,6 +39,7 @@ from .common import BagError, check_env, cli, fail, import_msg_type, qos_from_di
 
 PROG = "play"
 SPIN_S = 0.0003  # busy-wait at most this long before a message is due
+STOP_S = 0.1  # longest single sleep: a stop signal is seen within this time
 
 
 def _topic_filter(values: list[str] | None) -> list[str]:
@@ -437,8 +438,9 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
                     fail(f"fewer than {a.wait_subscribers} subscriber(s) on {', '.join(lack)} after "
                          f"{a.wait_timeout:g} s")
                 time.sleep(0.02)
-        if a.delay:
-            time.sleep(a.delay)
+        end = time.monotonic() + a.delay
+        while not stop.is_set() and time.monotonic() < end:
+            time.sleep(min(STOP_S, max(0.0, end - time.monotonic())))
         # Small enough bags are read into memory first: reading a chunk takes milliseconds, which would
         # delay the messages due meanwhile. Larger ones stream (lateness at chunk borders; seek re-reads).
         n_sel = sum(conns[t].msgcount for t in topics)
@@ -504,7 +506,7 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
                 # a long busy wait on a loaded 2-core box would delay the very processes that receive
                 with tr.cond:
                     if not (tr.changed or tr.seek_to is not None or tr.paused):
-                        tr.cond.wait(ahead - SPIN_S)
+                        tr.cond.wait(min(ahead - SPIN_S, STOP_S))  # slices: a stop signal is seen at any time
                 continue  # look again: something changed, or the message is due within SPIN_S
             while time.perf_counter() < target:
                 pass
@@ -524,7 +526,8 @@ def _play(a: Any, reader: Any, path: Path, topics: list[str], conns: dict, class
                 nxt = cur.peek()
                 tr.position_ns = nxt[1] if nxt is not None else ts
         # give reliable readers a moment to fetch the last samples before the writers go away
-        time.sleep(0.3)
+        if not stop.is_set():
+            time.sleep(0.3)
     finally:
         stop.set()
         if restore_tty is not None:

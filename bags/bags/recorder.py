@@ -30,11 +30,14 @@ reorder_window : float, seconds of log time (default 1.0)
     lateness seen (``max_lateness_s``) and messages that still came later than the window
     (``order_violations``: written all the same, never dropped). A SIGKILL loses what is held.
 
-Readiness: it publishes on ``/recorder/status`` (std_msgs/String, JSON, transient_local, on every
-change, checked every 50 ms) how many publishers each of its subscriptions has matched. DDS
-matching can lag the graph by seconds on a loaded machine; a runner should start the run only
-when, for every topic, that count equals ``Node.count_publishers(topic)``
-(see :func:`bags.readiness.recorder_matched`).
+Readiness and completeness: it publishes on ``/recorder/status`` (std_msgs/String, JSON,
+transient_local) how many publishers each of its subscriptions has matched (on every change,
+checked every 50 ms) and, per topic, what it has recorded so far: count, first and last seq,
+messages missing by seq gaps, seqs out of order (at most every ``STATUS_PERIOD`` s while messages
+arrive). DDS matching can lag the graph by seconds on a loaded machine; a runner should start the
+run only when, for every topic, the matched count equals ``Node.count_publishers(topic)``
+(see :class:`bags.readiness.RecorderWatcher`), and judge the record by the per-topic counts: they
+reach the runner over DDS, so the recorder need not share its host.
 
 On SIGINT or SIGTERM the bag is finalised (summary, indexes, metadata.yaml) and the per-topic
 counts and sequence gaps are printed to stderr and written to ``recording_summary.yaml`` in the
@@ -44,6 +47,7 @@ wait until its publishers see the recorder, e.g. ``Publisher.get_subscription_co
 """
 from __future__ import annotations
 
+import faulthandler
 import json
 import signal
 import sys
@@ -67,8 +71,11 @@ _MAX_GAPS_LISTED = 20
 RECORDER_DEPTH = 1000
 #: default reorder window [s of log time]: see the module docstring for how it was sized
 REORDER_WINDOW = 1.0
-#: std_msgs/String (JSON, transient_local): {"node", "bag", "matched_publishers": {topic: n}, "messages"}
+#: std_msgs/String (JSON, transient_local): {"node", "bag", "matched_publishers": {topic: n}, "messages",
+#: "messages_lost", "topics": {topic: {"count", "first_seq", "last_seq", "missing", "out_of_order", "gaps"}}}
 STATUS_TOPIC = "/recorder/status"
+#: while messages arrive, the status (with the per-topic counts) goes out at most this often [s]
+STATUS_PERIOD = 0.2
 
 
 @dataclass
@@ -126,6 +133,8 @@ class Recorder:
         self.last_rx = 0
         self.status_pub: Any = None
         self._last_matched: dict[str, int] | None = None
+        self._last_count = 0
+        self._last_status = 0.0
 
     def channel(self, name: str) -> int:
         cid = self.channels.get(name)
@@ -152,14 +161,22 @@ class Recorder:
         if self.status_pub is None:
             return
         matched = {s.topic_name: s.get_publisher_count() for s in subs}
-        if matched == self._last_matched and not force:
+        now = time.monotonic()
+        counted = self.writer.count != self._last_count and now - self._last_status >= STATUS_PERIOD
+        if matched == self._last_matched and not force and not counted:
             return
         self._last_matched = matched
+        self._last_count = self.writer.count
+        self._last_status = now
         from std_msgs.msg import String
 
+        topics = {n: {"count": st.count, "first_seq": st.first_seq, "last_seq": st.last_seq, "missing": st.missing,
+                      "out_of_order": st.out_of_order, "gaps": st.gaps} for n, st in self.stats.items()}
         self.status_pub.publish(String(data=json.dumps({"node": self.node.get_name(), "bag": str(self.writer.path),
                                                         "matched_publishers": matched,
-                                                        "messages": self.writer.count})))
+                                                        "messages": self.writer.count,
+                                                        "messages_lost": sum(st.missing for st in self.stats.values()),
+                                                        "topics": topics}, separators=(",", ":"))))
 
     def discover(self, pending: list[Any]) -> None:
         """Create the bag channel of every topic that has a publisher now, before its first
@@ -345,6 +362,9 @@ def run(argv: list[str] | None = None) -> int:
     # Our own SIGINT/SIGTERM handlers only set a flag: the loop then stops between two messages,
     # so an interrupt never lands in the middle of writing a record.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    # the runner sends SIGUSR1 (actuation_core.ros.STACKS_SIGNAL) to a process that outlived SIGINT's grace,
+    # for its stacks: by default it would end the recorder in the middle of finalising the bag
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     writer: BagWriter | None = None
     rec: Recorder | None = None
     stop = stop_flag()

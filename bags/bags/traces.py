@@ -11,7 +11,9 @@ On top of it:
 - :func:`load_trace` returns the layout of the monolithic reference (the keys of
   :data:`sync_controller.monolithic.TRACE_FIELDS`: plant values at the samples ``t_k``,
   commands and load over ``[t_k, t_k+1)``), so the distributed and monolithic runs
-  compare field by field;
+  compare field by field; a bag with lost samples is refused (:class:`TraceGapError`, one
+  line naming the topic and the gap) or, if asked, read onto the whole step grid with NaN
+  where samples are missing (:class:`TraceGapWarning`), never shifted or filled in silently;
 - :func:`recorded_inputs` turns the recorded demand and load into parameters of a new run;
 - :func:`bags.analyze.load_series` reads what the force-fighting analysis needs.
 """
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import os
 import sys
+import warnings
 from operator import attrgetter
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -26,16 +29,30 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from .bagio import bag_paths, fast_scan_supported, iter_raw, open_reader, scan_mcap_raw
-from .columns import Columns
+from .columns import Columns, dtype_of
 from .common import BagError
 
-__all__ = ["TRACE_TOPICS", "read_columns", "load_trace", "recorded_inputs", "TraceError"]
+__all__ = ["TRACE_TOPICS", "read_columns", "load_trace", "recorded_inputs", "seq_gaps", "TraceError", "TraceGapError",
+           "TraceGapWarning"]
 
 PROGRESS_MIN = 200_000  # messages: show a progress bar by default from this size on
 
 
 class TraceError(BagError, ValueError):
     """The bag cannot give the series (missing topic or field, no messages)."""
+
+
+class TraceGapError(TraceError):
+    """The bag misses samples of a trace topic (or holds two different ones of one step): the trace would be
+    misaligned or hold values that are not the run's. ``gaps`` lists one line per topic."""
+
+    def __init__(self, message: str, gaps: list[str]) -> None:
+        super().__init__(message)
+        self.gaps = gaps
+
+
+class TraceGapWarning(UserWarning):
+    """:func:`load_trace` with ``gaps="nan"``: samples of a topic are missing and NaN in the trace."""
 
 
 #: topic -> [(trace key, field of the message)]
@@ -51,7 +68,8 @@ TRACE_TOPICS: dict[str, list[tuple[str, str]]] = {
 
 def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str]], purpose: str, *,
                  progress: bool | None = None, fast: bool = True,
-                 first: Sequence[str] = (), decode: Sequence[str] = ()) -> dict[str, dict[str, Any]]:
+                 first: Sequence[str] = (), decode: Sequence[str] = (),
+                 optional: Mapping[str, Sequence[str]] | None = None) -> dict[str, dict[str, Any]]:
     """Header stamps and scalar fields of every message on the topics of ``fields``.
 
     Parameters
@@ -73,12 +91,17 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
     decode : sequence of str
         Further topics (e.g. events) whose every message is returned deserialised, in stamp
         order, as ``{"t_ns": ..., "messages": [...]}``; a topic the bag lacks gives no entry.
+    optional : mapping
+        Like ``fields`` (also for topics of ``fields``: further fields), but a topic the bag lacks
+        gives no entry and a field its type lacks is left out, without an error (e.g. ``seq``
+        for the integrity checks).
 
     Returns
     -------
     dict
-        ``{topic: {"t_ns": int64 stamps [ns], field: float64 array, ...}}``, sorted by stamp
-        (stable: messages with the same stamp stay in file order).
+        ``{topic: {"t_ns": int64 stamps [ns], field: array, ...}}``, sorted by stamp (stable: messages
+        with the same stamp stay in file order); integer fields exact (int64, uint64 for ``uint64`` such
+        as ``run_id``), the others float64.
 
     Raises
     ------
@@ -86,22 +109,39 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
         Not a readable bag; :class:`TraceError` when a topic or field is missing.
     """
     bag, meta = bag_paths(path)
-    topics = list(fields)
     reader = open_reader(bag, checked=True)
     try:
         conns = {c.topic: c for c in reader.connections}
-        missing = [t for t in topics if t not in conns]
+        missing = [t for t in fields if t not in conns]
         if missing:
             raise TraceError(f"bag {str(path)!r} lacks {', '.join(missing)} (needed {purpose}; "
                              f"it has {', '.join(sorted(conns)) or 'no topics'})")
-        for topic in topics:
-            c = conns[topic]
-            fd = reader.typestore.fielddefs.get(c.msgtype)
-            have = {f[0] for f in fd[1]} if fd else set()
-            lack = [f for f in (*fields[topic], "header") if f not in have]
+
+        def type_fields(topic: str) -> set[str]:
+            fd = reader.typestore.fielddefs.get(conns[topic].msgtype)
+            return {f[0] for f in fd[1]} if fd else set()
+
+        def field_kind(topic: str, name: str) -> str:
+            fd = reader.typestore.fielddefs.get(conns[topic].msgtype)
+            for f, (nodetype, args) in (fd[1] if fd else []):
+                if f == name and int(getattr(nodetype, "value", nodetype)) == 1:
+                    return str(args[0])
+            return "float64"
+
+        for topic in fields:
+            lack = [f for f in (*fields[topic], "header") if f not in type_fields(topic)]
             if lack:
-                raise TraceError(f"bag {str(path)!r}: topic {topic} has type {c.msgtype} without field(s) "
-                                 f"{', '.join(lack)}")
+                raise TraceError(f"bag {str(path)!r}: topic {topic} has type {conns[topic].msgtype} without "
+                                 f"field(s) {', '.join(lack)}")
+        fields = {t: list(f) for t, f in fields.items()}
+        for topic, extra in (optional or {}).items():
+            if topic not in conns or "header" not in type_fields(topic):
+                continue
+            have = type_fields(topic)
+            got = fields.setdefault(topic, [])
+            got += [f for f in extra if f in have and f not in got]
+        topics = list(fields)
+        kinds = {t: {f: field_kind(t, f) for f in fields[t]} for t in topics}
         wanted = {t: ["header.stamp.sec", "header.stamp.nanosec", *fields[t]] for t in topics}
         cols = {t: Columns(reader.typestore, conns[t].msgtype, wanted[t]) for t in topics} if fast else {}
         adders = {t: (cols[t].add if t in cols and cols[t].eligible else None) for t in topics}
@@ -150,13 +190,14 @@ def read_columns(path: str | os.PathLike[str], fields: Mapping[str, Sequence[str
     for topic in topics:
         if adders[topic] is not None:
             arrs = cols[topic].arrays()
-            a = np.column_stack([arrs[k] for k in wanted[topic]])
-        else:
-            a = np.array(rows[topic], dtype=float).reshape(-1, len(wanted[topic]))
-        t_ns = a[:, 0].astype(np.int64) * 1_000_000_000 + a[:, 1].astype(np.int64)
+            a = [arrs[k] for k in wanted[topic]]
+        else:  # integers stay exact (run ids are 64 bits), as on the fast path
+            kind = [np.int64, np.int64] + [dtype_of(kinds[topic][f]) for f in fields[topic]]
+            a = [np.array([r[i] for r in rows[topic]], dtype=kind[i]) for i in range(len(wanted[topic]))]
+        t_ns = a[0].astype(np.int64) * 1_000_000_000 + a[1].astype(np.int64)
         order = np.argsort(t_ns, kind="stable")
         d = {"t_ns": t_ns[order]}
-        d.update({f: a[order, 2 + i] for i, f in enumerate(fields[topic])})
+        d.update({f: a[2 + i][order] for i, f in enumerate(fields[topic])})
         if topic in firsts:
             d["first"] = firsts[topic]
         out[topic] = d
@@ -179,25 +220,137 @@ def _at(t_ns: np.ndarray, values: np.ndarray, at_ns: np.ndarray) -> np.ndarray:
     return col
 
 
-def load_trace(bag: Path | str, *, progress: bool | None = None,
-               topics: Iterable[str] = tuple(TRACE_TOPICS)) -> dict[str, np.ndarray]:
-    """Arrays of one run from ``bag``; samples are those of ``/surface/state``.
+def seq_gaps(seq: Any) -> list[tuple[int, int]]:
+    """The missing ranges ``(first, last)`` of a seq column between its smallest and largest value."""
+    u = np.unique(np.asarray(seq, dtype=np.int64))
+    at = np.flatnonzero(np.diff(u) > 1)
+    return [(int(u[i]) + 1, int(u[i + 1]) - 1) for i in at]
 
-    Raises :class:`TraceError` naming a missing topic.
+
+def _runs(idx: np.ndarray) -> list[tuple[int, int]]:
+    """Sorted indices as ``(first, last)`` runs of consecutive values."""
+    if idx.size == 0:
+        return []
+    cut = np.flatnonzero(np.diff(idx) > 1)
+    return [(int(a), int(b)) for a, b in zip(idx[np.r_[0, cut + 1]], idx[np.r_[cut, idx.size - 1]])]
+
+
+def _step_grid(t_ns: np.ndarray, seq: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None, str | None]:
+    """The stamps of every step up to the last /surface/state sample, the step index of each (its seq where
+    the bag has it: from seq 0 on; else from the first sample on), and None; a step the bag lacks is placed
+    by the step size (lock-step samples are ``k h`` apart). Samples that do not lie on one step grid give
+    back the stamps as they are, no step index, and why (the trace cannot be aligned)."""
+    stamps = np.unique(t_ns)
+    if stamps.size < 2:
+        return stamps, None, None
+    if seq is not None:
+        seq = seq.astype(np.int64)
+        pairs = np.unique(np.column_stack([t_ns, seq]), axis=0)
+        if pairs.shape[0] != stamps.size or np.unique(seq).size != stamps.size:
+            return stamps, None, (f"{pairs.shape[0]} (stamp, seq) pairs for {stamps.size} stamps and "
+                                  f"{np.unique(seq).size} seqs: not one run's steps")
+        k = pairs[:, 1]
+        if np.any(np.diff(k) <= 0):
+            return stamps, None, "seq does not grow with the stamp: not one run's steps"
+    else:
+        d = np.diff(stamps)
+        h = int(np.min(d))
+        if np.any(d % h):
+            return stamps, None, f"stamps {h} ns apart and others not a whole number of steps apart"
+        k = np.r_[0, np.cumsum(d // h)]
+    dk = np.diff(k)
+    h = int(np.round(np.median(np.diff(stamps) / dk)))
+    if h <= 0 or np.any(np.diff(stamps) != dk * h):
+        return stamps, None, f"stamps not k * {h} ns for their seq k: not one step grid"
+    # with seqs, the run's steps start at seq 0: a bag that begins later lacks the first ones
+    first = 0 if seq is not None and 0 <= k[0] and stamps[0] - k[0] * h >= 0 else int(k[0])
+    steps = np.arange(first, int(k[-1]) + 1)
+    return stamps[0] + (steps - k[0]) * h, steps, None
+
+
+def load_trace(bag: Path | str, *, progress: bool | None = None,
+               topics: Iterable[str] = tuple(TRACE_TOPICS), gaps: str = "raise") -> dict[str, np.ndarray]:
+    """Arrays of one run from ``bag``, one sample per step of ``/surface/state`` (from seq 0 to its last).
+
+    Parameters
+    ----------
+    bag : path-like
+        Bag directory (or its metadata.yaml or .mcap file).
+    progress : bool or None
+        Progress bar on stderr (see :func:`read_columns`).
+    topics : iterable of str
+        Topics of :data:`TRACE_TOPICS` to read (``/surface/state`` always is).
+    gaps : {"raise", "nan"}
+        What a bag with lost samples gives: a step of the run that ``/surface/state`` lacks (seq gap), a
+        step that another topic lacks, or two different samples of one step on a topic (a second
+        publisher). ``"raise"`` (default): :class:`TraceGapError`, one line naming the topic and the gap.
+        ``"nan"``: the trace still has one sample per step (a missing ``/surface/state`` step included, so
+        arrays stay aligned with the monolithic reference), NaN where the bag has no value (or two), and
+        one :class:`TraceGapWarning` per topic.
+
+    Raises
+    ------
+    TraceError
+        A missing topic, or no message; :class:`TraceGapError` for lost samples (``gaps="raise"``).
     """
+    if gaps not in ("raise", "nan"):
+        raise ValueError(f"gaps={gaps!r}: 'raise' or 'nan'")
     wanted = list(topics)
     if "/surface/state" not in wanted:
         wanted.insert(0, "/surface/state")
     cols = read_columns(bag, {t: [f for _, f in TRACE_TOPICS[t]] for t in wanted}, "for the force-fighting series",
-                        progress=progress)
-    stamps = np.unique(cols["/surface/state"]["t_ns"])
-    if stamps.size == 0:
+                        progress=progress, optional={t: ["seq"] for t in wanted})
+    surf = cols["/surface/state"]
+    if surf["t_ns"].size == 0:
         raise TraceError(f"{bag}: /surface/state holds no message")
-    out: dict[str, np.ndarray] = {"t": stamps * 1e-9}
+    grid, steps, misfit = _step_grid(surf["t_ns"], surf.get("seq"))
+
+    def where(idx: np.ndarray) -> str:
+        parts = []
+        for a, b in _runs(idx)[:3]:
+            span = f"t = {grid[a] * 1e-9:.3f}" + (f"..{grid[b] * 1e-9:.3f} s" if b > a else " s")
+            if steps is not None:
+                span += f" (step {steps[a]}" + (f"..{steps[b]})" if b > a else ")")
+            parts.append(span)
+        more = len(_runs(idx)) - 3
+        return ", ".join(parts) + (f" and {more} more gap(s)" if more > 0 else "")
+
+    problems: list[str] = [f"/surface/state: {misfit}"] if misfit else []
+    out: dict[str, np.ndarray] = {"t": grid * 1e-9}
     for topic in wanted:
         c = cols[topic]
+        t_ns = c["t_ns"]
+        # a step's sample on this topic: one message, or several with one value (e.g. a stand-in repeating the
+        # lost actuator's last state); several different values: not one run's sample
+        i = np.searchsorted(t_ns, grid, side="left")
+        j = np.searchsorted(t_ns, grid, side="right")
+        have = j > i
+        vals = np.column_stack([c[f] for _, f in TRACE_TOPICS[topic]]) if t_ns.size else np.empty((0, 1))
+        mixed = np.zeros(grid.size, dtype=bool)
+        multi = np.flatnonzero(j - i > 1)
+        for g in multi:
+            block = vals[i[g]:j[g]]
+            mixed[g] = not np.all((block == block[0]) | (np.isnan(block) & np.isnan(block[0])))
+        lost = np.flatnonzero(~have)
+        if lost.size:
+            problems.append(f"{topic} misses {lost.size} of {grid.size} samples: {where(lost)}")
+        if mixed.any():
+            problems.append(f"{topic} holds two different samples of {int(mixed.sum())} step(s), a second "
+                            f"publisher: {where(np.flatnonzero(mixed))}")
+        ok = have & ~mixed
         for key, field in TRACE_TOPICS[topic]:
-            out[key] = _at(c["t_ns"], c[field], stamps)
+            col = np.full(grid.size, np.nan)
+            col[ok] = c[field][j[ok] - 1]
+            out[key] = col
+    if problems:
+        if gaps == "raise":
+            head = problems[0] + (f" (and {len(problems) - 1} more: "
+                                  + "; ".join(p.split(" ", 1)[0] for p in problems[1:]) + ")"
+                                  if len(problems) > 1 else "")
+            raise TraceGapError(f"{bag}: {head}; the trace would be misaligned (load_trace(..., gaps='nan') reads "
+                                f"it with NaN there)", problems)
+        for p in problems:
+            warnings.warn(f"{bag}: {p} (NaN in the trace)", TraceGapWarning, stacklevel=2)
     return out
 
 
