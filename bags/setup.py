@@ -29,6 +29,7 @@ setup(
             'play = actuation_core.entry:play',
             'analyze = bags.analyze:main',
             'recover = bags.recover:main',
+            'identify = bags.identify:main',
         ],
     },
 )

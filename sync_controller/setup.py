@@ -29,6 +29,8 @@ setup(
             'fcc_emulator = actuation_core.entry:fcc_emulator',
             'run = sync_controller.runner:main',
             'monolithic = sync_controller.monolithic:main',
+            'closed_loop = sync_controller.closed_loop:main',
+            'monitor_thresholds = sync_controller.monitor_study:main',
             'study = sync_controller.study:main',
         ],
     },

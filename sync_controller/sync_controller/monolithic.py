@@ -24,7 +24,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -36,7 +36,7 @@ from actuation_core.metrics import run_metrics
 from actuation_core.params import ParameterError, default_params_file, load_section, subtree, validate
 from actuation_core.plant_fault import VALVE_JAM, PlantFault
 from eha_plant.model import FAULTS as EHA_FAULTS
-from eha_plant.model import EHAParams, eha_model
+from eha_plant.model import EHAParams, eha_model, motor_current
 from eha_plant.model import with_fault as eha_with_fault
 from ha_plant.model import FAULTS as HA_FAULTS
 from ha_plant.model import HAParams, ha_model
@@ -52,8 +52,8 @@ from sync_controller.supervisor import Supervisor
 __all__ = ["System", "Trace", "simulate", "trace_metrics", "main"]
 
 TRACE_FIELDS = ("t", "demand", "reference_position", "ha_position", "ha_velocity", "ha_pressure", "ha_force",
-                "eha_position", "eha_velocity", "eha_pressure", "eha_force", "surface_position", "surface_velocity",
-                "load", "ha_current", "eha_voltage")
+                "eha_position", "eha_velocity", "eha_pressure", "eha_force", "eha_motor_speed", "surface_position",
+                "surface_velocity", "load", "ha_current", "eha_voltage")
 
 
 @dataclass
@@ -61,6 +61,8 @@ class Trace:
     """Time series of one run, SI units; plant values at ``t``, commands/load over ``[t, t + h)``."""
 
     data: dict[str, np.ndarray] = field(default_factory=dict)
+    detections: list = field(default_factory=list)   # actuator faults the monitor found (monitor.Detection)
+    modes: list = field(default_factory=list)        # (t, mode) at every change of the operating mode
 
     def __getitem__(self, key: str) -> np.ndarray:
         if key == "force_fighting":
@@ -126,11 +128,13 @@ class System:
 
 def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt: float = 1e-3,
              coupling: str = "exact", nodes: int = 10,
-             events: Sequence[tuple[float, str, str]] = ()) -> Trace:
+             events: Sequence[tuple[float, str, str]] = (), observe: Callable[[Supervisor], Any] | None = None
+             ) -> Trace:
     """Run ``controller`` on the plant for ``duration`` seconds at control period ``dt``.
 
     ``events`` are operator requests ``(t, "mode" | "controller", value)`` applied before the
     control step at the first sample with ``t_k >= t``, as the node applies service calls.
+    ``observe(supervisor)`` is called once before the run (e.g. to record the fault monitor's residuals).
     """
     def actuator_models(faulty: dict[str, bool]) -> dict[tuple[str, str], Any]:
         ha = ha_with_fault(system.ha, system.ha_fault.kind, system.ha_fault.factor) if faulty["ha"] else system.ha
@@ -148,6 +152,8 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
     vals.update({k: v for k, v in system.controller_values.items() if k not in vals})
     sup = Supervisor(dt, vals, Limits.from_values(vals), controller, system.demand,
                      extra=system.controller_models())
+    if observe is not None:
+        observe(sup)
     pending = sorted(events)
     n_steps = max(1, round(duration / dt))
     nh, ne = models["ha", "active"].A.shape[0], models["eha", "active"].A.shape[0]
@@ -171,6 +177,8 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
     else:
         raise ValueError(f"coupling {coupling!r}: expected 'exact' or 'interface'")
     uh = ue = load = 0.0
+    detections: list = []
+    modes: list = []
     for k in range(n_steps + 1):
         t = k * dt
         if coupling == "exact":
@@ -192,13 +200,18 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
                 sup.select(value)
         m = Measurement(t=t, demand=0.0, ha_position=sh[0], ha_velocity=sh[1], ha_pressure=sh[2],
                         ha_force=fh, eha_position=se[0], eha_velocity=se[1], eha_pressure=se[2], eha_force=fe,
-                        surface_position=xd, surface_velocity=vd)
+                        surface_position=xd, surface_velocity=vd, ha_applied_current=uh, eha_motor_speed=se[3],
+                        eha_motor_current=motor_current(system.eha, se, ue))
         for key, value in (("t", t), ("ha_position", sh[0]), ("ha_velocity", sh[1]),
                            ("ha_pressure", sh[2]), ("ha_force", fh), ("eha_position", se[0]),
-                           ("eha_velocity", se[1]), ("eha_pressure", se[2]), ("eha_force", fe),
+                           ("eha_velocity", se[1]), ("eha_pressure", se[2]), ("eha_force", fe), ("eha_motor_speed", se[3]),
                            ("surface_position", xd), ("surface_velocity", vd), ("load", load)):
             out[key][k] = value
         d = sup.step(m)  # the node also answers the last samples; the command is not applied
+        if d.detection is not None:
+            detections.append(d.detection)
+        if not modes or modes[-1][1] != sup.mode:
+            modes.append((t, sup.mode))
         out["demand"][k] = d.measurement.demand
         out["reference_position"][k] = d.command.reference_position
         if k == n_steps:
@@ -229,7 +242,7 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
             xe = ce.advance(xe, xs[0], sol.positions, ue)
             xs = sol.state
         mode_h, mode_e = d.ha_mode, d.eha_mode  # a mode asked for in step k acts from step k + 1
-    return Trace(out)
+    return Trace(out, detections, modes)
 
 
 def trace_metrics(trace: Trace) -> dict[str, Any]:

@@ -10,7 +10,9 @@ Demands come from the built-in scenario profile or, with
 ``demand.source: topic``, from an external FCC on ``/fcc/demand`` (validated:
 see :class:`sync_controller.demand.FCCDemand`). Operator services:
 ``/controller/select`` and ``/controller/set_mode``. Status (controller,
-mode, FCC state, rejected demands) on ``/controller/status``.
+mode, FCC state, rejected demands) on ``/controller/status``. The fault
+monitor (:mod:`sync_controller.monitor`, run by the Supervisor) reports what
+it detects on ``/faults``.
 
 Samples are taken only from the current run (its id adopted from the first samples of a run, seq 0 at
 t = 0, under the rules of :mod:`actuation_core.integrity`), for the step the controller is at (stamp
@@ -39,6 +41,7 @@ from ha_plant.model import SPECS as HA_SPECS, HAParams
 from sync_controller.controllers import CONTROLLERS, controller_specs
 from sync_controller.demand import DEMAND_SPECS, FCC_SPECS, DemandProfile, FCCDemand
 from sync_controller.faults import INPUT_FAULT_SPECS, WATCHDOG_SPECS, InputFault, Sample, Watchdog
+from sync_controller.monitor import MONITOR_SPECS
 from sync_controller.supervisor import MODES, Supervisor
 
 NODE_SPECS = (
@@ -64,7 +67,8 @@ class ControllerNode(Node):
         live = {"controller": lambda n, v: self.sup.select(v), "mode": lambda n, v: self._set_mode(v)}
         live.update({spec.name: self._retune for spec in PID_SPECS + controller_specs()})
         v = declare_and_validate(self, NODE_SPECS + DEMAND_SPECS + FCC_SPECS + LIMIT_SPECS + PID_SPECS
-                                 + controller_specs() + WATCHDOG_SPECS + INPUT_FAULT_SPECS + RUN_SPECS, live=live)
+                                 + controller_specs() + WATCHDOG_SPECS + INPUT_FAULT_SPECS + RUN_SPECS
+                                 + MONITOR_SPECS, live=live)
         self.input_fault = InputFault(v)
         self.watchdog = Watchdog(v)
         self.used: dict[str, Sample] = {}
@@ -218,6 +222,17 @@ class ControllerNode(Node):
                     severity=self._Fault.SEVERITY_DEGRADED)
         self._publish_status()
 
+    def _detected(self, det) -> None:
+        """The monitor found an actuator fault (the Supervisor has switched to A/P if it could): report it."""
+        who = f"{det.actuator}_plant"
+        self.get_logger().error(f"fault detected at t = {det.t:.3f} s: {det.describe()}; mode {self.sup.mode}")
+        self._fault("fault_detected", who, f"{det.describe()} (detected at t = {det.t:.3f} s)", det.t,
+                    severity=self._Fault.SEVERITY_DEGRADED)
+        if self.sup.mode_since == det.t and self.sup.mode_reason.startswith("monitor"):
+            self._fault("mode_change", who, f"active_active -> {self.sup.mode}: {self.sup.mode_reason}", det.t,
+                        severity=self._Fault.SEVERITY_DEGRADED)
+        self._publish_status()
+
     def _fault(self, kind: str, target: str, detail: str, t: float | None = None, *, severity: int) -> None:
         self.guard.fault(kind, target, detail, severity, round((self.t_now if t is None else t) * 1e9))
 
@@ -349,8 +364,12 @@ class ControllerNode(Node):
         m = Measurement(t=t, demand=0.0, ha_position=ha.position, ha_velocity=ha.velocity,
                         ha_pressure=ha.load_pressure, ha_force=ha.force, eha_position=eha.position,
                         eha_velocity=eha.velocity, eha_pressure=eha.load_pressure, eha_force=eha.force,
-                        surface_position=sf.position, surface_velocity=sf.velocity)
+                        surface_position=sf.position, surface_velocity=sf.velocity,
+                        ha_applied_current=s["ha"].command, eha_motor_speed=s["eha"].motor_speed,
+                        eha_motor_current=s["eha"].motor_current)
         d = self.sup.step(m)
+        if d.detection is not None:
+            self._detected(d.detection)
         c = d.command
         if not math.isfinite(c.ha_current + c.eha_voltage + c.reference_position + c.reference_velocity
                              + c.reference_acceleration + c.ha_feedforward + c.ha_feedback + c.ha_force_fighting
