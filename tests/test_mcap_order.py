@@ -58,6 +58,8 @@ def test_writer_puts_late_messages_in_order_and_counts_what_the_window_cannot(tm
     cid = w.add_topic("/x", "std_msgs/msg/String", definition="string data", type_hash="RIHS01_" + "0" * 64)
     arrivals = [0, 50, 30, 120, 90, 200, 150, 300, 290, 500, 10]  # 10 comes 490 ns late: beyond the window
     for i, t in enumerate(arrivals):
+        if t == 10:
+            w.flush()  # what the recorder does every chunk_interval: writes out all older than the window
         w.write(cid, t, b"\x00\x01\x00\x00" + bytes([i]), t, i)
     assert w.max_lateness_ns == 490
     w.close()
