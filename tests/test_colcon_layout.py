@@ -13,6 +13,7 @@ from __future__ import annotations
 import ast
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -180,5 +181,11 @@ def test_ros_layout(colcon_install, pkg):
         assert not (prefix / "bin" / name).exists(), f"{pkg}: {name} installed in bin/ (setup.cfg install_scripts?)"
         module = target.split(":", 1)[0]
         rel = Path(*module.split("."))
-        assert any((s / rel.with_suffix(".py")).is_file() or (s / rel / "__init__.py").is_file() for s in site), \
-            f"{pkg}: console script {name} = {target}, but module {module} is not in the installed package"
+        # the module is this package's, or one of a package it exec_depends on (actuation_core.entry: every
+        # executable arms the stop flag there before importing its own module)
+        deps = re.findall(r"<exec_depend>(\w+)</exec_depend>", pxml.read_text())
+        sites = site + [s for d in deps if (install / d).is_dir() or _prefix(install, d) == install
+                        for s in _prefix(install, d).glob("lib/python3*/site-packages")]
+        assert any((s / rel.with_suffix(".py")).is_file() or (s / rel / "__init__.py").is_file() for s in sites), \
+            f"{pkg}: console script {name} = {target}, but module {module} is not in the installed package or " \
+            f"a package it exec_depends on"
