@@ -400,7 +400,7 @@ def recorder_parameters() -> list[tuple[str, Any, str]]:
             if len(c.args) != 3 or not isinstance(c.args[1], ast.Constant):
                 raise GenError(f"{RECORDER_MODULE}:{c.lineno}: _param call not understood: {ast.unparse(c)}")
             code_defaults[c.args[1].value] = eval(compile(ast.Expression(c.args[2]), "<default>", "eval"),  # noqa: S307
-                                                  {"__builtins__": {}})
+                                                  {"__builtins__": {}, **vars(mod)})  # a module constant as default
     doc = mod.__doc__ or ""
     m = re.search(r"^Parameters\n-+\n(.*?)(?:\n\n(?=\S)(?!\w+ : )|\Z)", doc, flags=re.S | re.M)
     if not m:
