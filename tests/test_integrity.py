@@ -83,13 +83,13 @@ def test_bad_options_are_refused_in_one_line_naming_the_limit(tmp_path, args, wo
 
 def test_a_parameter_the_node_does_not_declare_is_refused(tmp_path):
     """--set ha_plant.fault.kindd=valve_jam (a typo): ROS ignores an override a node does not declare, so the
-    run would have been nominal without the fault asked for. The runner asks the node (list_parameters) and
-    refuses before the start, exit 2, naming the node's fault.* parameters."""
+    run would have been nominal without the fault asked for. The node refuses it at start (exit 2) naming the
+    closest parameter it declares, and the runner ends the run before the start with that line, exit 2."""
     p = run_cli("--scenario", "step", "--duration", "0.2", "--set", "ha_plant.fault.kindd=valve_jam",
                 "--out-dir", tmp_path)
     assert p.returncode == USAGE, p.stderr
     last = p.stderr.strip().splitlines()[-1]
-    assert "ha_plant has no parameter 'fault.kindd'" in last and "fault.kind" in last.split("parameters:")[1]
+    assert "unknown parameter 'fault.kindd'" in last and "did you mean 'fault.kind'?" in last, last
     assert "started:" not in p.stderr
 
 

@@ -205,3 +205,45 @@ def test_an_integer_for_a_double_is_taken_and_a_wrong_type_named(tmp_path):
                         "-p", "ha.servo_valve.flow_gain:=abc"], env=loopback_env(free_domain_id()),
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "ha.servo_valve.flow_gain" in p.stderr and "not a number" in p.stderr, p.stderr
+
+
+@pytest.mark.parametrize("where", ["own section", "-p"])
+def test_a_misspelt_name_given_to_a_node_is_refused_with_the_closest_name(tmp_path, where):
+    """rclpy ignores an override the node does not declare: flow_gian would run with the file's flow_gain."""
+    exe = str(resolve_executable("ha_plant", "ha_plant"))
+    extra = ["-p", "ha.servo_valve.flow_gian:=0.01"]
+    if where == "own section":
+        f = tmp_path / "typo.yaml"
+        f.write_text("ha_plant:\n  ros__parameters:\n    ha:\n      servo_valve:\n        flow_gian: 0.01\n")
+        extra = ["--params-file", str(f)]
+    p = subprocess.run([exe, "--ros-args", "--params-file", str(default_params_file()), *extra],
+                       env=loopback_env(free_domain_id()), capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stderr
+    fatal = [line for line in p.stderr.splitlines() if line.startswith("[FATAL]")]
+    assert len(fatal) == 1, p.stderr
+    assert "unknown parameter 'ha.servo_valve.flow_gian'" in fatal[0] and "'ha.servo_valve.flow_gain'" in fatal[0]
+    assert ("typo.yaml" if where == "own section" else "(-p)") in fatal[0]
+    assert "Traceback" not in p.stderr
+
+
+def test_a_shared_name_no_node_declares_is_refused_by_the_runner_and_others_are_not(tmp_path):
+    """A /** section goes to every node, and each takes the names it declares: a name there may be another
+    node's (sync_controller's pid.* beside ha_plant's ha.*), so the node cannot refuse it; the runner asks
+    every node of the run and refuses a name none of them declares, exit 2, before the start."""
+    def run_cli(*args):
+        return subprocess.run([str(resolve_executable("sync_controller", "run")), *map(str, args)],
+                              capture_output=True, text=True, timeout=300)
+
+    doc = yaml.safe_load(default_params_file().read_text())
+    doc["/**"]["ros__parameters"]["ha"]["cylinder"]["aera"] = 1e-3
+    bad = tmp_path / "typo.yaml"
+    bad.write_text(yaml.safe_dump(doc))
+    p = run_cli("--scenario", "step", "--duration", "0.2", "--params", bad, "--out-dir", tmp_path / "bad")
+    assert p.returncode == 2, p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert "'ha.cylinder.aera' (section '/**')" in last and "did you mean 'ha.cylinder.area'?" in last, last
+    assert "started:" not in p.stderr
+    # the project's own file has names for every node under /**: none refused, the run is nominal
+    ok = run_cli("--scenario", "step", "--duration", "0.2", "--params", default_params_file(),
+                 "--out-dir", tmp_path / "ok")
+    assert ok.returncode == 0, ok.stderr

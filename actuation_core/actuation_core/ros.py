@@ -32,7 +32,7 @@ from actuation_core.params import ParameterError, Spec, default_params_file, val
 from actuation_core.topics import Topic, by_name
 
 __all__ = ["qos", "declare_and_validate", "float_array", "to_stamp", "from_stamp", "fault_event", "Guard",
-           "loopback_env", "run", "ParameterError"]
+           "loopback_env", "run", "ParameterError", "addressed_parameters", "refuse_unknown_parameters"]
 
 NS_PER_S = 1_000_000_000
 
@@ -80,10 +80,12 @@ def _descriptor(spec: Spec, name: str, read_only: bool) -> ParameterDescriptor:
     return d
 
 
-def _command_line_params() -> dict[str, str]:
-    """``-p name:=value`` (``--param``) items of this process's ``--ros-args``, as written."""
-    out: dict[str, str] = {}
-    argv, inside = sys.argv[1:], False
+def _ros_args(argv: list[str] | None = None) -> tuple[dict[str, str], list[str]]:
+    """``-p name:=value`` (``--param``) items of this process's ``--ros-args``, as written, and its
+    ``--params-file`` paths."""
+    params: dict[str, str] = {}
+    files: list[str] = []
+    argv, inside = (sys.argv if argv is None else argv)[1:], False
     for i, a in enumerate(argv):
         if a == "--ros-args":
             inside = True
@@ -92,8 +94,60 @@ def _command_line_params() -> dict[str, str]:
         elif inside and a in ("-p", "--param") and i + 1 < len(argv):
             name, sep, value = argv[i + 1].partition(":=")
             if sep:
-                out[name] = value
+                params[name] = value
+        elif inside and a == "--params-file" and i + 1 < len(argv):
+            files.append(argv[i + 1])
+    return params, files
+
+
+def _command_line_params() -> dict[str, str]:
+    """``-p name:=value`` (``--param``) items of this process's ``--ros-args``, as written."""
+    return _ros_args()[0]
+
+
+#: parameters rclpy itself declares or reads: never refused as unknown
+_RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")
+
+
+def addressed_parameters(node_name: str, fq_name: str, argv: list[str] | None = None) -> dict[str, str]:
+    """The parameter names this process's command line gives to the node by its name, and where.
+
+    The node's own sections of every ``--params-file`` (``name``, ``/name`` or its fully qualified name) and
+    every ``-p``. Sections for every node (``/**`` or another pattern) are not the node's alone: a name there
+    may be another node's (the runner checks those against every node of its run).
+    """
+    from actuation_core.params import flatten, read_parameter_file  # noqa: PLC0415
+
+    params, files = _ros_args(argv)
+    out = {name: "-p" for name in params}
+    for path in files:
+        try:
+            doc = read_parameter_file(path)
+        except ParameterError:
+            continue  # rcl has read it already; its own errors were reported at init
+        for key, section in doc.items():
+            if str(key).strip() in (node_name, "/" + node_name, fq_name) and isinstance(section, Mapping):
+                for name in flatten(section.get("ros__parameters") or {}):
+                    out.setdefault(name, f"section '{key}' of {path}")
     return out
+
+
+def refuse_unknown_parameters(node: Node, argv: list[str] | None = None) -> None:
+    """Raise :class:`ParameterError` for a parameter given to ``node`` by name that it does not declare.
+
+    rclpy ignores such an override without a word, so a misspelt name would run with the default. The
+    message names the closest declared parameter.
+    """
+    import difflib  # noqa: PLC0415
+
+    declared = [p for p in node._parameters]  # noqa: SLF001 - rclpy keeps no public list of the names
+    for name, where in addressed_parameters(node.get_name(), node.get_fully_qualified_name(), argv).items():
+        if name in declared or name in _RCLPY_PARAMETERS or name.startswith("qos_overrides."):
+            continue
+        close = difflib.get_close_matches(name, declared, n=1, cutoff=0.6)
+        raise ParameterError(f"{node.get_name()}: unknown parameter '{name}' ({where}): "
+                             + (f"did you mean '{close[0]}'?" if close else "it declares no parameter of that name")
+                             + " (docs/interface.md lists every node's parameters)")
 
 
 class _Registry:
@@ -417,6 +471,7 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     executor = None
     try:
         proc.node = make_node()
+        refuse_unknown_parameters(proc.node, args)
         # what start-up built lives until the end: out of the collector's way (cheaper collections while
         # running, none of it traversed again at exit)
         gc.freeze()

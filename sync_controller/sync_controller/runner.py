@@ -35,11 +35,11 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Mapping
 
 from actuation_core.dds import ADDRESS_VAR, DDSConfigError, check_local, network_mode
 from actuation_core.integrity import MASTER_SPEC, new_master_id
-from actuation_core.params import ParameterError, default_params_file, yaml_value
+from actuation_core.params import ParameterError, default_params_file, flatten, read_parameter_file, yaml_value
 from actuation_core.ros import loopback_env
 from actuation_core.topics import RECORDED, TOPICS, by_name
 from actuation_core.verdict import (DEGRADED, EXIT_CODES, EXIT_USAGE, FAILED, INFO, INVALID, LEVELS, NOMINAL, Reason,
@@ -504,6 +504,15 @@ class _Run:
         # the master of this run (run.master_id of every node): its nodes take runs of this master only, and
         # its surface_plant answers only this run's /sim/start, though another run may share the domain
         self.master_id = new_master_id()
+        # the names of the parameter file's sections for several nodes (/**, patterns): name -> section
+        try:
+            doc = read_parameter_file(params)
+        except ParameterError:
+            doc = {}  # the nodes refuse it, with rcl's reason
+        self.shared_names = {name: str(key) for key, section in doc.items()
+                             if "*" in str(key) and isinstance(section, Mapping)
+                             and isinstance(section.get("ros__parameters"), Mapping)
+                             for name in flatten(section["ros__parameters"])}
 
     # -- set-up ---------------------------------------------------------------------------------
     def _plan(self) -> list[tuple[str, list[str]]]:
@@ -629,7 +638,7 @@ class _Run:
         deadline = time.monotonic() + cfg.start_timeout
         last_reason = "surface_plant's /sim/start service is not available"
         expected = {p.name for p in self.procs} | {"runner"}
-        checked = not cfg.extra
+        checked = not self.shared_names
         while not self.started:
             if self._interrupted() or self._dead_node():
                 return
@@ -658,7 +667,7 @@ class _Run:
                 ex.spin_once(timeout_sec=0.1)
                 continue
             if not checked:
-                self._check_set_parameters(node, ex, deadline)
+                self._check_shared_parameters(node, ex, deadline)
                 checked = True
             future = client.call_async(Start.Request(duration=float(cfg.duration), master_id=self.master_id))
             ex.spin_until_future_complete(future, timeout_sec=5.0)
@@ -715,16 +724,18 @@ class _Run:
             while time.monotonic() < end:
                 ex.spin_once(timeout_sec=0.05)
 
-    def _check_set_parameters(self, node, ex, deadline: float) -> None:
-        """Every ``--set NODE.PARAM`` names a parameter NODE declares (a node ignores an override it does not
-        declare: a typo would silently run without the fault asked for). Asked through each node's own
-        ``list_parameters`` service; raises RunError (exit 2) naming the parameter."""
+    def _check_shared_parameters(self, node, ex, deadline: float) -> None:
+        """Every parameter in a section of the parameter file for several nodes (``/**``, patterns) is declared
+        by at least one node of the run: a node ignores a shared name it does not declare (it may be
+        another's), so a misspelt one would run with the default. The nodes refuse names given to them by
+        name (their own section, ``-p``, ``--set``) themselves. Asked through each node's ``list_parameters``
+        service; raises RunError (exit 2) naming the parameter and the closest declared one."""
+        import difflib  # noqa: PLC0415
+
         from rcl_interfaces.srv import ListParameters  # noqa: PLC0415
 
-        running = {p.name for p in self.procs}
-        for name, values in self.cfg.extra.items():
-            if name not in running or not values:
-                continue
+        declared: set[str] = set()
+        for name in (n for n in NODE_NAMES if n in {p.name for p in self.procs}):
             client = node.create_client(ListParameters, f"/{name}/list_parameters")
             try:
                 while not client.service_is_ready():
@@ -734,17 +745,19 @@ class _Run:
                 future = client.call_async(ListParameters.Request())
                 ex.spin_until_future_complete(future, timeout_sec=10.0)
                 if not future.done() or future.result() is None:
-                    continue
-                declared = set(future.result().result.names)
+                    self.say(f"{name} did not list its parameters: the shared sections of {self.params} are not "
+                             f"checked for unknown names")
+                    return
+                declared |= set(future.result().result.names)
             finally:
                 node.destroy_client(client)
-            unknown = [k for k in values if k not in declared]
-            if unknown:
-                near = sorted({d for d in declared for k in unknown if d.split(".")[0] == k.split(".")[0]})[:12]
-                raise RunError(f"--set {name}.{unknown[0]}: {name} has no parameter '{unknown[0]}' (a node ignores "
-                               f"an override it does not declare)"
-                               + (f"; its {unknown[0].split('.')[0]}.* parameters: {', '.join(near)}" if near else
-                                  f"; see docs/interface.md for its parameters"))
+        for key, where in self.shared_names.items():
+            if key in declared or key == "use_sim_time" or key.startswith("qos_overrides."):
+                continue
+            close = difflib.get_close_matches(key, sorted(declared), n=1, cutoff=0.6)
+            raise RunError(f"parameter file {self.params}: '{key}' (section '{where}') is declared by no node of "
+                           f"the run (a node ignores a shared parameter it does not declare): "
+                           + (f"did you mean '{close[0]}'?" if close else "see docs/interface.md"))
 
     def _interrupted(self) -> bool:
         if self.sigs.got:
