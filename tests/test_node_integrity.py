@@ -74,7 +74,9 @@ def test_rejections_are_reported_first_then_with_their_count():
     assert r.pending(0.5) == []
     assert r.pending(1.2) == [("/a", "not finite", 2)]    # the count, once a second at most
     assert r.pending(3.0) == []                           # nothing new
-    assert r.total() == 3 and "/a: 2 (not finite)" in r.summary()
+    assert r.add("/a", "not finite", 3.5) == 3            # an interval after the last report: the caller reports 3
+    assert r.pending(5.0) == []                           # and it is not reported twice
+    assert r.total() == 4 and "/a: 3 (not finite)" in r.summary()
 
 
 def test_foreign_publishers_by_node_name_and_count():

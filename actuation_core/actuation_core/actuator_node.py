@@ -112,7 +112,7 @@ class ActuatorNode(Node):
         """True for a message of the run this node takes part in; rejects another run's."""
         if msg.run_id == self.run_id and self.run_id:
             return not self._silent
-        if msg.run_id == self._previous_run:
+        if self._previous_run and msg.run_id == self._previous_run:
             return False  # the last messages of the run before this one, still in flight at its end
         self.guard.reject(topic, "not this run's", f"run id {run_text(msg.run_id)}, stamp "
                           f"{from_stamp(msg.header.stamp) * 1e-9:.6f} s, seq {msg.seq}; "

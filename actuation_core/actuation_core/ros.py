@@ -357,12 +357,19 @@ class Guard:
         """A message on ``topic`` was rejected for ``reason`` (a short class of reasons, the counting key);
         ``detail`` says what was wrong with it, with values."""
         n = self.rejections.add(topic, reason, time.monotonic())
-        if n != 1:
+        if n == 0:
+            return
+        if n > 1:  # more of a kind already reported, the last report an interval ago or more
+            self._report_count(topic, reason, n)
             return
         why = (f"rejected a message on {topic} ({reason}): {detail}; publishers on {topic}: "
                f"{self.publishers_text(topic)}")
         self.node.get_logger().error(why)
         self.fault("rejected_message", topic, why, self._Fault.SEVERITY_INVALID)
+
+    def _report_count(self, topic: str, reason: str, n: int) -> None:
+        self.fault("rejected_message", topic, f"{n} messages on {topic} rejected so far in this run ({reason})",
+                   self._Fault.SEVERITY_INVALID)
 
     def ignore(self, topic: str, why: str) -> None:
         key = (topic, why)
@@ -376,8 +383,7 @@ class Guard:
 
     def _tick(self) -> None:
         for topic, reason, n in self.rejections.pending(time.monotonic()):
-            self.fault("rejected_message", topic, f"{n} messages on {topic} rejected so far in this run ({reason})",
-                       self._Fault.SEVERITY_INVALID)
+            self._report_count(topic, reason, n)
         self.check_graph()
 
     def check_graph(self) -> None:
@@ -559,11 +565,6 @@ def _executor():
     from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
 
     return SingleThreadedExecutor()
-
-
-def param_values(node: Node, names: Iterable[str]) -> Mapping[str, Any]:
-    """Current values of already declared parameters."""
-    return {n: node.get_parameter(n).value for n in names}
 
 
 def missing_lockstep_peers(node: Node) -> list[str]:

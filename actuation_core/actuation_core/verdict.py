@@ -24,12 +24,11 @@ meaning in :data:`REASONS`), who found it and a one-line detail with the values 
 """
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, field
 from typing import Any, Iterable, Mapping
 
 __all__ = ["NOMINAL", "DEGRADED", "INVALID", "FAILED", "VERDICTS", "LEVELS", "EXIT_CODES", "EXIT_USAGE",
-           "Reason", "Verdict", "REASONS", "level_of_severity", "fault_reason", "fault_reasons", "exit_code", "worst", "combine"]
+           "Reason", "Verdict", "REASONS", "level_of_severity", "fault_reason", "fault_reasons", "worst", "combine"]
 
 INFO = "info"
 NOMINAL, DEGRADED, INVALID, FAILED = "nominal", "degraded", "invalid", "failed"
@@ -180,11 +179,6 @@ def combine(verdicts: Iterable[str]) -> str:
     return VERDICTS[max((VERDICTS.index(v) for v in verdicts), default=0)]
 
 
-def exit_code(verdict: str) -> int:
-    """Process exit code of ``verdict`` (:data:`EXIT_CODES`)."""
-    return EXIT_CODES[verdict]
-
-
 @dataclass(frozen=True)
 class Reason:
     """One finding: ``level`` (info, degraded, invalid, failed), ``kind`` (a key of :data:`REASONS`),
@@ -230,8 +224,7 @@ class Verdict:
 
     def sorted_reasons(self) -> list[Reason]:
         """Worst first, then in the order found."""
-        order = {id(r): i for i, r in enumerate(self.reasons)}
-        return sorted(self.reasons, key=lambda r: (-LEVELS.index(r.level), order[id(r)]))
+        return sorted(self.reasons, key=lambda r: -LEVELS.index(r.level))  # stable: found order within a level
 
     def text(self, prefix: str = "") -> str:
         """``verdict: X`` and one line per reason, worst first."""
@@ -242,9 +235,6 @@ class Verdict:
     def as_dict(self) -> dict[str, Any]:
         return {"verdict": self.verdict, "exit_code": self.exit_code,
                 "reasons": [asdict(r) for r in self.sorted_reasons()]}
-
-    def to_json(self) -> str:
-        return json.dumps(self.as_dict(), separators=(",", ":"))
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "Verdict":

@@ -32,7 +32,7 @@ from .bagio import bag_paths, fast_scan_supported, iter_raw, open_reader, scan_m
 from .columns import Columns, dtype_of
 from .common import BagError
 
-__all__ = ["TRACE_TOPICS", "read_columns", "load_trace", "recorded_inputs", "seq_gaps", "TraceError", "TraceGapError",
+__all__ = ["TRACE_TOPICS", "read_columns", "load_trace", "recorded_inputs", "TraceError", "TraceGapError",
            "TraceGapWarning"]
 
 PROGRESS_MIN = 200_000  # messages: show a progress bar by default from this size on
@@ -218,13 +218,6 @@ def _at(t_ns: np.ndarray, values: np.ndarray, at_ns: np.ndarray) -> np.ndarray:
     ok = (i >= 0) & (t_ns[np.maximum(i, 0)] == at_ns)
     col[ok] = values[i[ok]]
     return col
-
-
-def seq_gaps(seq: Any) -> list[tuple[int, int]]:
-    """The missing ranges ``(first, last)`` of a seq column between its smallest and largest value."""
-    u = np.unique(np.asarray(seq, dtype=np.int64))
-    at = np.flatnonzero(np.diff(u) > 1)
-    return [(int(u[i]) + 1, int(u[i + 1]) - 1) for i in at]
 
 
 def _runs(idx: np.ndarray) -> list[tuple[int, int]]:

@@ -262,7 +262,7 @@ class SurfaceNode(Node):
         """True for a message of the current run while it runs; rejects another run's."""
         if msg.run_id == self.run_id:
             return self._running()  # a message of this run after its end changes nothing
-        if msg.run_id == self.previous_run:
+        if self.previous_run and msg.run_id == self.previous_run:
             return False  # the last messages of the run before this one, still in flight at its end
         self.guard.reject(topic, "not this run's", f"run id {run_text(msg.run_id)}, stamp "
                           f"{from_stamp(msg.header.stamp) * 1e-9:.6f} s, seq {msg.seq}; this is run "

@@ -407,6 +407,9 @@ def main(argv: list[str] | None = None) -> int:
         say(str(exc))
         return 2
     fa = stages.get("validation", {}).get("false_alarms", []) + stages.get("faults", {}).get("false_alarms", [])
+    # a detection before the fault starts is a false alarm too (the exit status says so, not only the report)
+    fa += [f"{r['case']} / {r['scenario']} / {r['controller']}: {r['false_before_fault']} detection(s) before the fault"
+           for r in stages.get("faults", {}).get("fault_rows", []) if r.get("false_before_fault")]
     header = (f"The monitor's default thresholds (monitor_thresholds --faults-only, {datetime.now():%Y-%m-%d %H:%M}: "
               "nothing derived)." if a.faults_only else
               f"Fault monitor thresholds derived by monitor_thresholds on {datetime.now():%Y-%m-%d %H:%M} from the "

@@ -169,8 +169,8 @@ class ControllerNode(Node):
     def _on_sample(self, key: str, msg) -> None:
         topic = f"/{key}/state"
         t_ns = from_stamp(msg.header.stamp)
-        if msg.run_id != self.run_id:
-            if msg.run_id == self.previous_run:
+        if msg.run_id != self.run_id or not msg.run_id:  # run id 0: no run's (refuse_start says so)
+            if self.previous_run and msg.run_id == self.previous_run:
                 return  # the last samples of the run before this one, still in flight at its end
             why = refuse_start(self.run_id, msg.run_id, self.past_runs, self._master)
             if why is None and (t_ns != 0 or msg.seq != 0):
@@ -236,6 +236,8 @@ class ControllerNode(Node):
         self._pending = None
         self.lost = set()
         self.deadline_misses = {"ha": 0, "eha": 0}
+        if self.sup.fcc is not None:  # every run reports its FCC states from the start (waiting -> ...)
+            self._last_fcc = "waiting"
         self.input_fault.reset()
         self.watchdog.reset()
         self.used = {}

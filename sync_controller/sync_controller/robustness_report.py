@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 from sync_controller.controllers import CONTROLLERS
 from sync_controller.study import distribution, parse_spec, tornado
@@ -66,11 +66,6 @@ def _load(dirs: Iterable[Path]) -> dict[str, tuple[Path, dict]]:
     return found
 
 
-def _rows(res: dict, scenario: str | None = None, controller: str | None = None) -> list[dict]:
-    return [r for r in res["rows"] if (scenario is None or r["scenario"] == scenario)
-            and (controller is None or r["controller"] == controller)]
-
-
 def _measure(res: dict, controller: str, scenario: str | None, measure: str) -> float | None:
     summ = res["summary"]
     scen = [scenario] if scenario else sorted({k.split("/")[0] for k in summ})
@@ -121,6 +116,11 @@ def targets_table(found: dict, controllers: Sequence[str]) -> list[str]:
         if not res.get("complete", True):
             text += f" (INCOMPLETE: {res['tasks_done']} of {res['tasks_total']} runs)"
             verdict = f"{verdict} so far, not final"
+        diverged = sum(res["summary"].get(f"{sc}/{controllers[-1]}", {}).get("diverged", 0)
+                       for sc in ([scen] if scen else sorted({k.split("/")[0] for k in res["summary"]})))
+        if diverged:  # their quantiles leave them out: the target cannot be met
+            text += f" ({diverged} runs of `{controllers[-1]}` diverged)"
+            verdict = "**no**"
         lines.append(f"| {text} | {thr_s} | " + " | ".join(_fmt_target(key, v) for v in vals) + f" | {verdict} |")
     oat = found.get("oat")
     if oat is not None:
@@ -190,8 +190,8 @@ def ablation_table(res: dict) -> list[str]:
     for lab in labels[1:]:
         sq, si = summ.get(f"square/{lab}", {}), summ.get(f"sine/{lab}", {})
         what = ", ".join(f"`{k}: {v}`" for k, v in changes.get(lab, {}).items()) or "(the design)"
-        ini = max(x for x in (sq.get("initial_ratio_max"), si.get("initial_ratio_max")) if x is not None) \
-            if sq or si else None
+        ini = max((x for x in (sq.get("initial_ratio_max"), si.get("initial_ratio_max")) if x is not None),
+                  default=None)
         sat = max(sq.get("ha_saturation_max") or 0, si.get("ha_saturation_max") or 0)
         err = max(sq.get("tracking_error_max") or 0, si.get("tracking_error_max") or 0)
         lines.append(f"| `{lab}` | {what} | {_f(sq.get('reduction_min'))} / {_f(si.get('reduction_min'))} % "
@@ -272,41 +272,38 @@ def write_report(dirs: Sequence[Path], output: Path) -> Path:
             "## Targets", ""]
     out += targets_table(found, controllers)
     out.append("")
-    if "oat" in found:
-        d, res = found["oat"]
-        out += ["## One parameter at a time (+-20 %, and the armature inductance modelled)", "",
-                f"{res['cases']} plants, {len(res['rows'])} runs{_wall(res)}"
-                + (f" on {res['workers']} Dask workers." if res.get("workers") else "."), ""]
+    def section(key: str, title: str, intro: Callable[[dict], list[str]], table: Callable[[dict], list[str]],
+                plot: Callable | None = None) -> None:
+        """One study's section: title, intro, the note of an incomplete study, its table, its plot."""
+        if key not in found:
+            return
+        res = found[key][1]
+        out.extend([f"## {title}", "", *intro(res), ""])
         if res.get("incomplete_note"):
-            out += [res["incomplete_note"], ""]
-        out += oat_table(res, controllers)
-        tornado(parse_spec(res["spec"]), res["rows"], fig_dir / "tornado.png")
-        out += ["", f"![tornado]({output.stem}/tornado.png)", ""]
-    if "issue" in found:
-        d, res = found["issue"]
-        out += ["## The plants of the issue's table", "",
-                "The plant changes of issue 11's table (controllers on their nominal model), for every controller:", ""]
-        out += oat_table(res, controllers)
+            out.extend([res["incomplete_note"], ""])
+        out.extend(table(res))
+        if plot is not None:
+            plot(parse_spec(res["spec"]), res["rows"], fig_dir / f"{plot.__name__}.png")
+            out.extend(["", f"![{plot.__name__}]({output.stem}/{plot.__name__}.png)"])
         out.append("")
-    if "mc" in found:
-        d, res = found["mc"]
-        spec = res["spec"]
-        out += ["## Monte Carlo", "",
-                f"{res['cases'] - 1} plants (plus the nominal one), every parameter independently uniform "
-                f"{_ranges(spec)}, seed {spec.get('seed')} (the controller was tuned on the one-at-a-time "
-                f"plants, not on these draws){_wall(res)}.", ""]
-        if res.get("incomplete_note"):
-            out += [res["incomplete_note"], ""]
-        out += mc_table(res, controllers)
-        distribution(parse_spec(res["spec"]), res["rows"], fig_dir / "distribution.png")
-        out += ["", f"![distribution]({output.stem}/distribution.png)", ""]
-    if "ablation" in found:
-        d, res = found["ablation"]
-        out += ["## What each design choice bought", "",
-                "The robust controller with one choice undone at a time, on the one-at-a-time plants "
-                "(worst case over the plants; the worst plant in brackets):", ""]
-        out += ablation_table(res)
-        out.append("")
+
+    section("oat", "One parameter at a time (+-20 %, and the armature inductance modelled)",
+            lambda res: [f"{res['cases']} plants, {len(res['rows'])} runs{_wall(res)}"
+                         + (f" on {res['workers']} Dask workers." if res.get("workers") else ".")],
+            lambda res: oat_table(res, controllers), tornado)
+    section("issue", "The plants of the issue's table",
+            lambda res: ["The plant changes of issue 11's table (controllers on their nominal model), for every "
+                         "controller:"],
+            lambda res: oat_table(res, controllers))
+    section("mc", "Monte Carlo",
+            lambda res: [f"{res['cases'] - 1} plants (plus the nominal one), every parameter independently uniform "
+                         f"{_ranges(res['spec'])}, seed {res['spec'].get('seed')} (the controller was tuned on the "
+                         f"one-at-a-time plants, not on these draws){_wall(res)}."],
+            lambda res: mc_table(res, controllers), distribution)
+    section("ablation", "What each design choice bought",
+            lambda res: ["The robust controller with one choice undone at a time, on the one-at-a-time plants "
+                         "(worst case over the plants; the worst plant in brackets):"],
+            ablation_table)
     output.write_text("\n".join(out) + "\n")
     return output
 

@@ -340,12 +340,14 @@ def _task(args: tuple) -> list[dict[str, Any]]:
 class _Checkpoint:
     """``cases.jsonl``: one line per finished (case, scenario), written as soon as it is known."""
 
-    def __init__(self, path: Path, resume: bool):
+    def __init__(self, path: Path, resume: bool, spec: Mapping[str, Any] | None = None):
         self.path = path
         self.done: dict[tuple[str, str], list[dict]] = {}
+        if path.exists() and not resume:
+            raise StudyError(f"{path} exists: choose a new output folder or pass --resume")
+        if spec is not None:  # the study that made the rows: its case ids hold for that study only
+            self._check_spec(path.with_name(path.stem + ".spec.json"), _jsonable(spec), path.exists())
         if path.exists():
-            if not resume:
-                raise StudyError(f"{path} exists: choose a new output folder or pass --resume")
             for n, line in enumerate(path.read_text().splitlines(), 1):
                 try:
                     rec = json.loads(line)
@@ -353,6 +355,20 @@ class _Checkpoint:
                 except (ValueError, KeyError):  # a torn last line from a killed study: that case runs again
                     print(f"study: {path}:{n}: incomplete record ignored", file=sys.stderr)
         self._fh = open(path, "a")
+
+    @staticmethod
+    def _check_spec(stamp: Path, spec: Any, resuming: bool) -> None:
+        """A checkpoint is resumed only by the study that wrote it (same plants, seed, controllers, duration)."""
+        if resuming and stamp.exists():
+            old = json.loads(stamp.read_text())
+            if old != spec:
+                keys = sorted(k for k in set(old) | set(spec) if old.get(k) != spec.get(k)) \
+                    if isinstance(old, dict) and isinstance(spec, dict) else ["its content"]
+                raise StudyError(f"{stamp.parent / (stamp.name.removesuffix('.spec.json') + '.jsonl')}: written by "
+                                 f"another study (it differs in {', '.join(keys)}): resuming would mix the results "
+                                 f"of two studies; choose a new output folder")
+            return
+        stamp.write_text(json.dumps(spec, sort_keys=True))
 
     def add(self, case: str, scenario: str, rows: list[dict]) -> None:
         self.done[(case, scenario)] = rows
@@ -404,7 +420,7 @@ def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None, wo
         if unknown:
             raise StudyError(f"no such case: {', '.join(sorted(unknown))}")
         cases = [c for c in cases if c.id in keep]
-    ckpt = _Checkpoint(out / "cases.jsonl", resume)
+    ckpt = _Checkpoint(out / "cases.jsonl", resume, spec.source)
     todo = [(c, s) for c in cases for s in spec.scenarios if (c.id, s) not in ckpt.done]
     say = (lambda msg: print(f"study: {msg}", file=sys.stderr, flush=True))
     say(f"{spec.design}: {len(cases)} plants x {len(spec.scenarios)} scenarios x {len(spec.controllers)} "
@@ -478,7 +494,7 @@ def summarise_checkpoint(spec: StudySpec, out: Path) -> dict[str, Any]:
     path = Path(out) / "cases.jsonl"
     if not path.exists():
         raise StudyError(f"{path} does not exist: nothing to summarise")
-    ckpt = _Checkpoint(path, resume=True)
+    ckpt = _Checkpoint(path, resume=True, spec=spec.source)
     ckpt.close()
     return write_results(spec, make_cases(spec), ckpt.done, Path(out))
 
@@ -516,9 +532,12 @@ def summarise(spec: StudySpec, rows: list[dict[str, Any]]) -> dict[str, Any]:
             sat = np.array([r["ha_saturation"] for r in sel], float)
             err = np.array([r["tracking_error_max"] if r["tracking_error_max"] is not None else np.nan for r in sel])
             worst = sel[int(np.nanargmin(red))]["case"] if np.any(np.isfinite(red)) else None
+            # a run that diverged has no reduction (it drops out of the quantiles): worse than the baseline
+            diverged = sum(not r["finite"] for r in sel)
             out[f"{s}/{c}"] = {
                 "n": len(sel), "reduction_min": _q(red, 0), "reduction_p5": _q(red, 5),
-                "reduction_median": _q(red, 50), "worst_case": worst, "worse_than_baseline": int(np.sum(red < 0)),
+                "reduction_median": _q(red, 50), "worst_case": worst,
+                "worse_than_baseline": int(np.sum(red < 0)) + diverged, "diverged": diverged,
                 "initial_ratio_max": _q(ini, 100), "ha_saturation_max": _q(sat, 100),
                 "tracking_error_max": _q(err, 100), "nominal_reduction": next(
                     (r["reduction"] for r in sel if r["case"] == "nominal"), None)}
