@@ -253,3 +253,17 @@ def test_a_partial_study_is_summarised_and_reported_as_incomplete(small_grid, tm
     full = study("run", str(SMALL), "-o", str(out), "--summarise")
     assert full.returncode == 0
     assert json.loads((out / "study.json").read_text())["complete"] is True
+
+
+def test_resuming_with_another_study_is_refused(small_grid, tmp_path):
+    """Case ids (nominal, grid-..., mc-00001) are the same for another seed, duration or controller set: a
+    --resume with another study file would report the old plants' rows as the new study's."""
+    out, _ = small_grid
+    before = (out / "cases.jsonl").read_text()
+    other = write_spec(tmp_path, SMALL.read_text() + "\nduration: 0.7\n" if "duration:" not in SMALL.read_text()
+                       else "\n".join(("duration: 0.7" if line.startswith("duration:") else line)
+                                      for line in SMALL.read_text().splitlines()) + "\n")
+    res = study("run", str(other), "-o", str(out), "--resume", "--workers", "1", "--no-progress")
+    assert res.returncode == 2, res.stderr
+    assert "written by another study (it differs in duration)" in res.stderr and "new output folder" in res.stderr
+    assert (out / "cases.jsonl").read_text() == before

@@ -1082,9 +1082,11 @@ def _recorder_ready(node, watcher) -> tuple[bool, str]:
     """The recorder has matched every publisher of the run's nodes and the runner's verdict publisher (seen in
     the graph is not enough: a late DDS match lost the first samples although the lock-step topics are
     transient-local)."""
+    from rclpy.node import NodeNameNonExistentError  # noqa: PLC0415
+
     try:
         subs = dict(node.get_subscriber_names_and_types_by_node("recorder", "/"))
-    except Exception:  # the recorder is not discovered yet
+    except NodeNameNonExistentError:  # the recorder is not discovered yet
         return False, "recorder not discovered yet"
     if not all(t.name in subs for t in RECORDED):
         return False, "recorder has not subscribed to every topic"
