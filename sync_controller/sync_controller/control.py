@@ -105,6 +105,18 @@ class Limits:
         return cls(servo_current=p["limits.servo_current"], motor_voltage=p["limits.motor_voltage"])
 
 
+def compose(tr: Any, ha: tuple[float, float, float], eha: tuple[float, float, float], limits: Any) -> Command:
+    """The command of an actuator pair from its parts, saturated, with the parts for the record.
+
+    ``ha``: feed-forward, feedback and force-fighting current [A]; ``eha``: the same voltages [V], each
+    summed in that order; ``tr`` the reference (position, velocity, acceleration); ``limits`` gives
+    ``servo_current`` [A] and ``motor_voltage`` [V].
+    """
+    ih, ha_sat = saturate(ha[0] + ha[1] + ha[2], limits.servo_current)
+    ue, eha_sat = saturate(eha[0] + eha[1] + eha[2], limits.motor_voltage)
+    return Command(ih, ue, tr.position, tr.velocity, tr.acceleration, *ha, *eha, ha_sat, eha_sat)
+
+
 def saturate(value: float, limit: float) -> tuple[float, bool]:
     """Clip ``value`` to ``[-limit, limit]``; also tell whether it was clipped."""
     if value > limit:

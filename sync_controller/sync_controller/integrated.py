@@ -25,7 +25,7 @@ from typing import Any, Mapping
 from actuation_core.params import ParameterError, Spec, default_params_file, load_section, non_negative, validate
 from eha_plant.model import EHAParams
 from ha_plant.model import HAParams
-from sync_controller.control import Command, Limits, Measurement, saturate
+from sync_controller.control import Command, Limits, Measurement, compose
 from sync_controller.feedforward import FEEDFORWARD_SPECS, EHAFeedforward, HAFeedforward
 from sync_controller.fuzzy import (FFTC_SPECS, FPTC_SPECS, FUZZY_SPECS, build_fftc, build_fptc, fftc_inference,
                                    fptc_inference)
@@ -180,19 +180,14 @@ class IntegratedFuzzy:
             i3, u3 = self.fftc.filter(f)
         else:
             f, i3, u3 = None, 0.0, 0.0
-        ih, ha_sat = saturate(i1 + i2 + i3, self.limits.servo_current)
-        ue, eha_sat = saturate(u1 + u2 + u3, self.limits.motor_voltage)
-        hs, es = _sign(ha_sat, ih), _sign(eha_sat, ue)
+        c = compose(tr, (i1, i2, i3), (u1, u2, u3), self.limits)
+        hs, es = _sign(c.ha_saturated, c.ha_current), _sign(c.eha_saturated, c.eha_voltage)
         if self.fptc_enabled:
             self.ha_fptc.update(eh, kih, hs)
             self.eha_fptc.update(ee, kie, es)
         if f is not None:
             self.fftc.update(ef, f, hs, es)
-        return Command(ha_current=ih, eha_voltage=ue, reference_position=tr.position,
-                       reference_velocity=tr.velocity, reference_acceleration=tr.acceleration,
-                       ha_feedforward=i1, ha_feedback=i2, ha_force_fighting=i3,
-                       eha_feedforward=u1, eha_feedback=u2, eha_force_fighting=u3,
-                       ha_saturated=ha_sat, eha_saturated=eha_sat)
+        return c
 
     def align(self, m: Measurement, previous: Command) -> None:
         """Bumpless transfer: restart from the measurement and make the next command continue ``previous``.

@@ -51,7 +51,7 @@ import numpy as np
 from actuation_core.params import ParameterError, Spec, non_negative, positive, validate
 from eha_plant.model import EHAParams
 from ha_plant.model import HAParams
-from sync_controller.control import Command, Limits, Measurement, saturate
+from sync_controller.control import Command, Limits, Measurement, compose
 from sync_controller.filters import StateVariableFilter
 from sync_controller.trajectory import TRAJECTORY_SPECS, TrajectoryGenerator, trajectory_parameters
 
@@ -316,8 +316,8 @@ class RobustSync:
             u_fb += self._transfer_e
             self._transfer_h *= self._transfer_decay
             self._transfer_e *= self._transfer_decay
-        ih, ha_sat = saturate(i_ff + i_fb + i_f, self.limits.servo_current)
-        ue, eha_sat = saturate(u_ff + u_fb + u_f, self.limits.motor_voltage)
+        c = compose(tr, (i_ff, i_fb, i_f), (u_ff, u_fb, u_f), self.limits)
+        ih, ue, ha_sat, eha_sat = c.ha_current, c.eha_voltage, c.ha_saturated, c.eha_saturated
         # integrators, conditional on saturation
         if not ha_sat or ih * eh < 0:
             self.int_h += eh * self.dt
@@ -327,11 +327,7 @@ class RobustSync:
             self.int_f += ef * self.dt
         self._last_cmd = (ih, ue)
         self._sat = (ha_sat, eha_sat)
-        return Command(ha_current=ih, eha_voltage=ue, reference_position=tr.position,
-                       reference_velocity=tr.velocity, reference_acceleration=tr.acceleration,
-                       ha_feedforward=i_ff, ha_feedback=i_fb, ha_force_fighting=i_f,
-                       eha_feedforward=u_ff, eha_feedback=u_fb, eha_force_fighting=u_f,
-                       ha_saturated=ha_sat, eha_saturated=eha_sat)
+        return c
 
     def align(self, m: Measurement, previous: Command) -> None:
         """Bumpless transfer: restart from ``m``; the next command continues ``previous`` per actuator.
