@@ -110,6 +110,24 @@ def test_second_sender_rejected_until_the_first_is_silent():
     assert "'fcc_a' rejected" in a(0.01, 0.17)
 
 
+def test_a_sender_inventing_names_costs_no_memory_or_event_per_name():
+    """A process that sends every demand under a new source name, while the FCC is in control."""
+    from sync_controller.demand import MAX_SENDERS
+
+    f = fcc()
+    good = Feed(f, "fcc")
+    assert good(0.01, 0.001) is None
+    f.pop_events()
+    for i in range(10 * MAX_SENDERS):
+        assert "'fcc' is the FCC in control" in f.offer(0.05, 0.001 + i * 1e-6, 0.002, f"intruder-{i}", 0)
+        if i % 50 == 0:
+            assert good(0.01, 0.002 + i * 1e-6, 0.002) is None
+    events = [e for e in f.pop_events() if e[0] == "fcc_sender_rejected"]
+    assert len(events) == MAX_SENDERS + 1 and "more than 32 other senders" in events[-1][2], events[-2:]
+    assert len(f._seqs) <= MAX_SENDERS and "fcc" in f._seqs  # noqa: SLF001 - the bound is the point
+    assert f.sender == "fcc" and f.value == 0.01 and f.rejected == 10 * MAX_SENDERS
+
+
 def test_seq_gaps_are_counted_lost_and_repeats_rejected():
     f = fcc()
     assert f.offer(0.0, 0.001, 0.001, "fcc", 10) is None      # counted from the first one received

@@ -83,6 +83,11 @@ FCC_SPECS = (
 )
 
 
+#: senders whose seq and rejection an FCCDemand keeps track of: a process that invents a name per demand
+#: costs no memory per name, and no /faults event per name
+MAX_SENDERS = 32
+
+
 class FCCDemand:
     """The demands of an external FCC: sender, sequence, stamp and value checks, deadlines, rate limit.
 
@@ -157,6 +162,7 @@ class FCCDemand:
         self.last_rejection = ""
         self.rejected_sender = ""
         self._rejected_senders: set[str] = set()
+        self._senders_capped = False   # more than MAX_SENDERS other senders: no longer reported one by one
         self.lockstep_lost = False
         self.lockstep_misses = 0
         self.events: list[tuple[str, str, str]] = []   # (kind, severity name, detail) for the node to report
@@ -198,10 +204,16 @@ class FCCDemand:
         live = self.sender is not None and self.last_arrival is not None and \
             now - self.last_arrival - 1e-9 <= self.timeout
         if live and source != self.sender:
-            if source not in self._rejected_senders:
+            if source not in self._rejected_senders and len(self._rejected_senders) < MAX_SENDERS:
                 self._rejected_senders.add(source)
                 self.events.append(("fcc_sender_rejected", "DEGRADED",
                                     f"demands of '{source}' rejected: '{self.sender}' is the FCC in control"))
+            elif source not in self._rejected_senders and not self._senders_capped:
+                self._senders_capped = True  # a process inventing names: one event, not one per name
+                self.events.append(("fcc_sender_rejected", "DEGRADED",
+                                    f"demands of more than {MAX_SENDERS} other senders rejected (the latest "
+                                    f"'{source}'): '{self.sender}' is the FCC in control; further senders are "
+                                    f"counted, not reported one by one"))
             self.rejected_sender = source
             return (f"demand of '{source}' rejected: '{self.sender}' is the FCC in control (until it is silent for "
                     f"demand.timeout = {self.timeout:g} s)")
@@ -214,6 +226,8 @@ class FCCDemand:
             if not fresh and seq > last[0] + 1:
                 self.lost += seq - last[0] - 1
             self._seqs[source] = (seq, now)
+            if len(self._seqs) > MAX_SENDERS:  # forget the sender silent longest (never the one in control)
+                del self._seqs[min((k for k in self._seqs if k != self.sender), key=lambda k: self._seqs[k][1])]
         if stamp <= 0:
             stamp = now
         lead = stamp - now

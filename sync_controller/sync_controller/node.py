@@ -69,7 +69,8 @@ STATUS_MIN_INTERVAL = 0.1
 INTAKE_PER_STEP = 20
 #: when no control step runs (before and between runs): demands taken per INTAKE_IDLE_PERIOD of wall-clock time
 INTAKE_IDLE, INTAKE_IDLE_PERIOD = 500, 0.05
-_NUMBER = re.compile(r"[-+]?\d[\d.e+-]*")
+#: what varies within one kind of rejected demand (names and numbers): stripped to tell the kinds apart
+_NUMBER = re.compile(r"'[^']*'|[-+]?\d[\d.e+-]*")
 
 
 class ControllerNode(Node):
