@@ -4,19 +4,20 @@ One case = one plant in one scenario under every controller of the study (the un
 The same Monte Carlo plants run in each configuration (seeded), in one session, so the ratios compare
 like with like. The Dask cluster's start-up (worker processes, imports) is measured apart: the
 throughput is the study's, and the last column includes the start-up, as a user's ``study run`` pays it.
-Benchmark, not a test: it prints and asserts nothing about speed (it does check that every
-configuration gives the same numbers).
+Benchmark, not a test: it prints and asserts nothing about speed; it exits 1 when a configuration
+gives other numbers than the plain loop.
 
     source scripts/env.sh && python bench/bench_study.py [--samples N] [--duration S]
 """
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-from sync_controller.study import make_cases, parse_spec, run_case, run_study
+from sync_controller.study import dask_client, make_cases, parse_spec, run_case, run_study
 
 
 def spec(samples: int, duration: float):
@@ -27,7 +28,7 @@ def spec(samples: int, duration: float):
                       "bench_study")
 
 
-def main() -> None:
+def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--samples", type=int, default=15, help="Monte Carlo plants (plus the nominal one)")
     ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds per run")
@@ -39,37 +40,36 @@ def main() -> None:
     t0 = time.perf_counter()
     loop = [r for c in cases for s in sp.scenarios for r in run_case(c, s, sp.variants, sp.duration)]
     results["plain loop, one process"] = (time.perf_counter() - t0, loop)
-    from distributed import Client, LocalCluster
-
     startup = {}
     for workers in (1, 2):
         name = f"Dask LocalCluster, {workers} worker{'s' if workers > 1 else ''}"
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address="127.0.0.1:0", host="127.0.0.1")
-            client = Client(cluster)
-            client.run(lambda: __import__("sync_controller.monolithic"))  # workers import the models once
-            startup[name] = time.perf_counter() - t0
-            try:
+            with dask_client(workers=workers) as client:  # the cluster a user's `study run` gets
+                client.run(lambda: __import__("sync_controller.monolithic"))  # workers import the models once
+                startup[name] = time.perf_counter() - t0
                 t0 = time.perf_counter()
                 res = run_study(sp, Path(tmp) / "out", progress=False, client=client)
                 results[name] = (time.perf_counter() - t0, res["rows"])
-            finally:
-                client.close()
-                cluster.close()
     ref = [{k: v for k, v in r.items() if k != "seconds"} for r in loop]
     base = results["plain loop, one process"][0]
     print(f"\nstudy throughput: {n} cases ({len(cases)} plants x {len(sp.scenarios)} scenario, "
           f"{len(sp.variants)} controllers each, {a.duration:g} s simulated)")
     print(f"{'configuration':32s} {'start-up [s]':>12s} {'study [s]':>9s} {'cases/s':>8s} {'vs loop':>8s}"
           f" {'incl. start-up':>14s}  same numbers")
+    differ = []
     for name, (wall, rows) in results.items():
         same = [{k: v for k, v in r.items() if k != "seconds"} for r in rows] == ref
+        if not same:
+            differ.append(name)
         up = startup.get(name, 0.0)
         print(f"{name:32s} {up:12.2f} {wall:9.2f} {n / wall:8.2f} {base / wall:8.2f} {base / (wall + up):14.2f}"
               f"  {'yes' if same else 'NO'}")
+    if differ:
+        print(f"bench_study: ERROR: {', '.join(differ)} gave other numbers than the plain loop", file=sys.stderr)
+        return 1
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
