@@ -113,9 +113,12 @@ class StepStats:
 
 @dataclass
 class RealtimePacer:
-    """Holds step k until ``k h / speed`` of wall-clock time after :meth:`start`; tracks the lag.
+    """Holds step k until its wall-clock time; tracks the lag.
 
-    ``clock`` and ``sleep`` are injectable (tests); by default the monotonic clock and ``time.sleep``.
+    Step ``k`` is due ``(k - k0) h / speed`` of wall-clock time after the anchor ``wall_start`` (step ``k0``):
+    :meth:`start` anchors step 0 at the start, :meth:`anchor` moves the anchor to the current step when the
+    speed changes during the run (``sim.speed`` is a live parameter). ``clock`` and ``sleep`` are injectable
+    (tests); by default the monotonic clock and ``time.sleep``.
     """
 
     h: float
@@ -123,26 +126,34 @@ class RealtimePacer:
     clock: Callable[[], float] = time.monotonic
     sleep: Callable[[float], None] = time.sleep
     wall_start: float = 0.0
+    k0: int = 0
     lag_max: float = 0.0
     lag_max_at: float = 0.0      # simulated time of the largest lag [s]
 
-    def start(self) -> None:
-        self.wall_start = self.clock()
+    def start(self, speed: float | None = None) -> None:
+        """A new run: step 0 now; the largest lag forgotten."""
+        self.anchor(0, speed)
         self.lag_max = self.lag_max_at = 0.0
 
-    def lag(self, sim_time: float) -> float:
-        """The lag now with ``sim_time`` reached [s]; counted into :attr:`lag_max`."""
-        lag = lag_of(self.clock() - self.wall_start, self.speed, sim_time)
+    def anchor(self, k: int, speed: float | None = None) -> None:
+        """Step ``k`` is due now (from here on at ``speed``, if given)."""
+        if speed is not None:
+            self.speed = speed
+        self.wall_start, self.k0 = self.clock(), k
+
+    def lag(self, k: int) -> float:
+        """The lag now with step ``k`` reached [s of simulated time]; counted into :attr:`lag_max`."""
+        lag = lag_of(self.clock() - self.wall_start, self.speed, (k - self.k0) * self.h)
         if lag > self.lag_max:
-            self.lag_max, self.lag_max_at = lag, sim_time
+            self.lag_max, self.lag_max_at = lag, k * self.h
         return lag
 
     def hold(self, k: int) -> float:
-        """Wait until step ``k`` is due (its simulated time ``k h`` at wall-clock ``k h / speed``); the lag then."""
-        delay = self.wall_start + k * self.h / self.speed - self.clock()
+        """Wait until step ``k`` is due; the lag then."""
+        delay = self.wall_start + (k - self.k0) * self.h / self.speed - self.clock()
         if delay > 0:
             self.sleep(delay)
-        return self.lag(k * self.h)
+        return self.lag(k)
 
 
 @dataclass(frozen=True)

@@ -187,16 +187,16 @@ def read_parameter_file(path: str | Path) -> dict[str, Any]:
     return dict(doc)
 
 
-def load_section(path: str | Path, node: str) -> dict[str, Any]:
+def load_section(path: str | Path, node: str, shared: bool = True) -> dict[str, Any]:
     """Read the ``ros__parameters`` of ``node`` from a ROS 2 parameter file.
 
     Entries under ``/**`` apply to every node and are overridden by the
-    node's own section.
+    node's own section (``shared=False``: the node's own section only).
     """
     path = Path(path)
     doc = read_parameter_file(path)
     values: dict[str, Any] = {}
-    for key in ("/**", node, "/" + node):
+    for key in (("/**",) if shared else ()) + (node, "/" + node):
         section = doc.get(key)
         if section is None:
             continue

@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import array
 import faulthandler
+import gc
 import math
 import os
+import re
 import signal
 import sys
 import threading
@@ -18,18 +20,19 @@ from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
-from actuation_core.params import ParameterError, Spec, default_params_file, validate
+from actuation_core import stop
+from actuation_core.params import ParameterError, Spec, default_params_file, validate, yaml_value
 from actuation_core.topics import Topic, by_name
 
 __all__ = ["qos", "declare_and_validate", "float_array", "to_stamp", "from_stamp", "fault_event", "Guard",
-           "loopback_env", "run", "ParameterError"]
+           "loopback_env", "run", "ParameterError", "addressed_parameters", "refuse_unknown_parameters"]
 
 NS_PER_S = 1_000_000_000
 
@@ -50,38 +53,207 @@ def qos(topic: Topic | str) -> QoSProfile:
     return profile
 
 
-def _descriptor(spec: Spec, name: str) -> ParameterDescriptor:
-    d = ParameterDescriptor(name=name, description=f"{spec.description} [{spec.unit}]; accepted {spec.range_text()}")
-    if spec.kind is float and math.isfinite(spec.low) and math.isfinite(spec.high):
-        d.floating_point_range = [FloatingPointRange(from_value=spec.low, to_value=spec.high, step=0.0)]
-    d.dynamic_typing = True  # type and range are checked by validate(), with a message naming the limit
+_ROS_TYPE = {float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER, bool: Parameter.Type.BOOL,
+             str: Parameter.Type.STRING, list: Parameter.Type.DOUBLE_ARRAY}
+
+
+def _descriptor(spec: Spec, name: str, read_only: bool) -> ParameterDescriptor:
+    """Type, machine-readable range and read-only flag of ``spec``, as ``ros2 param describe`` shows them.
+
+    No dynamic typing: a value of another type is refused by rclpy. Open bounds (``(0, ...]``) cannot be
+    said by a ROS range (its bounds are inclusive): the on-set check refuses the bound with a reason.
+    """
+    when = "applies only at start (read-only)" if read_only else "can be changed while running"
+    d = ParameterDescriptor(name=name, type=_ROS_TYPE[spec.kind].value, read_only=read_only,
+                            description=f"{spec.description} [{spec.unit}]; accepted {spec.range_text()}; {when}")
+    finite = math.isfinite(spec.low) and math.isfinite(spec.high)
+    if spec.kind in (float, list) and finite:
+        d.floating_point_range = [FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
+    elif spec.kind is int and finite:
+        d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)]
+    if spec.kind is str and spec.choices:
+        d.additional_constraints = "one of: " + ", ".join(spec.choices)
+    if spec.kind is list and read_only:
+        # an optional list that is not given has no value (an empty array has no ROS type): a statically
+        # typed parameter without a value makes get_parameters, and so `ros2 param dump`, fail
+        d.type, d.dynamic_typing = Parameter.Type.NOT_SET.value, True
     return d
 
 
-def declare_and_validate(node: Node, specs: Iterable[Spec], prefix: str = "") -> dict[str, Any]:
+def _ros_args(argv: list[str] | None = None) -> tuple[dict[str, str], list[str]]:
+    """``-p name:=value`` (``--param``) items of this process's ``--ros-args``, as written, and its
+    ``--params-file`` paths."""
+    params: dict[str, str] = {}
+    files: list[str] = []
+    argv, inside = (sys.argv if argv is None else argv)[1:], False
+    for i, a in enumerate(argv):
+        if a == "--ros-args":
+            inside = True
+        elif a == "--":
+            inside = False
+        elif inside and a in ("-p", "--param") and i + 1 < len(argv):
+            name, sep, value = argv[i + 1].partition(":=")
+            if sep:
+                params[name] = value
+        elif inside and a == "--params-file" and i + 1 < len(argv):
+            files.append(argv[i + 1])
+    return params, files
+
+
+def _command_line_params() -> dict[str, str]:
+    """``-p name:=value`` (``--param``) items of this process's ``--ros-args``, as written."""
+    return _ros_args()[0]
+
+
+#: parameters rclpy itself declares or reads: never refused as unknown
+_RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")
+
+
+def addressed_parameters(node_name: str, fq_name: str, argv: list[str] | None = None) -> dict[str, str]:
+    """The parameter names this process's command line gives to the node by its name, and where.
+
+    The node's own sections of every ``--params-file`` (``name``, ``/name`` or its fully qualified name) and
+    every ``-p``. Sections for every node (``/**`` or another pattern) are not the node's alone: a name there
+    may be another node's (the runner checks those against every node of its run).
+    """
+    from actuation_core.params import flatten, read_parameter_file  # noqa: PLC0415
+
+    params, files = _ros_args(argv)
+    out = {name: "-p" for name in params}
+    for path in files:
+        try:
+            doc = read_parameter_file(path)
+        except ParameterError:
+            continue  # rcl has read it already; its own errors were reported at init
+        for key, section in doc.items():
+            if str(key).strip() in (node_name, "/" + node_name, fq_name) and isinstance(section, Mapping):
+                for name in flatten(section.get("ros__parameters") or {}):
+                    out.setdefault(name, f"section '{key}' of {path}")
+    return out
+
+
+def refuse_unknown_parameters(node: Node, argv: list[str] | None = None) -> None:
+    """Raise :class:`ParameterError` for a parameter given to ``node`` by name that it does not declare.
+
+    rclpy ignores such an override without a word, so a misspelt name would run with the default. The
+    message names the closest declared parameter.
+    """
+    import difflib  # noqa: PLC0415
+
+    declared = [p for p in node._parameters]  # noqa: SLF001 - rclpy keeps no public list of the names
+    for name, where in addressed_parameters(node.get_name(), node.get_fully_qualified_name(), argv).items():
+        if name in declared or name in _RCLPY_PARAMETERS or name.startswith("qos_overrides."):
+            continue
+        close = difflib.get_close_matches(name, declared, n=1, cutoff=0.6)
+        raise ParameterError(f"{node.get_name()}: unknown parameter '{name}' ({where}): "
+                             + (f"did you mean '{close[0]}'?" if close else "it declares no parameter of that name")
+                             + " (docs/interface.md lists every node's parameters)")
+
+
+class _Registry:
+    """The specs of a node's parameters and what applies a change live; behind its on-set callback."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.specs: dict[str, Spec] = {}
+        self.live: dict[str, Callable[[str, Any], None]] = {}
+        self.declaring = False
+        node.add_on_set_parameters_callback(self.on_set)
+
+    def on_set(self, params: list[Parameter]):
+        from rcl_interfaces.msg import SetParametersResult  # noqa: PLC0415
+
+        if self.declaring:  # declare_parameter runs the callbacks too: those values were checked before
+            return SetParametersResult(successful=True)
+        owner = self.node.get_name()
+        checked = []
+        for p in params:
+            spec = self.specs.get(p.name)
+            if spec is None:  # e.g. use_sim_time: rclpy's own
+                continue
+            try:
+                value = spec.check(p.value, owner)
+            except ParameterError as exc:
+                return SetParametersResult(successful=False, reason=str(exc).replace(
+                    f"parameter '{spec.name}'", f"parameter '{p.name}'", 1))
+            apply = self.live.get(p.name)
+            if apply is None:
+                return SetParametersResult(successful=False, reason=f"{owner}: parameter '{p.name}' applies only at "
+                                                                    f"start: restart the node with the new value")
+            checked.append((apply, p.name, value))
+        for apply, name, value in checked:
+            try:
+                apply(name, value)
+            except ValueError as exc:
+                return SetParametersResult(successful=False, reason=f"{owner}: parameter '{name}': {exc}")
+            self.node.get_logger().info(f"parameter '{name}' set to {value!r} (applied live)")
+        return SetParametersResult(successful=True)
+
+
+def _registry(node: Node) -> _Registry:
+    reg = getattr(node, "_actuation_params", None)
+    if reg is None:
+        reg = node._actuation_params = _Registry(node)  # noqa: SLF001
+    return reg
+
+
+def declare_and_validate(node: Node, specs: Iterable[Spec], prefix: str = "",
+                         live: Mapping[str, Callable[[str, Any], None]] | None = None) -> dict[str, Any]:
     """Declare ``specs`` as ROS parameters ``prefix + name`` of ``node``; return the validated values.
 
     The returned keys are the specs' names, without ``prefix``.
     Required parameters (no default) must come from a parameter file or the
-    command line; :class:`ParameterError` names the first one missing or out
-    of range.
+    command line; :class:`ParameterError` names the first one missing, of the wrong type or out
+    of range. ``live`` maps the names (without prefix) that may change while the node runs to what
+    applies a new value (``apply(full_name, value)``, raising ValueError to refuse it); every other
+    parameter is read-only. Every later change (``ros2 param set``, a parameter service) is checked
+    with the same spec and refused with the reason when it is out of range or not live.
     """
-    from rclpy.exceptions import InvalidParameterValueException  # noqa: PLC0415
-
+    reg = _registry(node)
+    live = live or {}
     values: dict[str, Any] = {}
     specs = tuple(specs)
-    try:
-        for spec in specs:
-            name = prefix + spec.name
-            default = spec.default if spec.kind is not list else None  # an empty list has no ROS type
+    overrides = getattr(node, "_parameter_overrides", {})
+    cli = _command_line_params()
+    for spec in specs:
+        name = prefix + spec.name
+        if name in cli:  # rcl keeps a parameter file's value over a -p of another type: the -p is what was meant
+            given_text = cli[name]
             try:
-                param = node.declare_parameter(name, default, _descriptor(spec, name))
-            except InvalidParameterValueException:  # outside the descriptor's range: say it as validate() does
-                override = getattr(node, "_parameter_overrides", {}).get(name)
-                spec.check(None if override is None else override.value, node.get_name())
-                raise ParameterError(f"{node.get_name()}: parameter '{spec.name}' is refused; expected "
-                                     f"{spec.range_text()} ({spec.description})") from None
-            values[spec.name] = None if param.type_ == Parameter.Type.NOT_SET else param.value
+                spec.check(yaml_value(given_text), node.get_name())
+            except ParameterError as exc:
+                raise ParameterError(str(exc).replace(f"parameter '{spec.name}'", f"parameter '{name}'", 1)) from None
+        given = overrides.get(name)
+        if given is not None and spec.kind is list and given.value == "null":
+            # `ros2 param dump` writes a list that was never set as null, which rcl reads as the string
+            # 'null': the dump reloads as it is
+            del overrides[name]
+            given = None
+        if given is not None:
+            value = given.value
+            try:
+                checked = spec.check(value, node.get_name())
+            except ParameterError as exc:
+                raise ParameterError(str(exc).replace(f"parameter '{spec.name}'", f"parameter '{name}'", 1)) from None
+            if spec.kind is float or spec.kind is list:  # 5 for a double: as the user meant it, not a type error
+                overrides[name] = Parameter(name, _ROS_TYPE[spec.kind], list(checked) if spec.kind is list else checked)
+        default = spec.default if spec.kind is not list else None  # an empty list has no ROS type
+        if spec.kind is list and spec.default:
+            default = [float(v) for v in spec.default]
+        if spec.kind is list and name in overrides and default is None:
+            default = list(overrides[name].value)
+        reg.specs[name] = spec
+        if spec.name in live:
+            reg.live[name] = live[spec.name]
+        reg.declaring = True
+        try:
+            desc = _descriptor(spec, name, read_only=spec.name not in live)
+            typed = desc.type != Parameter.Type.NOT_SET.value
+            param = node.declare_parameter(name, _ROS_TYPE[spec.kind] if default is None and typed else default, desc)
+        finally:
+            reg.declaring = False
+        values[spec.name] = None if param.type_ == Parameter.Type.NOT_SET else param.value
+    try:
         return validate(specs, values, node.get_name())
     except ParameterError as exc:
         if prefix:  # name the parameter as the user writes it
@@ -185,12 +357,19 @@ class Guard:
         """A message on ``topic`` was rejected for ``reason`` (a short class of reasons, the counting key);
         ``detail`` says what was wrong with it, with values."""
         n = self.rejections.add(topic, reason, time.monotonic())
-        if n != 1:
+        if n == 0:
+            return
+        if n > 1:  # more of a kind already reported, the last report an interval ago or more
+            self._report_count(topic, reason, n)
             return
         why = (f"rejected a message on {topic} ({reason}): {detail}; publishers on {topic}: "
                f"{self.publishers_text(topic)}")
         self.node.get_logger().error(why)
         self.fault("rejected_message", topic, why, self._Fault.SEVERITY_INVALID)
+
+    def _report_count(self, topic: str, reason: str, n: int) -> None:
+        self.fault("rejected_message", topic, f"{n} messages on {topic} rejected so far in this run ({reason})",
+                   self._Fault.SEVERITY_INVALID)
 
     def ignore(self, topic: str, why: str) -> None:
         key = (topic, why)
@@ -204,8 +383,7 @@ class Guard:
 
     def _tick(self) -> None:
         for topic, reason, n in self.rejections.pending(time.monotonic()):
-            self.fault("rejected_message", topic, f"{n} messages on {topic} rejected so far in this run ({reason})",
-                       self._Fault.SEVERITY_INVALID)
+            self._report_count(topic, reason, n)
         self.check_graph()
 
     def check_graph(self) -> None:
@@ -276,7 +454,7 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     Exit codes: 0 clean stop (SIGINT/SIGTERM/SIGHUP or the node finished), 2 bad
     parameter (the message names it and its accepted range), 1 any other error.
 
-    A signal only sets a flag: the spin loop leaves at the next turn (within
+    A signal only sets a flag (:mod:`actuation_core.stop`): the spin loop leaves at the next turn (within
     ``SPIN_PERIOD``), then the node is closed and destroyed while its context is
     still valid. rclpy's own handlers would shut the context down under a running
     callback, which then fails ("context is invalid") and ends the process with 1.
@@ -288,15 +466,22 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     """
     from rclpy.signals import SignalHandlerOptions  # noqa: PLC0415
 
-    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rcl refuses the command line or a parameter file (not a mapping, anchors, ...)
+        print(f"[FATAL] {_rcl_reason(exc)}", file=sys.stderr, flush=True)
+        return 2
     proc = _Exit()
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(sig, proc.on_signal)
     faulthandler.register(STACKS_SIGNAL, all_threads=True)
     threading.Thread(target=proc.watch, name="exit-watchdog", daemon=True).start()
     executor = None
     try:
         proc.node = make_node()
+        refuse_unknown_parameters(proc.node, args)
+        # what start-up built lives until the end: out of the collector's way (cheaper collections while
+        # running, none of it traversed again at exit)
+        gc.freeze()
+        stop.arm()  # from here on a signal only sets the flag: the loop below leaves, the node is destroyed
         executor = _executor()
         executor.add_node(proc.node)
         while proc.running():
@@ -308,7 +493,7 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         proc.code = getattr(proc.node, "exit_code", 0)
     finally:
-        proc.stopping.set()
+        stop.STOP.set()
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)  # no callback runs while the node's entities are destroyed
         # clean-up that blocks in C with the GIL held starves the exit watchdog (a surface_plant beside a second
@@ -329,6 +514,13 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, signal.SIG_IGN)
     return proc.code
+
+
+def _rcl_reason(exc: Exception) -> str:
+    """rcl's error as one line, without its source locations (``, at /project/src/parse.c:835``)."""
+    text = " ".join(str(exc).split())
+    text = re.sub(r",? at /\S+:\d+", "", text)
+    return text.replace("failed to initialize rcl: ", "")
 
 
 #: signal on which a node prints the stacks of all its threads (C level: works while the GIL is held)
@@ -352,13 +544,9 @@ class _Exit:
     def __init__(self) -> None:
         self.node: Node | None = None
         self.code = 0
-        self.stopping = threading.Event()
-
-    def on_signal(self, signum: int, frame: Any) -> None:  # noqa: ARG002
-        self.stopping.set()
 
     def running(self) -> bool:
-        return not self.stopping.is_set() and rclpy.ok() and not getattr(self.node, "done", False)
+        return not stop.STOP.is_set() and rclpy.ok() and not getattr(self.node, "done", False)
 
     def watch(self) -> None:
         while self.running():
@@ -380,11 +568,6 @@ def _executor():
     from rclpy.executors import SingleThreadedExecutor  # noqa: PLC0415
 
     return SingleThreadedExecutor()
-
-
-def param_values(node: Node, names: Iterable[str]) -> Mapping[str, Any]:
-    """Current values of already declared parameters."""
-    return {n: node.get_parameter(n).value for n in names}
 
 
 def missing_lockstep_peers(node: Node) -> list[str]:

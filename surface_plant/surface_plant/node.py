@@ -57,7 +57,8 @@ SIM_SPECS = (
     Spec("sim.on_lag", "-", "realtime pacing, a lag past sim.max_lag: 'warn' (log, an INFO realtime_lag event: "
          "the verdict stays nominal), 'degrade' (a DEGRADED realtime_lag event: the run ends degraded), 'stop' "
          "(the same, and the run is stopped there)", kind=str, choices=LAG_POLICIES, default="degrade"),
-    Spec("sim.autostart", "-", "start by itself once every peer is connected (else wait for /sim/start)",
+    Spec("sim.autostart", "-", "start the first run by itself once every peer is connected (else, and after /sim/reset, wait "
+         "for /sim/start)",
          kind=bool, default=False),
     positive("sim.stall_timeout", "s", "wall-clock time without progress after which the run is declared failed",
              default=10.0, high=3600.0),
@@ -83,7 +84,13 @@ class SurfaceNode(Node):
         self._msgs = dict(traj=InterfaceTrajectory, load=Load, status=SimStatus, state=SurfaceState, clock=ClockMsg,
                           astate=ActuatorState, fault=FaultEvent)
         self._Fault = FaultEvent
-        v = declare_and_validate(self, SPECS + LOAD_SPECS + SIM_SPECS + RUN_SPECS)
+        live = {"sim.speed": self._set_pacing, "sim.pacing": self._set_pacing, "sim.duration": self._set_duration,
+                "sim.autostart": lambda n, v: setattr(self, "autostart", v),
+                "sim.stall_timeout": lambda n, v: setattr(self, "stall_timeout", v),
+                "sim.peer_timeout": lambda n, v: setattr(self, "peer_timeout", v),
+                "sim.max_lag": lambda n, v: setattr(self.lag_policy, "max_lag", v),
+                "sim.on_lag": lambda n, v: setattr(self.lag_policy, "on_lag", v)}
+        v = declare_and_validate(self, SPECS + LOAD_SPECS + SIM_SPECS + RUN_SPECS, live=live)
         # the actuators' own models, to stand in for a lost one (same /** values as the actuators use)
         hp = HAParams.from_values(declare_and_validate(self, HA_SPECS, prefix="ha."))
         ep = EHAParams.from_values(declare_and_validate(self, EHA_SPECS, prefix="eha."))
@@ -144,6 +151,27 @@ class SurfaceNode(Node):
             f"load '{self.load.profile}', pacing {self.pacing}")
         self._publish_status()
 
+    # -- parameters changed while running ---------------------------------------------------------
+    def _set_pacing(self, name: str, value) -> None:
+        """sim.pacing / sim.speed: from the current step on (the wall-clock anchor moves with it)."""
+        if name == "sim.pacing":
+            self.pacing = value
+        else:
+            self.speed = value
+        self.pacer.anchor(self.k, self.speed)
+        self._publish_status()
+
+    def _set_duration(self, name: str, value: float) -> None:
+        S = self._msgs["status"]
+        if self.state_code == S.STATE_RUNNING:
+            steps = max(1, round(value / self.h))
+            if steps <= self.k:
+                raise ValueError(f"{value:g} s is not after the current time {self.k * self.h:.3f} s of the running run")
+            self.steps = steps
+            self.duration = value
+        self.duration_param = value
+        self._publish_status()
+
     # -- run control ------------------------------------------------------------------------------
     def _reset(self) -> None:
         self.k = 0
@@ -152,6 +180,7 @@ class SurfaceNode(Node):
         self.maps: dict[str, object] = {}        # this step's force map of each actuator
         self.command: tuple[float, float] | None = None   # this step's command
         self.wall_start = 0.0
+        self.wall_end: float | None = None       # wall clock at the end of the run (FINISHED/stopped/FAILED)
         self.last_progress = self.step_begun = time.monotonic()
         self.step_stats.reset()
         self.lag_policy.new_run()
@@ -207,6 +236,7 @@ class SurfaceNode(Node):
             return response
         self._end_run()
         self.state_code = S.STATE_FINISHED
+        self.wall_end = time.monotonic()
         self.message = f"stopped by request at t = {self.k * self.h:.3f} s of {self.duration:g} s"
         self.get_logger().info(self.message)
         self.guard.fault("stopped_early", "surface_plant", f"run {self.message} (/sim/stop): it did not complete",
@@ -237,7 +267,7 @@ class SurfaceNode(Node):
         self.steps = max(1, round(self.duration / self.h))
         self.state_code = self._msgs["status"].STATE_RUNNING
         self.message = "running"
-        self.pacer.start()
+        self.pacer.start(self.speed)  # realtime pacing: step 0 at this wall time (re-anchored by a live sim.speed)
         self.wall_start = self.pacer.wall_start
         self.get_logger().info(f"start of run {run_text(self.run_id)}: {self.steps} steps of {self.h * 1e3:g} ms"
                                + (f", realtime at speed {self.speed:g}, sim.max_lag {self.lag_policy.max_lag:g} s, "
@@ -254,7 +284,7 @@ class SurfaceNode(Node):
         """True for a message of the current run while it runs; rejects another run's."""
         if msg.run_id == self.run_id:
             return self._running()  # a message of this run after its end changes nothing
-        if msg.run_id == self.previous_run:
+        if self.previous_run and msg.run_id == self.previous_run:
             return False  # the last messages of the run before this one, still in flight at its end
         self.guard.reject(topic, "not this run's", f"run id {run_text(msg.run_id)}, stamp "
                           f"{from_stamp(msg.header.stamp) * 1e-9:.6f} s, seq {msg.seq}; this is run "
@@ -387,6 +417,7 @@ class SurfaceNode(Node):
         if final:
             self._end_run()
             self.state_code = self._msgs["status"].STATE_FINISHED
+            self.wall_end = time.monotonic()
             self.message = f"finished {self.k * self.h:g} s"
             self.get_logger().info(f"{self.message}: real-time factor {self._rtf():.2f}; {self._timing_text()}")
             self._publish_status()
@@ -521,7 +552,9 @@ class SurfaceNode(Node):
 
     # -- status -----------------------------------------------------------------------------------
     def _rtf(self) -> float:
-        wall = time.monotonic() - self.wall_start
+        """Simulated over wall time of the run so far; frozen at the end of the run (not diluted by idle time)."""
+        end = self.wall_end if self.wall_end is not None else time.monotonic()
+        wall = end - self.wall_start
         return self.k * self.h / wall if wall > 0 else 0.0
 
     def _publish_status(self) -> None:
@@ -534,7 +567,7 @@ class SurfaceNode(Node):
         running = self.state_code == s.STATE_RUNNING
         s.real_time_factor = self._rtf() if self.state_code in (s.STATE_RUNNING, s.STATE_FINISHED) else 0.0
         if self.pacing == "realtime":
-            s.lag = self.pacer.lag(self.k * self.h) if running else 0.0
+            s.lag = self.pacer.lag(self.k) if running else 0.0
             s.lag_max, s.max_lag, s.on_lag = self.pacer.lag_max, self.lag_policy.max_lag, self.lag_policy.on_lag
         st = self.step_stats
         s.steps = st.n
@@ -548,9 +581,11 @@ class SurfaceNode(Node):
             missing = self.missing_peers()
             self.message = ("waiting for: " + ", ".join(missing)) if missing else "ready: waiting for /sim/start"
             if not missing and self.autostart:
+                # sim.autostart starts the first run only: after /sim/reset the next run waits for /sim/start
+                self.autostart = False
                 self.duration = self.duration_param
                 self._start()
-        elif self._running() and self.pacing == "realtime" and self._check_lag(self.pacer.lag(self.k * self.h)):
+        elif self._running() and self.pacing == "realtime" and self._check_lag(self.pacer.lag(self.k)):
             return  # a stalled exchange lags too: the policy acts without waiting for the next step
         elif self._running() and time.monotonic() - self.last_progress > self.stall_timeout:
             t_ns = self.k * self.h_ns
@@ -569,6 +604,8 @@ class SurfaceNode(Node):
 
     def _fail(self, why: str) -> None:
         self.get_logger().fatal(why)
+        if self.wall_end is None:
+            self.wall_end = time.monotonic()
         if self._running():
             self._end_run()
         self.state_code = self._msgs["status"].STATE_FAILED

@@ -70,23 +70,27 @@ STATUS_MIN_INTERVAL = 0.1
 INTAKE_PER_STEP = 20
 #: when no control step runs (before and between runs): demands taken per INTAKE_IDLE_PERIOD of wall-clock time
 INTAKE_IDLE, INTAKE_IDLE_PERIOD = 500, 0.05
-_NUMBER = re.compile(r"[-+]?\d[\d.e+-]*")
+#: what varies within one kind of rejected demand (names and numbers): stripped to tell the kinds apart
+_NUMBER = re.compile(r"'[^']*'|[-+]?\d[\d.e+-]*")
 
 
 class ControllerNode(Node):
     def __init__(self):
         super().__init__("sync_controller")
         from interfaces.msg import (ActuatorCommand, ActuatorState, ControllerState,  # noqa: PLC0415
-                                    ControllerStatus, Demand, FaultEvent, SurfaceState)
+                                    ControllerStatus, Demand, FaultEvent, SimStatus, SurfaceState)
         from interfaces.srv import SelectController, SetMode  # noqa: PLC0415
 
         self._Cmd, self._CState, self._Status, self._AState = ActuatorCommand, ControllerState, ControllerStatus, \
             ActuatorState
+        # changed while running (ros2 param set): the strategy, the mode and every gain; the rest at start
+        live = {"controller": lambda n, v: self.sup.select(v), "mode": lambda n, v: self._set_mode(v)}
+        live.update({spec.name: self._retune for spec in PID_SPECS + controller_specs()})
         self._Demand = Demand
         self.trace = StepTrace.from_env(self.get_name())
         v = declare_and_validate(self, NODE_SPECS + DEMAND_SPECS + FCC_SPECS + LIMIT_SPECS + PID_SPECS
                                  + controller_specs() + WATCHDOG_SPECS + INPUT_FAULT_SPECS + RUN_SPECS
-                                 + MONITOR_SPECS)
+                                 + MONITOR_SPECS, live=live)
         self.input_fault = InputFault(v)
         self.watchdog = Watchdog(v)
         self.used: dict[str, Sample] = {}
@@ -122,6 +126,11 @@ class ControllerNode(Node):
         self.silent: set[str] = set()      # actuators whose DDS deadline or liveliness was missed (log only)
         self.deadline_misses = {"ha": 0, "eha": 0}   # times in this run (status: diagnostics, never alive)
         self._last_sample_wall = 0.0
+        # the master's run state: the DDS watchdogs only speak while a run is going on (after a finished
+        # run no sample comes, by design)
+        self._SimStatus = SimStatus
+        self._sim_state: int | None = None
+        self.create_subscription(SimStatus, "/sim/status", self._on_sim_status, qos("/sim/status"))
         self._pending: tuple[int, dict, float] | None = None   # demand.lockstep: a step waiting for its demand
         self._status_wall = 0.0
         self._status_due = False
@@ -163,8 +172,8 @@ class ControllerNode(Node):
     def _on_sample(self, key: str, msg) -> None:
         topic = f"/{key}/state"
         t_ns = from_stamp(msg.header.stamp)
-        if msg.run_id != self.run_id:
-            if msg.run_id == self.previous_run:
+        if msg.run_id != self.run_id or not msg.run_id:  # run id 0: no run's (refuse_start says so)
+            if self.previous_run and msg.run_id == self.previous_run:
                 return  # the last samples of the run before this one, still in flight at its end
             why = refuse_start(self.run_id, msg.run_id, self.past_runs, self._master)
             if why is None and (t_ns != 0 or msg.seq != 0):
@@ -230,6 +239,8 @@ class ControllerNode(Node):
         self._pending = None
         self.lost = set()
         self.deadline_misses = {"ha": 0, "eha": 0}
+        if self.sup.fcc is not None:  # every run reports its FCC states from the start (waiting -> ...)
+            self._last_fcc = "waiting"
         self.input_fault.reset()
         self.watchdog.reset()
         self.used = {}
@@ -346,7 +357,12 @@ class ControllerNode(Node):
         self._control(t_ns, slot)
 
     # -- DDS watchdogs (wall clock): they tell why the lock-step stalls; the sim-time watchdog acts --
+    def _on_sim_status(self, msg) -> None:
+        self._sim_state = msg.state
+
     def _running(self) -> bool:
+        if self._sim_state is not None and self._sim_state != self._SimStatus.STATE_RUNNING:
+            return False
         return self.last_controlled >= 0 and time.monotonic() - self._last_sample_wall < 5.0
 
     def _on_deadline(self, key: str, event) -> None:
@@ -391,6 +407,12 @@ class ControllerNode(Node):
 
     def _on_set_mode(self, request, response):
         return self._answer("set mode", response, lambda: self._set_mode(request.mode))
+
+    def _retune(self, name: str, value) -> None:
+        values = dict(self.sup.values)
+        values[name] = value
+        self.sup.retune(values)
+        self._publish_status()
 
     def _set_mode(self, mode: str) -> str:
         needs = {"active_active": {"ha", "eha"}, "ha_active": {"ha"}, "eha_active": {"eha"}}.get(mode, set())
