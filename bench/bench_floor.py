@@ -33,7 +33,7 @@ from sync_controller.runner import RunConfig, free_domain_id, run_scenario
 HERE = Path(__file__).resolve().parent
 ROLES = ("surface_plant", "ha_plant", "eha_plant", "sync_controller")
 H = 1e-3
-PARTS = ("hop1", "actuators", "hop2", "controller", "hop3", "surface", "step", "step mean")
+PARTS = ("hop1", "actuators", "hop2", "controller", "hop3", "surface", "step", "step mean", "map after command")
 
 
 def load() -> str:

@@ -169,6 +169,8 @@ class Floor(Node):
         m.offset, m.command_gain, m.state = self.offset, self.gain, self.x
         m.surface_gain = self.first_gain if t == 0 else float_array([])
         self.p[1].publish(m)
+        if self.trace is not None:
+            self.trace.mark("map", t)
         self.k = t + 1
 
 

@@ -335,6 +335,8 @@ class ActuatorNode(Node):
         m.state = float_array(self._x)
         self._pub_map.publish(m)
         self._seq_map += 1
+        if self.trace is not None:
+            self.trace.mark("map", self._k)
 
     def _non_finite(self, named: dict, what: str = "the model") -> None:
         """This node's own physics gave a non-finite value: report it (the master fails the run), stay silent."""

@@ -12,7 +12,8 @@ Step ``j`` of each node (the chain of one exchange step, three sequential hops):
   load follow, while the actuators work);
   ``in`` j: both force maps and the command of the step starting at t_j there (the solve of that step follows);
 - ``ha_plant`` / ``eha_plant`` ``in`` j: the trajectory ending at t_j (and the command of the step before) there;
-  ``out`` j: its state at t_j published (the force map follows, while the controller works);
+  ``out`` j: its state at t_j published (the force map follows, while the controller works); ``map`` j: its force
+  map of the step starting at t_j published;
 - ``sync_controller`` ``in`` j: the three states at t_j there; ``out`` j: the command of the step starting at t_j
   published.
 
@@ -38,7 +39,7 @@ class StepTrace:
 
     def __init__(self, name: str, directory: Path) -> None:
         self.name, self.directory = name, Path(directory)
-        self.marks: dict[str, list[tuple[int, int, int]]] = {"in": [], "out": []}
+        self.marks: dict[str, list[tuple[int, int, int]]] = {"in": [], "out": [], "map": []}
 
     @classmethod
     def from_env(cls, name: str) -> "StepTrace | None":
@@ -78,20 +79,23 @@ def breakdown(traces: dict[str, dict[str, np.ndarray]], skip: int = 100) -> dict
     the surface state went out before),
     ``controller`` its work, ``hop3`` controller ``out`` j -> surface ``in`` j (command; the maps came before),
     ``surface`` surface ``in`` j -> ``out`` j + 1 (solve and publish), ``step`` surface ``out`` j -> ``out`` j + 1
-    (``step mean``: its mean); and per node ``cpu <node>`` (mean CPU time per step, all its threads) and
+    (``step mean``: its mean); ``map after command``: the later actuator's ``map`` j -> controller ``out`` j,
+    negated (positive: the surface waited for a map after the command had gone out; the maps then are on the
+    critical path, not the command); and per node ``cpu <node>`` (mean CPU time per step, all its threads) and
     ``wait <node>`` (mean step minus that: the time it waited).
     """
     s_in, s_out = _by_step(traces["surface_plant"]["in"], 1), _by_step(traces["surface_plant"]["out"], 1)
     acts = [n for n in ("ha_plant", "eha_plant") if n in traces]
     a_in = [_by_step(traces[n]["in"], 1) for n in acts]
     a_out = [_by_step(traces[n]["out"], 1) for n in acts]
+    a_map = [_by_step(traces[n]["map"], 1) if "map" in traces[n] else {} for n in acts]
     c_in, c_out = _by_step(traces["sync_controller"]["in"], 1), _by_step(traces["sync_controller"]["out"], 1)
     steps = sorted(j for j in s_out if j >= skip and j + 1 in s_out and j in s_in and j in c_in and j in c_out
                    and all(j in d for d in a_in + a_out))
     if len(steps) < 10:
         raise ValueError(f"only {len(steps)} steps marked by every node (after the first {skip}): no breakdown")
     parts: dict[str, list[float]] = {k: [] for k in ("hop1", "actuators", "hop2", "controller", "hop3", "surface",
-                                                     "step")}
+                                                     "step", "map after command")}
     for j in steps:
         last_in = max(d[j] for d in a_in)
         last_out = max(d[j] for d in a_out)
@@ -102,7 +106,9 @@ def breakdown(traces: dict[str, dict[str, np.ndarray]], skip: int = 100) -> dict
         parts["hop3"].append(s_in[j] - c_out[j])
         parts["surface"].append(s_out[j + 1] - s_in[j])
         parts["step"].append(s_out[j + 1] - s_out[j])
-    res = {k: float(np.median(v)) * 1e-9 for k, v in parts.items()}
+        if all(j in d for d in a_map):
+            parts["map after command"].append(max(d[j] for d in a_map) - c_out[j])
+    res = {k: float(np.median(v)) * 1e-9 for k, v in parts.items() if v}
     res["step mean"] = float(np.mean(parts["step"])) * 1e-9
     for n, tr in traces.items():
         out = tr["out"]
