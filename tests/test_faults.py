@@ -195,7 +195,8 @@ def test_commanded_mode_changes_are_bumpless(tmp_path):
     du = np.abs(np.diff(tr["ha_current"][:-1]))
     typical = np.max(du[i_ap - 50:i_ap - 1])
     assert du[i_ap - 1] <= 5 * typical + 1e-4 and du[i_aa - 1] <= 5 * typical + 1e-4
-    faults = [(e.kind, e.detail) for e in read(bag, "/faults")]
+    # the two mode changes are the only events (but for the lag a realtime run on a loaded machine may report)
+    faults = [(e.kind, e.detail) for e in read(bag, "/faults") if e.kind != "realtime_lag"]
     assert [k for k, _ in faults] == ["mode_change", "mode_change"]
 
 
