@@ -9,8 +9,8 @@ catch it). ACTION, at simulated times:
 - ``nan_map``: at 0.5 s, one ``/ha/interface_map`` with NaN forces, stamped 20 steps ahead;
 - ``ahead_commands``: from 0.5 s, every 10 ms a full-scale ``/actuators/command`` stamped 200 ms ahead (far
   enough that it still is ahead when it arrives, however much this process lags behind the run);
-- ``start_midrun``: at 1.0 s an ``InterfaceTrajectory`` with nodes = 0 with the run's id, at 1.2 s one
-  with another run's id;
+- ``start_midrun``: at 1.0 s an ``InterfaceTrajectory`` with nodes = 0 with the run's id, and right after
+  it one with another run's id;
 - ``wrong_stamp_traj``: at 1.0 s one ``/surface/interface_trajectory`` stamped 0.5 s ahead.
 
 It writes what it sent (and the run ids it saw) to OUT.json when the run finishes.
@@ -94,7 +94,9 @@ def main() -> int:
     plans = {
         "nan_map": [(0.5, "map", nan_map)],
         "ahead_commands": [(0.5 + 0.01 * i, "cmd", ahead_command) for i in range(50)],
-        "start_midrun": [(1.0, "traj", lambda: start(None)), (1.2, "traj", lambda: start(0x0BAD_0000_0000_0001))],
+        # both at 1.0 s: a hostile that lags the run under load (it follows /surface/state at 1 kHz) may see
+        # the run's end before it sees 1.2 s, and then sends nothing more (seen in a CI run at load 10)
+        "start_midrun": [(1.0, "traj", lambda: start(None)), (1.0, "traj", lambda: start(0x0BAD_0000_0000_0001))],
         "wrong_stamp_traj": [(1.0, "traj", wrong_stamp)],
     }
     plan = list(plans[action])
