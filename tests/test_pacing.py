@@ -67,6 +67,7 @@ def test_pacer_holds_each_step_to_its_wall_time_and_measures_the_lag():
     assert len(clk.slept) == 1  # behind: no wait
     assert p.lag_max == pytest.approx(lag) and p.lag_max_at == pytest.approx(2e-3)
     assert p.lag(200) == 0.0 and p.lag_max == pytest.approx(lag)  # ahead again: lag 0, the max stays
+    assert p.lags.n == 2 and p.lags.max == pytest.approx(lag)     # the lag at each held step (not lag() alone)
     # a new speed from step 2 on (live sim.speed): step 3 is due 1 ms of wall time after the anchor at speed 1
     p.anchor(2, speed=1.0)
     assert p.lag(2) == 0.0
@@ -74,7 +75,7 @@ def test_pacer_holds_each_step_to_its_wall_time_and_measures_the_lag():
     assert p.hold(3) == pytest.approx(0.0, abs=1e-12) and clk.slept[-1] == pytest.approx(0.8e-3)
     assert p.lag_max == pytest.approx(lag)  # the run's largest lag is kept across a new anchor
     p.start()
-    assert p.lag_max == 0.0 and p.k0 == 0
+    assert p.lag_max == 0.0 and p.k0 == 0 and p.lags.n == 0
     assert lag_of(2.0, 1.0, 2.5) == 0.0 and lag_of(2.0, 2.0, 3.0) == pytest.approx(1.0)
 
 

@@ -60,11 +60,12 @@ def lag_reason(stderr: str) -> tuple[str, float, float]:
 
 def timing(stderr: str) -> dict[str, float]:
     m = re.search(r"timing: (\d+) exchange steps, step time median ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms; "
-                  r"realtime lag max ([\d.]+) ms \(sim\.max_lag ([\d.]+) ms, sim\.on_lag (\w+)\)", stderr)
+                  r"realtime lag median ([\d.]+) ms, p99 ([\d.]+) ms, max ([\d.]+) ms \(sim\.max_lag ([\d.]+) ms, "
+                  r"sim\.on_lag (\w+)\)", stderr)
     assert m, stderr[-3000:]
-    steps, med, p99, mx, lag, bound = (float(x) for x in m.groups()[:6])
-    return dict(steps=steps, median=med * 1e-3, p99=p99 * 1e-3, max=mx * 1e-3, lag_max=lag * 1e-3,
-                max_lag=bound * 1e-3, on_lag=m.group(7))
+    steps, med, p99, mx, lag_med, lag_p99, lag, bound = (float(x) for x in m.groups()[:8])
+    return dict(steps=steps, median=med * 1e-3, p99=p99 * 1e-3, max=mx * 1e-3, lag_median=lag_med * 1e-3,
+                lag_p99=lag_p99 * 1e-3, lag_max=lag * 1e-3, max_lag=bound * 1e-3, on_lag=m.group(9))
 
 
 def reasons(stderr: str) -> list[tuple[str, str]]:
@@ -126,6 +127,12 @@ def test_the_same_stall_within_a_generous_bound_is_nominal_and_its_lag_is_report
     assert last.max_lag == 10.0 and last.on_lag == "degrade"
     assert last.step_time_max == pytest.approx(tm["max"], abs=1e-6)
     assert 0 < last.step_time_median <= last.step_time_p99 <= last.step_time_max
+    # the lag distribution over the steps: most steps on time (a 10 ms step at speed 0.1 has room), the pause in
+    # the tail; the same in the summary
+    assert last.lag_median <= last.lag_p99 <= last.lag_max
+    assert last.lag_median < 0.05 < last.lag_max, (last.lag_median, last.lag_p99, last.lag_max)
+    assert (tm["lag_median"], tm["lag_p99"]) == (pytest.approx(last.lag_median, abs=1e-4),
+                                                 pytest.approx(last.lag_p99, abs=1e-4))
     # while it ran, /sim/status (1 Hz) reported the lag of that moment: during the 2 s pause it grew by 0.1 s a second
     running = [s for s in status if s.state == 1]
     assert max(s.lag for s in running) > 0.05, [round(s.lag, 4) for s in running]

@@ -113,7 +113,8 @@ class StepStats:
 
 @dataclass
 class RealtimePacer:
-    """Holds step k until its wall-clock time; tracks the lag.
+    """Holds step k until its wall-clock time; tracks the lag (its maximum, and in :attr:`lags` its value at every
+    held step: the lag distribution of the run).
 
     Step ``k`` is due ``(k - k0) h / speed`` of wall-clock time after the anchor ``wall_start`` (step ``k0``):
     :meth:`start` anchors step 0 at the start, :meth:`anchor` moves the anchor to the current step when the
@@ -129,11 +130,13 @@ class RealtimePacer:
     k0: int = 0
     lag_max: float = 0.0
     lag_max_at: float = 0.0      # simulated time of the largest lag [s]
+    lags: StepStats = field(default_factory=lambda: StepStats())  # the lag at each held step (distribution)
 
     def start(self, speed: float | None = None) -> None:
-        """A new run: step 0 now; the largest lag forgotten."""
+        """A new run: step 0 now; the largest lag and the lag distribution forgotten."""
         self.anchor(0, speed)
         self.lag_max = self.lag_max_at = 0.0
+        self.lags.reset()
 
     def anchor(self, k: int, speed: float | None = None) -> None:
         """Step ``k`` is due now (from here on at ``speed``, if given)."""
@@ -153,7 +156,9 @@ class RealtimePacer:
         delay = self.wall_start + (k - self.k0) * self.h / self.speed - self.clock()
         if delay > 0:
             self.sleep(delay)
-        return self.lag(k)
+        lag = self.lag(k)
+        self.lags.add(lag)
+        return lag
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,8 @@ float64 duration         # scenario length [s]
 float64 real_time_factor # simulated seconds per wall-clock second since start
 float64 lag              # realtime pacing: how far simulated time is behind wall-clock time x speed, now [s]
 float64 lag_max          # realtime pacing: the largest lag of the run so far [s]
+float64 lag_median       # realtime pacing: median of the lag at each step of the run so far [s]
+float64 lag_p99          # realtime pacing: its 99th percentile [s]
 float64 max_lag          # realtime pacing: the bound sim.max_lag [s]; a lag past it is a realtime_lag /faults event
 string on_lag            # realtime pacing: what a lag past max_lag does (sim.on_lag): warn, degrade or stop
 uint64 steps             # exchange steps done in the run so far

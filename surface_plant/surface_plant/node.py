@@ -425,8 +425,10 @@ class SurfaceNode(Node):
     # -- realtime honesty -------------------------------------------------------------------------
     def _timing_text(self) -> str:
         """The run's step-time statistics (and, realtime, its lag) in one line."""
-        lag = (f"; lag max {self.pacer.lag_max * 1e3:.1f} ms at t = {self.pacer.lag_max_at:.3f} s (sim.max_lag "
-               f"{self.lag_policy.max_lag * 1e3:g} ms)" if self.pacing == "realtime" else "")
+        p = self.pacer
+        lag = (f"; lag median {p.lags.median() * 1e3:.1f} ms, p99 {p.lags.p99() * 1e3:.1f} ms, max "
+               f"{p.lag_max * 1e3:.1f} ms at t = {p.lag_max_at:.3f} s (sim.max_lag {self.lag_policy.max_lag * 1e3:g} ms)"
+               if self.pacing == "realtime" else "")
         return self.step_stats.text() + lag
 
     def _check_lag(self, lag: float) -> bool:
@@ -569,6 +571,7 @@ class SurfaceNode(Node):
         if self.pacing == "realtime":
             s.lag = self.pacer.lag(self.k) if running else 0.0
             s.lag_max, s.max_lag, s.on_lag = self.pacer.lag_max, self.lag_policy.max_lag, self.lag_policy.on_lag
+            s.lag_median, s.lag_p99 = self.pacer.lags.median(), self.pacer.lags.p99()
         st = self.step_stats
         s.steps = st.n
         s.step_time_median, s.step_time_p99, s.step_time_max = st.median(), st.p99(), st.max

@@ -297,6 +297,8 @@ class RunResult:
     step_time_p99: float = 0.0
     step_time_max: float = 0.0
     lag_max: float = 0.0                  # realtime pacing: the run's largest lag [s] (SimStatus.lag_max)
+    lag_median: float = 0.0               # realtime pacing: median and p99 of the lag over the steps [s]
+    lag_p99: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -1077,7 +1079,7 @@ class _Run:
             res.steps = int(msg.steps)
             res.step_time_median, res.step_time_p99, res.step_time_max = (
                 float(msg.step_time_median), float(msg.step_time_p99), float(msg.step_time_max))
-            res.lag_max = float(msg.lag_max)
+            res.lag_max, res.lag_median, res.lag_p99 = float(msg.lag_max), float(msg.lag_median), float(msg.lag_p99)
         res.exit_codes = {p.name: p.p.returncode for p in self.procs}
         worst = res.reasons[0] if res.reasons and v.verdict != NOMINAL else None
         res.message = ("finished" if worst is None else f"{v.verdict}: {worst.kind}: {worst.detail}")
@@ -1089,8 +1091,8 @@ def _timing_text(msg) -> str:
     line = (f"timing: {msg.steps} exchange steps, step time median {msg.step_time_median * 1e3:.3f} ms, p99 "
             f"{msg.step_time_p99 * 1e3:.3f} ms, max {msg.step_time_max * 1e3:.3f} ms")
     if msg.pacing == "realtime":
-        line += (f"; realtime lag max {msg.lag_max * 1e3:.1f} ms (sim.max_lag {msg.max_lag * 1e3:g} ms, "
-                 f"sim.on_lag {msg.on_lag})")
+        line += (f"; realtime lag median {msg.lag_median * 1e3:.1f} ms, p99 {msg.lag_p99 * 1e3:.1f} ms, max "
+                 f"{msg.lag_max * 1e3:.1f} ms (sim.max_lag {msg.max_lag * 1e3:g} ms, sim.on_lag {msg.on_lag})")
     return line
 
 
