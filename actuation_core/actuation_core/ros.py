@@ -32,7 +32,7 @@ from actuation_core.params import ParameterError, Spec, default_params_file, val
 from actuation_core.topics import Topic, by_name
 
 __all__ = ["qos", "declare_and_validate", "float_array", "to_stamp", "from_stamp", "fault_event", "Guard",
-           "loopback_env", "run", "ParameterError", "addressed_parameters", "refuse_unknown_parameters"]
+           "loopback_env", "run", "ParameterError", "addressed_parameters", "unknown_parameter", "refuse_unknown_parameters"]
 
 NS_PER_S = 1_000_000_000
 
@@ -132,21 +132,30 @@ def addressed_parameters(node_name: str, fq_name: str, argv: list[str] | None = 
     return out
 
 
+def unknown_parameter(name: str, declared: Iterable[str]) -> str | None:
+    """``None`` when ``name`` is declared (or rclpy's own); else the closest declared name ("" if none is)."""
+    import difflib  # noqa: PLC0415
+
+    declared = sorted(declared)
+    if name in declared or name in _RCLPY_PARAMETERS or name.startswith("qos_overrides."):
+        return None
+    close = difflib.get_close_matches(name, declared, n=1, cutoff=0.6)
+    return close[0] if close else ""
+
+
 def refuse_unknown_parameters(node: Node, argv: list[str] | None = None) -> None:
     """Raise :class:`ParameterError` for a parameter given to ``node`` by name that it does not declare.
 
     rclpy ignores such an override without a word, so a misspelt name would run with the default. The
     message names the closest declared parameter.
     """
-    import difflib  # noqa: PLC0415
-
-    declared = [p for p in node._parameters]  # noqa: SLF001 - rclpy keeps no public list of the names
+    declared = list(node._parameters)  # noqa: SLF001 - rclpy keeps no public list of the names
     for name, where in addressed_parameters(node.get_name(), node.get_fully_qualified_name(), argv).items():
-        if name in declared or name in _RCLPY_PARAMETERS or name.startswith("qos_overrides."):
+        close = unknown_parameter(name, declared)
+        if close is None:
             continue
-        close = difflib.get_close_matches(name, declared, n=1, cutoff=0.6)
         raise ParameterError(f"{node.get_name()}: unknown parameter '{name}' ({where}): "
-                             + (f"did you mean '{close[0]}'?" if close else "it declares no parameter of that name")
+                             + (f"did you mean '{close}'?" if close else "it declares no parameter of that name")
                              + " (docs/interface.md lists every node's parameters)")
 
 

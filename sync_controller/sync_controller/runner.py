@@ -730,9 +730,9 @@ class _Run:
         another's), so a misspelt one would run with the default. The nodes refuse names given to them by
         name (their own section, ``-p``, ``--set``) themselves. Asked through each node's ``list_parameters``
         service; raises RunError (exit 2) naming the parameter and the closest declared one."""
-        import difflib  # noqa: PLC0415
-
         from rcl_interfaces.srv import ListParameters  # noqa: PLC0415
+
+        from actuation_core.ros import unknown_parameter  # noqa: PLC0415
 
         declared: set[str] = set()
         for name in (n for n in NODE_NAMES if n in {p.name for p in self.procs}):
@@ -752,12 +752,12 @@ class _Run:
             finally:
                 node.destroy_client(client)
         for key, where in self.shared_names.items():
-            if key in declared or key == "use_sim_time" or key.startswith("qos_overrides."):
+            close = unknown_parameter(key, declared)
+            if close is None:
                 continue
-            close = difflib.get_close_matches(key, sorted(declared), n=1, cutoff=0.6)
             raise RunError(f"parameter file {self.params}: '{key}' (section '{where}') is declared by no node of "
                            f"the run (a node ignores a shared parameter it does not declare): "
-                           + (f"did you mean '{close[0]}'?" if close else "see docs/interface.md"))
+                           + (f"did you mean '{close}'?" if close else "see docs/interface.md"))
 
     def _interrupted(self) -> bool:
         if self.sigs.got:
