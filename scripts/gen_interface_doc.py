@@ -277,6 +277,7 @@ class Group:
     label: str          # where the specs are defined, e.g. "sync_controller.demand.DEMAND_SPECS"
     prefix: str
     specs: tuple
+    live: frozenset = frozenset()   # names (without prefix) the running node applies when set; the rest read-only
 
 
 def _import_map(tree: ast.Module, modname: str) -> dict[str, str]:
@@ -315,15 +316,20 @@ def _declared_groups(modname: str) -> list[Group]:
     for call in sorted(calls, key=lambda c: (c.lineno, c.col_offset)):
         if len(call.args) < 2:
             raise GenError(f"{modname}:{call.lineno}: declare_and_validate without specs")
-        prefix = ""
+        prefix, live = "", frozenset()
         for kw in call.keywords:
             if kw.arg == "prefix":
                 if not isinstance(kw.value, ast.Constant):
                     raise GenError(f"{modname}:{call.lineno}: non-literal prefix {ast.unparse(kw.value)}")
                 prefix = kw.value.value
+            elif kw.arg == "live":
+                if not isinstance(getattr(mod, "LIVE", None), dict):
+                    raise GenError(f"{modname}:{call.lineno}: declare_and_validate(live=...) but the module has no "
+                                   f"LIVE table (parameter name -> method) to document")
+                live = frozenset(mod.LIVE)
         for op in _operands(call.args[1]):
             specs = eval(compile(ast.Expression(op), str(path), "eval"), vars(mod))  # noqa: S307 - project code
-            groups.append(Group(_label(op, imports, modname), prefix, tuple(specs)))
+            groups.append(Group(_label(op, imports, modname), prefix, tuple(specs), live))
     return groups
 
 
@@ -461,8 +467,10 @@ def render_node_parameters(node: str, groups: list[Group], yaml_vals: dict[str, 
             if s.default is None and in_file is None:
                 missing.append(f"{node}: {name}")
             rows.append([code(name), s.kind.__name__, fmt_value(s.default) if s.default is not None else "**required**",
-                         "" if in_file is None else fmt_value(in_file), s.unit, s.range_text(), s.description])
-        out += table(["parameter", "type", "default", "system.yaml", "unit", "accepted", "meaning"], rows) + [""]
+                         "" if in_file is None else fmt_value(in_file), s.unit, s.range_text(),
+                         "live" if s.name in g.live else "start", s.description])
+        out += table(["parameter", "type", "default", "system.yaml", "unit", "accepted", "applies", "meaning"],
+                     rows) + [""]
     return out, missing
 
 
@@ -684,8 +692,10 @@ def generate() -> str:
         "required: the project's file `actuation_core/config/system.yaml` (installed as "
         "`share/actuation_core/config/system.yaml`) sets them under `/**` for every node; column "
         "*system.yaml* shows the value that file gives the node. Pass it with `--ros-args --params-file FILE`, "
-        "override single values with `-p name:=value`. Every node also has ROS's own `use_sim_time` "
-        "(set it `true` on every node except `surface_plant`, which publishes `/clock`).",
+        "override single values with `-p name:=value`. Column *applies*: `live` parameters can be changed while "
+        "the node runs (`ros2 param set`, checked against the same range; a refused value leaves the old one and "
+        "says why), `start` ones are read-only (their descriptor says so; set them at start). Every node also has "
+        "ROS's own `use_sim_time` (set it `true` on every node except `surface_plant`, which publishes `/clock`).",
         "",
     ]
     missing_required = []

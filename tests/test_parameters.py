@@ -154,6 +154,31 @@ def test_describe_shows_type_range_and_read_only(nodes):
     assert not d["surface.mass"].dynamic_typing and d["surface.mass"].read_only
 
 
+def documented_applies(node: str) -> dict[str, str]:
+    """docs/interface.md's *applies* column (live / start) of ``node``'s parameter tables."""
+    text = (Path(__file__).resolve().parents[1] / "docs" / "interface.md").read_text()
+    section = text.split(f"### `{node}`\n", 1)[1].split("\n### ", 1)[0].split("\n## ", 1)[0]
+    out = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if len(cells) == 8 and cells[0].startswith("`"):
+            out[cells[0].strip("`")] = cells[6]
+    return out
+
+
+def test_the_documented_live_column_is_what_the_running_nodes_say(nodes):
+    """What docs/interface.md says can change while running is what ``ros2 param describe`` says is not read-only
+    (eha_plant is the same actuator node as ha_plant, with its own specs)."""
+    c, procs, _, _ = nodes
+    for node in procs:
+        doc = documented_applies(node)
+        assert len(doc) > 10 and set(doc.values()) <= {"live", "start"}, (node, doc)
+        d = {x.name: x for x in c.wait(c.client(f"/{node}").describe_parameters(sorted(doc))).descriptors}
+        said = {name: "start" if x.read_only else "live" for name, x in d.items()}
+        assert said == doc, node
+        assert ("live" in said.values()) == (node != "ha_plant"), node
+
+
 def dump(c: Params, target: str) -> dict:
     """What ``ros2 param dump`` writes: every parameter, nested by dots, under the node's name."""
     cli = c.client(target)

@@ -68,6 +68,16 @@ def timing(stderr: str) -> dict[str, float]:
                 lag_p99=lag_p99 * 1e-3, lag_max=lag * 1e-3, max_lag=bound * 1e-3, on_lag=m.group(9))
 
 
+def require_headroom(tm: dict[str, float]) -> None:
+    """Skip (with the numbers) when the machine is too loaded for the pacer to keep up at SPEED at all: the tests
+    below tell the pause's lag from the run's own; a run whose normal step takes most of its wall-clock budget
+    falls behind without any pause (seen at load 15 on 2 cores: the bound crossed at t = 0.377 s, before the pause)."""
+    budget = 1e-3 / SPEED
+    if tm["median"] > 0.5 * budget:
+        pytest.skip(f"machine too loaded for a realtime test: median step {tm['median'] * 1e3:.1f} ms of wall time "
+                    f"against a budget of {budget * 1e3:g} ms at speed {SPEED:g}")
+
+
 def reasons(stderr: str) -> list[tuple[str, str]]:
     """(level, kind) of every reason the runner printed."""
     return re.findall(r"^run:   - (\w+): (\w+):", stderr, flags=re.M)
@@ -77,11 +87,12 @@ def reasons(stderr: str) -> list[tuple[str, str]]:
 def test_a_run_that_falls_behind_the_wall_clock_is_not_nominal_unless_told_to_warn(tmp_path, on_lag):
     p, pause, _ = paused_run(tmp_path, "--set", "surface_plant.sim.max_lag=0.1", "--set",
                              f"surface_plant.sim.on_lag={on_lag}")
+    tm = timing(p.stderr)
+    require_headroom(tm)
     level, lag, t = lag_reason(p.stderr)
     # the pause made it: raised once the pause had begun, the lag past the bound and at most what the pause gives
     assert t >= pause["stopped_at"] - 0.01, (t, pause)
     assert 0.1 < lag <= PAUSE * SPEED + 0.05, lag
-    tm = timing(p.stderr)
     assert (tm["max_lag"], tm["on_lag"]) == (0.1, on_lag)
     assert tm["lag_max"] >= lag
     kinds = reasons(p.stderr)
@@ -111,6 +122,7 @@ def test_the_same_stall_within_a_generous_bound_is_nominal_and_its_lag_is_report
     assert p.returncode == 0, p.stderr[-3000:]
     assert "verdict: nominal" in p.stderr and "fault: realtime_lag" not in p.stderr
     tm = timing(p.stderr)
+    require_headroom(tm)
     # the 2 s pause at speed 0.1 put simulated time about 0.2 s behind (measured 0.203 s; 0.50 s with Fast DDS's
     # default heartbeat period of 3 s, before the profile set 50 ms: the repair after the pause took 3 s more)
     assert tm["lag_max"] > 0.1, tm

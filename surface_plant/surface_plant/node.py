@@ -68,6 +68,13 @@ SIM_SPECS = (
 )
 
 
+#: what a running surface_plant applies when set (``ros2 param set``), by the method that applies it; every other
+#: parameter applies at start only (read-only). docs/interface.md's *live* column is this table.
+LIVE = {"sim.speed": "_set_pacing", "sim.pacing": "_set_pacing", "sim.duration": "_set_duration",
+        "sim.autostart": "_set_autostart", "sim.stall_timeout": "_set_timeout", "sim.peer_timeout": "_set_timeout",
+        "sim.max_lag": "_set_lag_policy", "sim.on_lag": "_set_lag_policy"}
+
+
 class SurfaceNode(Node):
     """Surface dynamics, air load and lock-step master."""
 
@@ -84,12 +91,7 @@ class SurfaceNode(Node):
         self._msgs = dict(traj=InterfaceTrajectory, load=Load, status=SimStatus, state=SurfaceState, clock=ClockMsg,
                           astate=ActuatorState, fault=FaultEvent)
         self._Fault = FaultEvent
-        live = {"sim.speed": self._set_pacing, "sim.pacing": self._set_pacing, "sim.duration": self._set_duration,
-                "sim.autostart": lambda n, v: setattr(self, "autostart", v),
-                "sim.stall_timeout": lambda n, v: setattr(self, "stall_timeout", v),
-                "sim.peer_timeout": lambda n, v: setattr(self, "peer_timeout", v),
-                "sim.max_lag": lambda n, v: setattr(self.lag_policy, "max_lag", v),
-                "sim.on_lag": lambda n, v: setattr(self.lag_policy, "on_lag", v)}
+        live = {name: getattr(self, method) for name, method in LIVE.items()}
         v = declare_and_validate(self, SPECS + LOAD_SPECS + SIM_SPECS + RUN_SPECS, live=live)
         # the actuators' own models, to stand in for a lost one (same /** values as the actuators use)
         hp = HAParams.from_values(declare_and_validate(self, HA_SPECS, prefix="ha."))
@@ -160,6 +162,17 @@ class SurfaceNode(Node):
             self.speed = value
         self.pacer.anchor(self.k, self.speed)
         self._publish_status()
+
+    def _set_autostart(self, name: str, value: bool) -> None:
+        self.autostart = value
+
+    def _set_timeout(self, name: str, value: float) -> None:
+        """sim.stall_timeout / sim.peer_timeout: from the next check on."""
+        setattr(self, name.removeprefix("sim."), value)
+
+    def _set_lag_policy(self, name: str, value) -> None:
+        """sim.max_lag / sim.on_lag: judged from the next step on."""
+        setattr(self.lag_policy, name.removeprefix("sim."), value)
 
     def _set_duration(self, name: str, value: float) -> None:
         S = self._msgs["status"]

@@ -74,6 +74,13 @@ INTAKE_IDLE, INTAKE_IDLE_PERIOD = 500, 0.05
 _NUMBER = re.compile(r"'[^']*'|[-+]?\d[\d.e+-]*")
 
 
+#: what a running sync_controller applies when set (``ros2 param set``), by the method that applies it: the strategy,
+#: the mode and every gain; every other parameter applies at start only (read-only). docs/interface.md's *live*
+#: column is this table.
+LIVE = {"controller": "_select_live", "mode": "_set_mode_live",
+        **dict.fromkeys((spec.name for spec in PID_SPECS + controller_specs()), "_retune")}
+
+
 class ControllerNode(Node):
     def __init__(self):
         super().__init__("sync_controller")
@@ -84,8 +91,7 @@ class ControllerNode(Node):
         self._Cmd, self._CState, self._Status, self._AState = ActuatorCommand, ControllerState, ControllerStatus, \
             ActuatorState
         # changed while running (ros2 param set): the strategy, the mode and every gain; the rest at start
-        live = {"controller": lambda n, v: self.sup.select(v), "mode": lambda n, v: self._set_mode(v)}
-        live.update({spec.name: self._retune for spec in PID_SPECS + controller_specs()})
+        live = {name: getattr(self, method) for name, method in LIVE.items()}
         self._Demand = Demand
         self.trace = StepTrace.from_env(self.get_name())
         v = declare_and_validate(self, NODE_SPECS + DEMAND_SPECS + FCC_SPECS + LIMIT_SPECS + PID_SPECS
@@ -407,6 +413,12 @@ class ControllerNode(Node):
 
     def _on_set_mode(self, request, response):
         return self._answer("set mode", response, lambda: self._set_mode(request.mode))
+
+    def _select_live(self, name: str, value: str) -> None:
+        self.sup.select(value)
+
+    def _set_mode_live(self, name: str, value: str) -> None:
+        self._set_mode(value)
 
     def _retune(self, name: str, value) -> None:
         values = dict(self.sup.values)
