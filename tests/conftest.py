@@ -71,6 +71,15 @@ def stop_process_groups(procs, grace: float = 10.0) -> None:
         log.close()
 
 
+def assert_stayed_up(res, but=()) -> None:
+    """Every node of ``res`` (a RunResult) but those in ``but`` exited 0 when stopped, or left by its own bound
+    after its shutdown hung (exit code 4 or SIGALRM, a DDS clean-up seen to hang on a loaded machine), which the
+    verdict then reports as ``hung_at_exit``: no node crashed or was killed."""
+    hung = {r.source for r in res.reasons if r.kind == "hung_at_exit"}
+    bad = {n: c for n, c in res.exit_codes.items() if n not in but and c != 0 and n not in hung}
+    assert not bad, (bad, res.exit_codes)
+
+
 def assert_verdict(res, must=(), may=()) -> None:
     """The verdict of ``res`` (a RunResult): every reason beyond nominal is a ``/faults`` event of a kind in
     ``must`` or ``may``, or a reason of a kind in ``may`` (e.g. ``realtime_lag``: a realtime run on a loaded

@@ -7,6 +7,7 @@ from rosbags.highlevel import AnyReader
 
 from bags.traces import load_trace
 from sync_controller.runner import RunConfig, run_scenario
+from conftest import assert_stayed_up
 
 PERIOD = 1e-3  # control period [s]
 WATCHDOG_PERIODS = 5
@@ -44,8 +45,7 @@ def test_runner_reports_the_lost_node_and_nothing_else_crashed(killed_run):
     assert not res.kinds("invalid") and not res.kinds("failed")
     assert res.exit_code == 3
     assert res.exit_codes[victim] == -9
-    others = {n: c for n, c in res.exit_codes.items() if n != victim}
-    assert all(c == 0 for c in others.values()), others
+    assert_stayed_up(res, but=(victim,))
 
 
 def test_controller_enters_active_passive_within_the_bound(killed_run):

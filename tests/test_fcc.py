@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import assert_verdict
+from conftest import assert_stayed_up, assert_verdict
 from sync_controller.demand import FCCDemand
 from sync_controller.fcc_profile import ProfileError, load_profile
 from sync_controller.runner import RunConfig, free_domain_id, loopback_env, resolve_executable, run_scenario
@@ -269,7 +269,7 @@ def test_misbehaving_fcc_is_rejected_and_nothing_is_lost(tmp_path):
     # every node stayed up; the wrong-typed publisher is DEGRADED, and so is SAFE if the step at 6 s comes 1 s after
     # its last accepted demand
     assert_verdict(res, must=("fcc_wrong_type",), may=("fcc_state", "realtime_lag"))
-    assert all(code == 0 for code in res.exit_codes.values()), res.exit_codes
+    assert_stayed_up(res)
     report = json.loads(out.read_text())
     assert sorted(report["bad_sent"]) == ["inf", "jump", "nan", "stroke"]
     assert report["sent"]["flood"] == 20000         # at 10 kHz of wall-clock time

@@ -25,6 +25,7 @@ from actuation_core.integrity import (Rejections, finite, foreign_publishers, ne
                                       refuse_start, UNKNOWN_NODE)
 from sync_controller.monolithic import System, simulate
 from sync_controller.runner import RunConfig, free_domain_id, loopback_env, resolve_executable, run_scenario
+from conftest import assert_stayed_up
 from sync_controller.scenarios import scenario_overrides
 
 HERE = Path(__file__).parent
@@ -216,7 +217,7 @@ def test_hostile_traffic_is_rejected_and_the_run_stays_exact(tmp_path, action):
     # traffic from outside the run: the run completes, exact, and ends invalid (exit 4), never "finished, exit 0"
     assert res.completed and res.verdict == "invalid" and res.exit_code == 4, res.text()
     assert not res.kinds("failed")
-    assert all(code == 0 for code in res.exit_codes.values()), res.exit_codes
+    assert_stayed_up(res)
     rid = run_id_of(bag)
     assert all(s["run_id"] == rid for s in sent["sent"]), "the hostile copied the run's id"
     # the hostile's commands carry the run's id, stamp and seq: in the bag they are told by their full-scale values
@@ -323,7 +324,7 @@ def test_a_paused_actuator_is_stood_in_for_and_does_not_come_back(tmp_path):
     # step is the standin_overlap the runner names (info)
     assert res.verdict == "degraded" and res.exit_code == 3, res.text()
     assert not res.kinds("invalid") and not res.kinds("failed")
-    assert all(code == 0 for code in res.exit_codes.values()), res.exit_codes
+    assert_stayed_up(res)
     rid = run_id_of(bag)
     ha = [m for m in read(bag, "/ha/state") if m.run_id == rid]
     failed = sorted(t_ns(m) for m in ha if m.mode == m.MODE_FAILED)

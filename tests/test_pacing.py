@@ -80,12 +80,12 @@ def test_pacer_holds_each_step_to_its_wall_time_and_measures_the_lag():
 
 
 @pytest.mark.parametrize("on_lag, severity, stop", [("warn", "INFO", False), ("degrade", "DEGRADED", False),
-                                                    ("stop", "DEGRADED", True)])
+                                                    ("stop", "DEGRADED", True), ("fail", "DEGRADED", True)])
 def test_lag_policy_fires_once_per_run_past_the_bound(on_lag, severity, stop):
     pol = LagPolicy(0.05, on_lag)
     assert pol.check(0.05, 1.0, 1.0) is None  # at the bound: not past it
     ev = pol.check(0.0512, 1.2, 1.0)
-    assert (ev.severity, ev.stop) == (severity, stop)
+    assert (ev.severity, ev.stop, ev.fail) == (severity, stop, on_lag == "fail")
     assert "51.2 ms" in ev.detail and "sim.max_lag = 50 ms" in ev.detail and "t = 1.200 s" in ev.detail
     assert f"sim.on_lag = {on_lag}" in ev.detail
     assert pol.check(1.0, 2.0, 1.0) is None  # once per run
@@ -94,9 +94,9 @@ def test_lag_policy_fires_once_per_run_past_the_bound(on_lag, severity, stop):
 
 
 def test_lag_policy_refuses_bad_settings_naming_them():
-    assert LAG_POLICIES == ("warn", "degrade", "stop")
-    with pytest.raises(ValueError, match="sim.on_lag = 'fail'"):
-        LagPolicy(0.05, "fail")
+    assert LAG_POLICIES == ("warn", "degrade", "stop", "fail")
+    with pytest.raises(ValueError, match="sim.on_lag = 'abort': expected one of warn, degrade, stop, fail"):
+        LagPolicy(0.05, "abort")
     for bad in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="sim.max_lag"):
             LagPolicy(bad, "warn")

@@ -129,11 +129,12 @@ def test_set_is_checked_applied_live_or_refused_with_the_reason(nodes):
     assert not r.successful and "out of range" in r.reason and "(0," in r.reason
     assert c.set("/surface_plant", "sim.pacing", "realtime").successful
     assert not c.set("/surface_plant", "sim.pacing", "slow").successful
-    # the lag policy is live too; a policy it does not know is refused naming the three it has
+    # the lag policy is live too; a policy it does not know is refused naming the four it has
     assert c.set("/surface_plant", "sim.max_lag", 0.2).successful
+    assert c.set("/surface_plant", "sim.on_lag", "fail").successful
     assert c.set("/surface_plant", "sim.on_lag", "stop").successful
-    r = c.set("/surface_plant", "sim.on_lag", "fail")
-    assert not r.successful and "'warn', 'degrade', 'stop'" in r.reason, r.reason
+    r = c.set("/surface_plant", "sim.on_lag", "abort")
+    assert not r.successful and "'warn', 'degrade', 'stop', 'fail'" in r.reason, r.reason
     assert not c.set("/surface_plant", "sim.max_lag", 0.0).successful
     assert not c.set("/surface_plant", "exchange.nodes", 20).successful  # read-only
     assert all(p.poll() is None for p in procs.values())

@@ -219,6 +219,64 @@ def test_a_node_stuck_after_a_signal_leaves_with_its_stacks(tmp_path):
     finally:
         if p.poll() is None:
             p.kill()
-    assert p.returncode == 0
-    assert "still running 4.5 s after the shutdown began" in out, out
+    from actuation_core.ros import EXIT_HUNG
+
+    assert p.returncode == EXIT_HUNG  # not 0: the hang is the node's to report
+    assert "still running 4 s after the shutdown began" in out, out
     assert "in tick" in out  # the stack names the stuck callback
+
+
+CLEANUP_HOLDER = """
+import sys
+from rclpy.node import Node
+from actuation_core.ros import run
+
+class Holder(Node):
+    def __init__(self):
+        super().__init__("holder")
+        self.create_timer(0.1, lambda: print("holder: spinning", flush=True))
+
+    def close(self):
+        print("holder: closing", flush=True)
+        sum(range(10 ** 15))  # clean-up stuck in C with the GIL held, as DDS teardown in destroy_node was seen to
+
+sys.exit(run(Holder))
+"""
+
+
+def test_a_clean_up_that_holds_the_gil_ends_by_the_teardown_alarm_with_its_stacks(tmp_path):
+    """actuation_core.ros bounds the clean-up at C level: a node whose clean-up never gives the GIL back (its
+    exit watchdog cannot run) leaves by SIGALRM within TEARDOWN_LIMIT of SIGINT, before the runner's 5 s grace, and
+    faulthandler's C thread printed the stacks first; the runner reports that exit as hung_at_exit (INFO)."""
+    import signal
+    import sys
+
+    from actuation_core.ros import TEARDOWN_LIMIT, TEARDOWN_SIGNAL
+    from sync_controller.runner import _Proc, _stop
+
+    script = tmp_path / "holder.py"
+    script.write_text(CLEANUP_HOLDER)
+    log = tmp_path / "holder.log"
+    proc = _Proc("holder", [sys.executable, str(script)], loopback_env(free_domain_id()), log)
+    deadline = time.monotonic() + 60
+    while "spinning" not in log.read_text() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    t0 = time.monotonic()
+    notes = _stop([proc])
+    left = time.monotonic() - t0
+    text = log.read_text()
+    assert proc.p.returncode == -TEARDOWN_SIGNAL, (proc.p.returncode, text)
+    assert notes == [], notes  # SIGINT's grace was enough: no SIGTERM, no SIGKILL
+    assert left > TEARDOWN_LIMIT - 0.5, left  # it waited for the alarm (the clean-up never returned)
+    assert "holder: closing" in text and "in close" in text, text  # faulthandler's stacks name the stuck clean-up
+    assert signal.Signals(-proc.p.returncode) is signal.SIGALRM
+    # the runner's judgement of that exit after a run: reported with the stacks, the run not tainted by it
+    from actuation_core.verdict import NOMINAL, Verdict
+    from sync_controller.runner import _Run
+
+    judge = object.__new__(_Run)
+    judge.verdict, judge.lost, judge.killed = Verdict(), [], {}
+    judge._judge_exits([proc], notes)
+    assert [(r.level, r.kind, r.source) for r in judge.verdict.reasons] == [("info", "hung_at_exit", "holder")]
+    assert "SIGALRM" in judge.verdict.reasons[0].detail and "in close" in judge.verdict.reasons[0].detail
+    assert judge.verdict.verdict == NOMINAL

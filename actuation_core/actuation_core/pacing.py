@@ -19,7 +19,10 @@ a lag past ``sim.max_lag`` does to the run, once per run, when it first passes t
     a DEGRADED ``realtime_lag`` event: the run goes on, and ends ``degraded``;
 ``stop``
     a DEGRADED ``realtime_lag`` event, and the master stops the run there (it ends ``degraded``, stopped
-    early).
+    early);
+``fail``
+    the same event, and the master stops the run there as FAILED (``/sim/status`` STATE_FAILED with the reason:
+    the verdict is ``failed``, exit 1).
 
 :class:`StepStats` keeps, with constant memory for runs of any length, the wall-clock time of each
 exchange step (from the master's publication of a step's start to the solution of that step, the
@@ -38,7 +41,7 @@ import numpy as np
 __all__ = ["LAG_POLICIES", "StepStats", "RealtimePacer", "LagPolicy", "LagEvent", "lag_of"]
 
 #: what sim.on_lag accepts
-LAG_POLICIES = ("warn", "degrade", "stop")
+LAG_POLICIES = ("warn", "degrade", "stop", "fail")
 
 
 def lag_of(elapsed_wall: float, speed: float, sim_time: float) -> float:
@@ -164,11 +167,13 @@ class RealtimePacer:
 @dataclass(frozen=True)
 class LagEvent:
     """What the lag policy asks for when the lag first passes the bound: the ``/faults`` severity
-    (``"INFO"`` or ``"DEGRADED"``), whether to stop the run, and the one-line detail."""
+    (``"INFO"`` or ``"DEGRADED"``), whether to stop the run, whether the run then fails (state FAILED, verdict
+    failed) rather than ends, and the one-line detail."""
 
     severity: str
     stop: bool
     detail: str
+    fail: bool = False
 
 
 @dataclass
@@ -196,7 +201,9 @@ class LagPolicy:
         self.fired = True
         then = {"warn": "warning only (sim.on_lag = warn): the run goes on",
                 "degrade": "the run goes on and ends degraded (sim.on_lag = degrade)",
-                "stop": "the run is stopped here and ends degraded (sim.on_lag = stop)"}[self.on_lag]
+                "stop": "the run is stopped here and ends degraded (sim.on_lag = stop)",
+                "fail": "the run is stopped here and fails (sim.on_lag = fail)"}[self.on_lag]
         detail = (f"realtime pacing at speed {speed:g}: simulated time {lag * 1e3:.1f} ms behind the wall clock at "
                   f"t = {sim_time:.3f} s, past sim.max_lag = {self.max_lag * 1e3:g} ms; {then}")
-        return LagEvent("INFO" if self.on_lag == "warn" else "DEGRADED", self.on_lag == "stop", detail)
+        return LagEvent("INFO" if self.on_lag == "warn" else "DEGRADED", self.on_lag in ("stop", "fail"), detail,
+                        fail=self.on_lag == "fail")

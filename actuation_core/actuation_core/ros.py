@@ -461,14 +461,16 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     """Spin the node built by ``make_node`` until shutdown; return the process exit code.
 
     Exit codes: 0 clean stop (SIGINT/SIGTERM/SIGHUP or the node finished), 2 bad
-    parameter (the message names it and its accepted range), 1 any other error.
+    parameter (the message names it and its accepted range), 1 any other error, :data:`EXIT_HUNG` (4) the
+    node's work ended but its shutdown hung (it left by its own watchdog, its log has the stacks), and death by
+    :data:`TEARDOWN_SIGNAL` (SIGALRM) the same where the hang held the GIL (see :func:`_bound_teardown`).
 
     A signal only sets a flag (:mod:`actuation_core.stop`): the spin loop leaves at the next turn (within
     ``SPIN_PERIOD``), then the node is closed and destroyed while its context is
     still valid. rclpy's own handlers would shut the context down under a running
     callback, which then fails ("context is invalid") and ends the process with 1.
     A process still running ``EXIT_GRACE`` s after its shutdown began (a signal, the
-    node done) prints the stacks of all threads and leaves with that code. A process
+    node done) prints the stacks of all threads and leaves with :data:`EXIT_HUNG`. A process
     whose Python threads cannot run at all (a C call or a collection holding the GIL)
     prints them on SIGUSR1 (:data:`STACKS_SIGNAL`, at C level, without the GIL): the
     runner sends it before it escalates to SIGTERM, so its log says where it hung.
@@ -505,9 +507,7 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
         stop.STOP.set()
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)  # no callback runs while the node's entities are destroyed
-        # clean-up that blocks in C with the GIL held starves the exit watchdog (a surface_plant beside a second
-        # run's nodes hung in it until SIGKILL): faulthandler's own C thread dumps the stacks and leaves with 1
-        faulthandler.dump_traceback_later(EXIT_GRACE + 1.0, exit=True)
+        _bound_teardown()
         if proc.node is not None:
             close = getattr(proc.node, "close", None)
             if close is not None:
@@ -517,6 +517,7 @@ def run(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
                 trace.write()
             proc.node.destroy_node()
         rclpy.try_shutdown()
+        # the alarm stays armed: the DDS participant itself goes when the context is collected, at interpreter exit
         # leaving: Python resets its own handlers to the default at finalisation, and a SIGINT then (a runner
         # stopping everything as this node finishes by itself) killed the process with -2 while DDS was torn
         # down; the exit watchdog still ends a hang
@@ -532,15 +533,41 @@ def _rcl_reason(exc: Exception) -> str:
     return text.replace("failed to initialize rcl: ", "")
 
 
+def _bound_teardown() -> None:
+    """End the process within :data:`TEARDOWN_LIMIT` s of now even if the clean-up blocks in C with the GIL held.
+
+    rclpy's ``destroy_node`` does the DDS teardown in C without releasing the GIL, and on a loaded machine it
+    sometimes did not come back (CI, twice in some 2000 node shutdowns: a sync_controller and an ha_plant, both
+    after complete runs, stuck over 5.5 s in ``Node.destroy_node`` -> ``destroy_when_not_in_use``; before that a
+    surface_plant beside a second run's nodes, until SIGKILL); no Python thread, the exit watchdog included, runs
+    meanwhile. Two things that need no Python then: faulthandler's own C thread prints the stacks half a second
+    before the limit, and the kernel ends the process with :data:`TEARDOWN_SIGNAL` at the limit (its default
+    action, armed here). Both stay armed to the end (the participant is deleted when the context is collected,
+    at interpreter exit). The runner reports such an exit as ``hung_at_exit`` with the stacks."""
+    faulthandler.dump_traceback_later(TEARDOWN_LIMIT - 0.5, exit=False)
+    signal.signal(TEARDOWN_SIGNAL, signal.SIG_DFL)
+    signal.setitimer(signal.ITIMER_REAL, TEARDOWN_LIMIT)
+
+
 #: signal on which a node prints the stacks of all its threads (C level: works while the GIL is held)
 STACKS_SIGNAL = signal.SIGUSR1
+
+#: exit code of a node whose work ended but whose shutdown (spin loop or clean-up) hung past EXIT_GRACE
+EXIT_HUNG = 4
+
+#: the signal that ends a process whose clean-up hangs with the GIL held (its default action: terminate)
+TEARDOWN_SIGNAL = signal.SIGALRM
 
 #: longest time the spin loop blocks before it looks at the stop flag [s]
 SPIN_PERIOD = 0.1
 
 #: seconds a process may take to leave once its shutdown began (SIGINT/SIGTERM, or its node is done);
 #: less than the runner's SIGINT grace (5 s), so a hang is reported with stacks instead of ending in SIGKILL
-EXIT_GRACE = 4.5
+EXIT_GRACE = 4.0
+
+#: seconds the clean-up (close, destroy_node, shutdown) may take before the kernel ends the process
+#: (:func:`_bound_teardown`): after the exit watchdog's EXIT_GRACE, still under the runner's 5 s
+TEARDOWN_LIMIT = EXIT_GRACE + 0.4
 
 
 class _Exit:
@@ -565,7 +592,7 @@ class _Exit:
               f"stacks of all threads:", file=sys.stderr, flush=True)
         faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
         sys.stderr.flush()
-        os._exit(self.code or getattr(self.node, "exit_code", 0) or 0)
+        os._exit(self.code or getattr(self.node, "exit_code", 0) or EXIT_HUNG)
 
 
 def _executor():

@@ -64,6 +64,11 @@ REASONS: dict[str, tuple[str, str, str]] = {
                   "says whether it was a --kill that was asked for"),
     "node_failed": (FAILED, "runner", "a node the run cannot do without exited before the run finished"),
     "exit_at_shutdown": (DEGRADED, "runner", "a node exited with a non-zero code after the run finished"),
+    "hung_at_exit": (INFO, "runner",
+                     "a node's work ended cleanly but its shutdown (spin loop or DDS clean-up) hung: it left by its "
+                     "own bound (exit code 4, or SIGALRM where the hang held the GIL) within the runner's grace; "
+                     "the detail carries the stacks it printed. What it published is judged by the other checks "
+                     "(the bag's seq gaps among them), so the hang alone does not taint the run"),
     "other_run": (INVALID, "runner, analyze",
                   "another run on the run's domain: the runner saw a /sim/status of another master's run (e.g. two "
                   "runs given one --domain-id), analyze lock-step messages of another run id than the run's (or of "

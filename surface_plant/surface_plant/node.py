@@ -56,7 +56,7 @@ SIM_SPECS = (
              "sim.speed) the run may have; past it, sim.on_lag decides", default=0.05, high=MAX_SIM_TIME),
     Spec("sim.on_lag", "-", "realtime pacing, a lag past sim.max_lag: 'warn' (log, an INFO realtime_lag event: "
          "the verdict stays nominal), 'degrade' (a DEGRADED realtime_lag event: the run ends degraded), 'stop' "
-         "(the same, and the run is stopped there)", kind=str, choices=LAG_POLICIES, default="degrade"),
+         "(the same, and the run is stopped there), 'fail' (the run is stopped there and FAILED: verdict failed)", kind=str, choices=LAG_POLICIES, default="degrade"),
     Spec("sim.autostart", "-", "start the first run by itself once every peer is connected (else, and after /sim/reset, wait "
          "for /sim/start)",
          kind=bool, default=False),
@@ -456,10 +456,14 @@ class SurfaceNode(Node):
         if not ev.stop:
             self._publish_status()
             return False
+        why = (f"stopped at t = {self.k * self.h:.3f} s of {self.duration:g} s: lag {lag * 1e3:.1f} ms past "
+               f"sim.max_lag = {self.lag_policy.max_lag * 1e3:g} ms (sim.on_lag = {self.lag_policy.on_lag})")
+        if ev.fail:
+            self._fail(f"{why}; {self._timing_text()}")
+            return True
         self._end_run()
         self.state_code = self._msgs["status"].STATE_FINISHED
-        self.message = (f"stopped at t = {self.k * self.h:.3f} s of {self.duration:g} s: lag {lag * 1e3:.1f} ms past "
-                        f"sim.max_lag = {self.lag_policy.max_lag * 1e3:g} ms (sim.on_lag = stop)")
+        self.message = why
         self.get_logger().warn(f"{self.message}; {self._timing_text()}")
         self._publish_status()
         return True

@@ -40,7 +40,7 @@ from typing import Any, Callable, Iterable, Mapping
 from actuation_core.dds import ADDRESS_VAR, DDSConfigError, check_local, network_mode
 from actuation_core.integrity import MASTER_SPEC, new_master_id
 from actuation_core.params import ParameterError, default_params_file, flatten, read_parameter_file, yaml_value
-from actuation_core.ros import loopback_env
+from actuation_core.ros import EXIT_HUNG, TEARDOWN_SIGNAL, loopback_env
 from actuation_core.topics import RECORDED, TOPICS, by_name
 from actuation_core.verdict import (DEGRADED, EXIT_CODES, EXIT_USAGE, FAILED, INFO, INVALID, LEVELS, NOMINAL, Reason,
                                     Verdict, fault_reasons)
@@ -705,6 +705,7 @@ class _Run:
             if msg is not None and msg.state == S.STATE_FAILED:
                 self.verdict.add(FAILED, "sim_failed", f"surface_plant reports failure: {msg.message}",
                                  "surface_plant")
+                self.say(_timing_text(msg))  # the steps it held, as for a finished run
                 return
             if msg is not None and msg.state == S.STATE_FINISHED:
                 self.finished = msg
@@ -1062,6 +1063,11 @@ class _Run:
                                  f"{self.cfg.record} may not be finalised; last lines:\n{p.tail(5)}", "recorder")
             elif p.name in self.killed:
                 continue
+            elif code in (EXIT_HUNG, -TEARDOWN_SIGNAL) and not how:
+                self.verdict.add(INFO, "hung_at_exit",
+                                 f"{p.name}'s shutdown hung after the run; it left by its own bound "
+                                 f"({'exit code ' + str(code) if code > 0 else signal.Signals(-code).name}); last "
+                                 f"lines of {p.log} (its stacks among them):\n{p.tail(40)}", p.name)
             else:
                 self.verdict.add(DEGRADED, "exit_at_shutdown",
                                  f"{p.name} exited with code {code} when stopped after the run"
