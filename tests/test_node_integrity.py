@@ -338,8 +338,11 @@ def test_a_paused_actuator_is_stood_in_for_and_does_not_come_back(tmp_path):
     assert ("surface_plant", "actuator_lost", DEGRADED) in events
     assert ("ha_plant", "stood_in", DEGRADED) in events          # it heard that it was stood in for
     assert all(sev == DEGRADED for _, _, sev in events), events
-    assert "late samples after surface_plant stood in" in (logs_of(tmp_path) / "sync_controller.log").read_text() \
-        or not late
+    # the controller took the stand-in: its log says so; the one late genuine state of the takeover step is either
+    # ignored there (it came after the stand-in's) or was the one used (it came first: the stand-in's copy of that
+    # step is then dropped without a word), so the log need not name it
+    ctl_log = (logs_of(tmp_path) / "sync_controller.log").read_text()
+    assert "ha_plant lost at t = " in ctl_log, ctl_log[-2000:]
     # analyze of the bag agrees: degraded (exit 3); the late state of the takeover step is the standin_overlap
     from bags.analyze import main as analyze
 
