@@ -180,22 +180,30 @@ GIL_HOLDER = HUNG_NODE.replace("""        while True:  # a callback that never r
                 pass""", """        sum(range(10 ** 15))  # C code that holds the GIL: no Python thread, no Python signal handler runs""")
 
 
+def start_script(tmp_path: Path, name: str, source: str, ready: str):
+    """``source`` run as its own process (the runner's _Proc, its log in tmp_path) once its log shows ``ready``."""
+    import sys
+
+    from sync_controller.runner import _Proc
+
+    script = tmp_path / f"{name}.py"
+    script.write_text(source)
+    log = tmp_path / f"{name}.log"
+    proc = _Proc(name, [sys.executable, str(script)], loopback_env(free_domain_id()), log)
+    deadline = time.monotonic() + 60
+    while ready not in log.read_text() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert ready in log.read_text(), log.read_text()
+    return proc, log
+
+
 def test_a_node_holding_the_gil_is_stopped_and_its_log_says_where(tmp_path):
     """The runner's stop sequence on a node whose Python threads cannot run (its watchdog cannot either):
     before SIGTERM it sends SIGUSR1, on which the node prints its stacks at C level into its log; the run's
     failure message carries that log's tail."""
-    import sys
+    from sync_controller.runner import _stop
 
-    from sync_controller.runner import _Proc, _stop
-
-    script = tmp_path / "held.py"
-    script.write_text(GIL_HOLDER)
-    log = tmp_path / "held.log"
-    proc = _Proc("held", [sys.executable, str(script)], loopback_env(free_domain_id()), log)
-    deadline = time.monotonic() + 60
-    while "stuck in a callback" not in log.read_text() and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert "stuck in a callback" in log.read_text()
+    proc, log = start_script(tmp_path, "held", GIL_HOLDER, "stuck in a callback")
     _stop([proc])
     assert proc.p.returncode == -9  # nothing but SIGKILL ends it
     text = log.read_text()
@@ -249,18 +257,11 @@ def test_a_clean_up_that_holds_the_gil_ends_by_the_teardown_alarm_with_its_stack
     exit watchdog cannot run) leaves by SIGALRM within TEARDOWN_LIMIT of SIGINT, before the runner's 5 s grace, and
     faulthandler's C thread printed the stacks first; the runner reports that exit as hung_at_exit (INFO)."""
     import signal
-    import sys
 
     from actuation_core.ros import TEARDOWN_LIMIT, TEARDOWN_SIGNAL
-    from sync_controller.runner import _Proc, _stop
+    from sync_controller.runner import _stop
 
-    script = tmp_path / "holder.py"
-    script.write_text(CLEANUP_HOLDER)
-    log = tmp_path / "holder.log"
-    proc = _Proc("holder", [sys.executable, str(script)], loopback_env(free_domain_id()), log)
-    deadline = time.monotonic() + 60
-    while "spinning" not in log.read_text() and time.monotonic() < deadline:
-        time.sleep(0.1)
+    proc, log = start_script(tmp_path, "holder", CLEANUP_HOLDER, "holder: spinning")
     t0 = time.monotonic()
     notes = _stop([proc])
     left = time.monotonic() - t0
