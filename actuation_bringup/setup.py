@@ -12,11 +12,24 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/launch', sorted(glob('launch/*.launch.py') + glob('launch/*.launch.xml'))),
+        ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='actuation-sim developers',
     maintainer_email='dev@example.com',
-    description='Launch files (Python and XML) that start the whole HA/EHA system.',
+    description='Starting the whole HA/EHA system: launch files (Python and XML), the runner, scenarios, the '
+                'monolithic reference, the demo, the FCC emulator, studies, and their configs.',
     license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'run = actuation_bringup.runner:main',
+            'monolithic = actuation_bringup.monolithic:main',
+            'closed_loop = actuation_bringup.closed_loop:main',
+            'monitor_thresholds = actuation_bringup.monitor_study:main',
+            'study = actuation_bringup.study:main',
+            'fcc_response = actuation_bringup.fcc_response:main',
+            'fcc_emulator = actuation_core.entry:fcc_emulator',
+        ],
+    },
 )

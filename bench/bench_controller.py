@@ -15,7 +15,7 @@ from sync_controller.control import Limits, Measurement
 from sync_controller.controllers import CONTROLLERS, controller_specs, make_controller
 from eha_plant.model import motor_current
 from sync_controller.monitor import Monitor
-from sync_controller.monolithic import System, simulate
+from actuation_bringup.monolithic import System, simulate
 from actuation_core.params import validate
 from sync_controller.control import LIMIT_SPECS, PID_SPECS
 

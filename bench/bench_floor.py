@@ -28,7 +28,7 @@ from pathlib import Path
 
 from actuation_core.ros import loopback_env
 from actuation_core.steptrace import ENV, breakdown, load_traces
-from sync_controller.runner import RunConfig, free_domain_id, run_scenario
+from actuation_bringup.runner import RunConfig, free_domain_id, run_scenario
 
 HERE = Path(__file__).resolve().parent
 ROLES = ("surface_plant", "ha_plant", "eha_plant", "sync_controller")

@@ -40,7 +40,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         bag = a.bag
         if bag is None:
-            from sync_controller.runner import RunConfig, run_scenario  # noqa: PLC0415
+            from actuation_bringup.runner import RunConfig, run_scenario  # noqa: PLC0415
 
             bag = Path(tmp) / "ident"
             res = run_scenario(RunConfig(scenario="identification", controller="pid", duration=5.0, record=bag,

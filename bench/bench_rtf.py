@@ -15,8 +15,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from sync_controller.monolithic import System, simulate
-from sync_controller.runner import RunConfig, run_scenario
+from actuation_bringup.monolithic import System, simulate
+from actuation_bringup.runner import RunConfig, run_scenario
 
 
 def monolithic_rtf(coupling: str, duration: float, repeats: int) -> float:

@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from sync_controller.study import dask_client, make_cases, parse_spec, run_case, run_study
+from actuation_bringup.study import dask_client, make_cases, parse_spec, run_case, run_study
 
 
 def spec(samples: int, duration: float):
@@ -46,7 +46,7 @@ def main() -> int:
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             with dask_client(workers=workers) as client:  # the cluster a user's `study run` gets
-                client.run(lambda: __import__("sync_controller.monolithic"))  # workers import the models once
+                client.run(lambda: __import__("actuation_bringup.monolithic"))  # workers import the models once
                 startup[name] = time.perf_counter() - t0
                 t0 = time.perf_counter()
                 res = run_study(sp, Path(tmp) / "out", progress=False, client=client)

@@ -61,10 +61,10 @@ NODE_PURPOSE = {
 RECORDER_MODULE = "bags.recorder"
 #: nodes that declare plain ROS parameters (no Spec), documented in their module docstring as
 #: ``Parameters: ``name`` (meaning), ...``
-PLAIN_NODES = {"fcc_emulator": ("sync_controller.fcc_emulator", "sync_controller")}
+PLAIN_NODES = {"fcc_emulator": ("actuation_bringup.fcc_emulator", "actuation_bringup")}
 #: sources whose declare_parameter calls are covered above (the Spec path, the recorder, PLAIN_NODES)
 _COVERED = {"actuation_core/actuation_core/ros.py", "bags/bags/recorder.py",
-            "sync_controller/sync_controller/fcc_emulator.py"}
+            "actuation_bringup/actuation_bringup/fcc_emulator.py"}
 
 README = ROOT / "README.md"
 #: the README section whose first ``python`` block is the minimal FCC (one copy, run by tests/test_fcc_contract.py)
@@ -566,7 +566,7 @@ def verdict_section() -> list[str]:
     L = [
         "## Run verdicts",
         "",
-        "Every run of `run` (`sync_controller.runner`) ends with a verdict, the worst over its reasons: every "
+        "Every run of `run` (`actuation_bringup.runner`) ends with a verdict, the worst over its reasons: every "
         "`/faults` event of the run at its `severity`, and what the runner and the recorder find themselves. "
         "The runner prints it with every reason, publishes it once on `/run/verdict` "
         f"([{code('interfaces/msg/RunVerdict')}](#{anchor(code('interfaces/msg/RunVerdict'))}), recorded in the "
@@ -804,7 +804,7 @@ def generate() -> str:
         fcc_example().rstrip("\n"),
         "```",
         "",
-        "`sync_controller/sync_controller/fcc_emulator.py` is a fuller example (scripted profile, live force "
+        "`actuation_bringup/actuation_bringup/fcc_emulator.py` is a fuller example (scripted profile, live force "
         "fighting, summary, lock-step).",
         "",
     ]

@@ -21,18 +21,11 @@ setup(
     zip_safe=True,
     maintainer='actuation-sim developers',
     maintainer_email='dev@example.com',
-    description='Synchronisation (force-fighting) controller of the HA/EHA actuators and an FCC demand emulator.',
+    description='Synchronisation (force-fighting) controller of the HA/EHA actuators: trajectory, feed-forward + fuzzy PI, coupling fuzzy PID, PID baseline, robust controller, supervisor, fault monitor.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'sync_controller = actuation_core.entry:sync_controller',
-            'fcc_emulator = actuation_core.entry:fcc_emulator',
-            'run = sync_controller.runner:main',
-            'monolithic = sync_controller.monolithic:main',
-            'closed_loop = sync_controller.closed_loop:main',
-            'monitor_thresholds = sync_controller.monitor_study:main',
-            'study = sync_controller.study:main',
-            'fcc_response = sync_controller.fcc_response:main',
         ],
     },
 )

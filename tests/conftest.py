@@ -21,7 +21,7 @@ def run_dir(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def distributed(run_dir):
     """``distributed(scenario, controller)``: the bag of that run (run once per session)."""
-    from sync_controller.runner import RunConfig, run_scenario
+    from actuation_bringup.runner import RunConfig, run_scenario
 
     cache: dict[tuple[str, str], Path] = {}
 
@@ -38,7 +38,7 @@ def distributed(run_dir):
     return get
 
 
-#: a 2 s demand profile of the FCC emulator (format: sync_controller/fcc_profile.py): 20 mm step, ramp, chirp
+#: a 2 s demand profile of the FCC emulator (format: actuation_bringup/fcc_profile.py): 20 mm step, ramp, chirp
 SHORT_FCC_PROFILE = """rate: 100.0
 segments:
   - {type: hold, duration: 0.1}

@@ -15,7 +15,7 @@ from typing import Any
 
 from actuation_core.params import default_params_file
 from actuation_core.ros import from_stamp, loopback_env, qos
-from sync_controller.runner import PLANT_NODES, _ros_value, resolve_executable
+from actuation_bringup.runner import PLANT_NODES, _ros_value, resolve_executable
 
 __all__ = ["PlantNodes", "Master"]
 

@@ -121,7 +121,7 @@ print(json.dumps({'prefix': {p: get_package_prefix(p) for p in ('interfaces', 's
 def test_overlay_takes_precedence_over_the_venv(colcon_install, shell_setup, tmp_path):
     """After `source install/setup.bash` on top of the venv, everything comes from the overlay."""
     from actuation_core.ros import loopback_env  # noqa: PLC0415
-    from sync_controller.runner import free_domain_id  # noqa: PLC0415
+    from actuation_bringup.runner import free_domain_id  # noqa: PLC0415
 
     install, _, _ = colcon_install
     script = tmp_path / "check.py"

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from mcap.reader import make_reader
 
-from sync_controller.runner import RunConfig, run_scenario
+from actuation_bringup.runner import RunConfig, run_scenario
 
 # content depends on the wall clock (real-time factor, status timer; the verdict's informational reasons such
 # as a DDS deadline missed on a loaded machine): not part of the simulation

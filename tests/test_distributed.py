@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bags.traces import load_trace
-from sync_controller.monolithic import System, simulate
+from actuation_bringup.monolithic import System, simulate
 
 PLANT_FIELDS = ("surface_position", "surface_velocity", "ha_position", "ha_pressure", "ha_force",
                 "eha_position", "eha_pressure", "eha_force")
@@ -84,7 +84,7 @@ def test_recorded_inputs_drive_a_fresh_run(distributed, tmp_path):
     """A PID bag's demand and load drive an integrated-fuzzy run: the same inputs, so the fresh run
     equals the integrated-fuzzy run of the scenario itself."""
     from bags.traces import recorded_inputs
-    from sync_controller.runner import RunConfig, run_scenario
+    from actuation_bringup.runner import RunConfig, run_scenario
 
     extra = recorded_inputs(distributed("sine", "pid"))
     assert extra["surface_plant"]["load.profile"] == "table"
@@ -101,7 +101,7 @@ def test_recorded_inputs_drive_a_fresh_run(distributed, tmp_path):
 def test_distributed_equals_reference_under_controller_plant_mismatch(run_dir):
     """The controller's nominal model is off (its ha.cylinder.leakage twice the plant's): the reference
     represents that mismatch as the nodes do, and the distributed run equals it to the usual bounds."""
-    from sync_controller.runner import RunConfig, run_scenario
+    from actuation_bringup.runner import RunConfig, run_scenario
 
     mismatch = {"sync_controller": {"ha.cylinder.leakage": 2e-11}}
     bag = run_dir / "square-integrated_fuzzy-mismatch"

@@ -6,7 +6,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from bags.traces import load_trace
-from sync_controller.runner import RunConfig, run_scenario
+from actuation_bringup.runner import RunConfig, run_scenario
 from conftest import assert_stayed_up
 
 PERIOD = 1e-3  # control period [s]
@@ -130,7 +130,7 @@ def test_ten_percent_drop_on_an_actuator_state_degrades_within_bounds(tmp_path, 
 def test_plant_faults_are_injected_and_recorded(tmp_path):
     """Valve jam at 2 s, EHA torque loss to half at 3 s: both in the bag, and the distributed run equals
     the monolithic reference given the same parameters (the same coupling code: to rounding)."""
-    from sync_controller.monolithic import System, simulate
+    from actuation_bringup.monolithic import System, simulate
 
     faults = {"ha_plant": {"fault.kind": "valve_jam", "fault.time": 2.0},
               "eha_plant": {"fault.kind": "torque_loss", "fault.time": 3.0, "fault.factor": 0.5}}
@@ -161,8 +161,8 @@ def test_commanded_mode_changes_are_bumpless(tmp_path):
     import sys
     from pathlib import Path
 
-    from sync_controller.monolithic import System, simulate
-    from sync_controller.runner import free_domain_id, loopback_env
+    from actuation_bringup.monolithic import System, simulate
+    from actuation_bringup.runner import free_domain_id, loopback_env
 
     domain = free_domain_id()
     answers = tmp_path / "operator.json"
@@ -224,7 +224,7 @@ def _operated_run(tmp_path, calls, **kw):
     import sys
     from pathlib import Path
 
-    from sync_controller.runner import free_domain_id, loopback_env
+    from actuation_bringup.runner import free_domain_id, loopback_env
 
     domain = free_domain_id()
     answers = tmp_path / "operator.json"
@@ -244,7 +244,7 @@ def _operated_run(tmp_path, calls, **kw):
 def test_controller_switch_through_the_service_is_bumpless(tmp_path):
     """PID -> integrated fuzzy at about 1.5 s: the distributed run equals the monolithic run switched at the
     same sample, and the force fighting then falls to the integrated controller's level."""
-    from sync_controller.monolithic import System, simulate
+    from actuation_bringup.monolithic import System, simulate
 
     res, bag, calls = _operated_run(tmp_path, ["1.5:/controller/select:integrated_fuzzy",
                                                "2.0:/controller/select:nonsense"], scenario="step")

@@ -19,8 +19,8 @@ import pytest
 
 from conftest import assert_stayed_up, assert_verdict
 from sync_controller.demand import FCCDemand
-from sync_controller.fcc_profile import ProfileError, load_profile
-from sync_controller.runner import RunConfig, free_domain_id, loopback_env, resolve_executable, run_scenario
+from actuation_bringup.fcc_profile import ProfileError, load_profile
+from actuation_bringup.runner import RunConfig, free_domain_id, loopback_env, resolve_executable, run_scenario
 
 HERE = Path(__file__).resolve().parent
 PROFILE = HERE.parent / "sync_controller" / "config" / "fcc_profile.yaml"
@@ -205,7 +205,7 @@ def test_profile_file_errors_name_the_segment(tmp_path):
 @pytest.mark.parametrize("param, words", [("start_delay:=-1.0", ["start_delay", ">= 0 s"]),
                                          ("profile:=/no/such/profile.yaml", ["profile", "/no/such/profile.yaml"])])
 def test_fcc_emulator_refuses_bad_parameters(param, words):
-    exe = resolve_executable("sync_controller", "fcc_emulator")
+    exe = resolve_executable("actuation_bringup", "fcc_emulator")
     res = subprocess.run([str(exe), "--ros-args", "-p", param], env=loopback_env(free_domain_id()),
                          capture_output=True, text=True, timeout=60)
     assert res.returncode != 0
@@ -216,7 +216,7 @@ def test_scripted_run_with_the_fcc_emulator(tmp_path):
     """Nodes + FCC emulator as separate processes; closed-loop checked from the emulator's view."""
     domain = free_domain_id()
     summary = tmp_path / "fcc_summary.json"
-    exe = resolve_executable("sync_controller", "fcc_emulator")
+    exe = resolve_executable("actuation_bringup", "fcc_emulator")
     log = open(tmp_path / "fcc.log", "wb")
     emu = subprocess.Popen([str(exe), "--ros-args", "-p", "use_sim_time:=true", "-p", f"profile:={PROFILE}",
                             "-p", f"summary:={summary}"], env=loopback_env(domain), stdout=log,

@@ -31,7 +31,7 @@ import yaml
 from bags.traces import load_trace, read_columns
 from sync_controller.demand import FCC_SPECS
 from conftest import assert_verdict
-from sync_controller.runner import RunConfig, free_domain_id, loopback_env, resolve_executable, run_scenario
+from actuation_bringup.runner import RunConfig, free_domain_id, loopback_env, resolve_executable, run_scenario
 
 HERE = Path(__file__).resolve().parent
 DEFAULTS = {s.name: s.default for s in FCC_SPECS}
@@ -173,7 +173,7 @@ def schedule_value(t: float) -> float:
 
 
 def test_safe_entry_exit_and_a_persistent_jump_follow_the_rate_limits(tmp_path):
-    from sync_controller.monolithic import System, simulate
+    from actuation_bringup.monolithic import System, simulate
 
     res, (rep,), tr, events, _ = run_with_fccs(tmp_path, [["sender", "--lockstep", "--schedule", SCHEDULE]],
                                                duration=8.0, pacing="fast", controller={"demand.lockstep": True},
@@ -217,20 +217,20 @@ def test_safe_entry_exit_and_a_persistent_jump_follow_the_rate_limits(tmp_path):
 def test_lockstep_fcc_runs_are_identical_and_never_hold(tmp_path):
     """demand.lockstep: the README's command (the example emulator, fast pacing), twice: identical bags, equal to
     the monolithic reference fed the emulator's demands; no HOLD on this loaded machine (the controller waits)."""
-    from sync_controller.fcc_profile import load_profile
-    from sync_controller.monolithic import System, simulate
+    from actuation_bringup.fcc_profile import load_profile
+    from actuation_bringup.monolithic import System, simulate
     from test_determinism import WALL_CLOCK_TOPICS, contents
 
     root = HERE.parent
     line = next(x for x in (root / "README.md").read_text().splitlines() if "demand.lockstep=true --record" in x)
     argv = line.split()
-    assert argv[0] == ".venv/lib/sync_controller/run" and argv[-2] == "--record"
+    assert argv[0] == ".venv/lib/actuation_bringup/run" and argv[-2] == "--record"
     profile = root / argv[argv.index("--fcc-profile") + 1]
     duration = float(argv[argv.index("--duration") + 1])
     bags, traces = [], []
     for i in range(2):
         bag = tmp_path / f"run{i}"
-        res = subprocess.run([str(resolve_executable("sync_controller", "run")), *argv[1:-1], str(bag),
+        res = subprocess.run([str(resolve_executable("actuation_bringup", "run")), *argv[1:-1], str(bag),
                               "--out-dir", str(tmp_path)], cwd=root, env=loopback_env(free_domain_id()),
                              capture_output=True, text=True, timeout=900)
         assert res.returncode == 0, res.stderr[-3000:]

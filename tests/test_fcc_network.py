@@ -25,7 +25,7 @@ import pytest
 from conftest import stop_process_groups
 
 from actuation_core.verdict import DEGRADED, EXIT_CODES, NOMINAL
-from sync_controller.runner import RunConfig, RunError, free_domain_id, loopback_env, run_scenario
+from actuation_bringup.runner import RunConfig, RunError, free_domain_id, loopback_env, run_scenario
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -145,7 +145,7 @@ def test_fcc_in_another_namespace_completes_its_profile_over_the_veth_only(tmp_p
     last = c["/controller/status"]["messages"][-1]
     assert last.demands_rejected == 0 and last.demands_lost == 0 and last.demands_accepted >= 500, last
     tr = load_trace(bag)
-    # the example profile (sync_controller/config/fcc_profile.yaml) from the other host: its 20 mm step, its ramp
+    # the example profile (actuation_bringup/config/fcc_profile.yaml) from the other host: its 20 mm step, its ramp
     # to -10 mm held 0.5 s, its sweep of 4 mm about -10 mm
     assert max(tr["demand"]) == pytest.approx(0.02, abs=1e-9), s
     held = tr["t"][np.abs(tr["demand"] + 0.01) < 1e-9]

@@ -9,15 +9,15 @@ from pathlib import Path
 
 import pytest
 
-from sync_controller.fcc_response import bandwidth
-from sync_controller.runner import resolve_executable
+from actuation_bringup.fcc_response import bandwidth
+from actuation_bringup.runner import resolve_executable
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "fcc_response.md"
 
 
 def test_fcc_response_doc_is_fresh(tmp_path):
     out = tmp_path / "fcc_response.md"
-    res = subprocess.run([str(resolve_executable("sync_controller", "fcc_response")), "-o", str(out)],
+    res = subprocess.run([str(resolve_executable("actuation_bringup", "fcc_response")), "-o", str(out)],
                          capture_output=True, text=True, timeout=900)
     assert res.returncode == 0, res.stderr
     assert out.with_suffix(".png").stat().st_size > 10000

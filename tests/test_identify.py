@@ -59,7 +59,7 @@ def _identify(*args: str, timeout: float = 900.0) -> subprocess.CompletedProcess
 
 @pytest.fixture(scope="module")
 def perturbed_bag(tmp_path_factory):
-    from sync_controller.runner import RunConfig, run_scenario
+    from actuation_bringup.runner import RunConfig, run_scenario
 
     tmp = tmp_path_factory.mktemp("ident")
     bag = tmp / "perturbed"
@@ -132,7 +132,7 @@ def test_identified_parameter_file_is_what_the_nodes_read(identified):
 
 def test_badly_excited_bag_is_reported_as_not_identifying(tmp_path):
     """Constant demand, no load: nothing moves, so nothing can be identified; no numbers come out."""
-    from sync_controller.runner import RunConfig, run_scenario
+    from actuation_bringup.runner import RunConfig, run_scenario
 
     bag = tmp_path / "constant"
     res = run_scenario(RunConfig(scenario="step", controller="pid", duration=2.0, record=bag, out_dir=tmp_path,
@@ -200,8 +200,8 @@ def test_hermite_discretisation_is_exact_for_cubic_inputs():
 def test_identification_scenario_flown_by_the_fcc_emulator(tmp_path):
     """The FCC profile of the identification scenario, flown by the example FCC over /fcc/demand (the load
     sweep from the scenario): the record identifies the HA and the EHA as well."""
-    from sync_controller.fcc_profile import config_file, load_profile
-    from sync_controller.runner import RunConfig, run_scenario
+    from actuation_bringup.fcc_profile import config_file, load_profile
+    from actuation_bringup.runner import RunConfig, run_scenario
 
     profile = config_file("identification.yaml")
     bag = tmp_path / "fcc"
@@ -239,7 +239,7 @@ def _stamp(m) -> float:
 def test_closed_loop_command(tmp_path):
     """`closed_loop --scenarios square`: the integrated fuzzy controller on the HA-leakage-x2 plant, before and
     after it is given the identified model (distributed runs)."""
-    r = subprocess.run([sys.executable, "-m", "sync_controller.closed_loop", "--scenarios", "square", "--duration",
+    r = subprocess.run([sys.executable, "-m", "actuation_bringup.closed_loop", "--scenarios", "square", "--duration",
                         "3", "--out", str(tmp_path)], capture_output=True, text=True, timeout=3600,
                        env=loopback_env(0))
     assert r.returncode == 0, r.stderr[-3000:]
@@ -263,7 +263,7 @@ def test_noisy_record_intervals_cover_the_truth():
     from dataclasses import replace
 
     from bags.identification import RESOLUTION, Record, identify
-    from sync_controller.monolithic import System, simulate
+    from actuation_bringup.monolithic import System, simulate
 
     s = System.from_file(None, "identification")
     ha = replace(s.ha, K_q=s.ha.K_q * 1.2, K_c=s.ha.K_c * 0.8,

@@ -36,13 +36,13 @@ def models():
 
 
 # ---------------------------------------------------------------------------------------------
-# monolithic closed loop: the project's runner (sync_controller.monolithic) once its controller registry
+# monolithic closed loop: the project's runner (actuation_bringup.monolithic) once its controller registry
 # builds "integrated_fuzzy"; until then this file's helper, which follows the same conventions (checked:
 # both give the same numbers to the last digit printed in docs/controller.md)
 
 
 def project_runner():
-    """``sync_controller.monolithic`` if its registry can build the integrated controller, else None."""
+    """``actuation_bringup.monolithic`` if its registry can build the integrated controller, else None."""
     try:
         from sync_controller import monolithic
         from sync_controller.controllers import make_controller

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from actuation_core.ros import loopback_env
-from sync_controller.runner import (claim_domain, control_rate_problem, domain_participants, free_domain_id,
+from actuation_bringup.runner import (claim_domain, control_rate_problem, domain_participants, free_domain_id,
                                     resolve_executable)
 
 HERE = Path(__file__).parent
@@ -27,7 +27,7 @@ NOMINAL, FAILED, USAGE, DEGRADED, INVALID = 0, 1, 2, 3, 4
 
 
 def run_cli(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
-    exe = resolve_executable("sync_controller", "run")
+    exe = resolve_executable("actuation_bringup", "run")
     return subprocess.run([str(exe), *map(str, args)], capture_output=True, text=True, timeout=timeout, **kw)
 
 
@@ -152,7 +152,7 @@ def _alive(pid: int) -> bool:
 
 
 def _start_cli(tmp_path, *args) -> tuple[subprocess.Popen, Path]:
-    exe = resolve_executable("sync_controller", "run")
+    exe = resolve_executable("actuation_bringup", "run")
     log = tmp_path / "runner.log"
     p = subprocess.Popen([str(exe), *map(str, args)], stdout=subprocess.DEVNULL, stderr=open(log, "wb"))
     return p, log

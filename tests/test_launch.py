@@ -23,8 +23,8 @@ from pathlib import Path
 import pytest
 
 from actuation_core.ros import loopback_env
-from sync_controller.runner import free_domain_id, resolve_executable
-from sync_controller.scenarios import FILE_SCENARIOS as SCENARIOS
+from actuation_bringup.runner import free_domain_id, resolve_executable
+from actuation_bringup.scenarios import FILE_SCENARIOS as SCENARIOS
 
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH = ROOT / "actuation_bringup" / "launch"

@@ -15,7 +15,7 @@ from eha_plant.model import EHAParams, eha_model
 from ha_plant.model import HAParams, ha_model
 from surface_plant.loads import LoadProfile
 from surface_plant.model import surface_model
-from sync_controller.monolithic import System, simulate
+from actuation_bringup.monolithic import System, simulate
 
 
 @pytest.fixture(scope="module")

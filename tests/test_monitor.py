@@ -9,9 +9,9 @@ from rosbags.highlevel import AnyReader
 
 from bags.traces import load_trace
 from sync_controller.controllers import CONTROLLERS
-from sync_controller.monolithic import System, simulate
-from sync_controller.runner import RunConfig, run_scenario
-from sync_controller.scenarios import SCENARIOS
+from actuation_bringup.monolithic import System, simulate
+from actuation_bringup.runner import RunConfig, run_scenario
+from actuation_bringup.scenarios import SCENARIOS
 
 BOUND = 0.05          # detection within 50 ms of the fault
 FAULTS = {"valve_jam": "ha_plant", "supply_loss": "ha_plant", "torque_loss": "eha_plant"}
@@ -146,8 +146,8 @@ def test_no_false_alarm_on_nominal_distributed_runs(distributed, scenario, contr
 def test_no_false_alarm_on_perturbed_plants():
     """A few plants of the monitor's Monte Carlo study (every physical parameter within +-10 %; the documented
     estimate has 200 for the thresholds and 200 fresh ones for the false alarms: monitor_thresholds), fresh seed."""
-    from sync_controller.fcc_profile import config_file
-    from sync_controller.study import load_spec, make_cases
+    from actuation_bringup.fcc_profile import config_file
+    from actuation_bringup.study import load_spec, make_cases
 
     combos = [(s, c) for s in sorted(SCENARIOS) for c in CONTROLLERS]
     cases = make_cases(load_spec(config_file("study_monitor.yaml"), seed=7, samples=len(combos)))[1:]
@@ -219,7 +219,7 @@ def test_thresholds_command_writes_a_parameter_file_the_controller_accepts(tmp_p
     study = tmp_path / "mini.yaml"
     study.write_text(MINI_STUDY)
     out = tmp_path / "thr"
-    r = subprocess.run([sys.executable, "-m", "sync_controller.monitor_study", "--study", str(study), "--no-progress",
+    r = subprocess.run([sys.executable, "-m", "actuation_bringup.monitor_study", "--study", str(study), "--no-progress",
                         "--validation-plants", "3", "--output-dir", str(out)], capture_output=True, text=True,
                        timeout=3600)
     assert r.returncode == 1, r.stderr[-3000:]
@@ -261,7 +261,7 @@ def test_thresholds_command_refuses_bad_input(tmp_path):
     import sys
 
     def run(*args):
-        return subprocess.run([sys.executable, "-m", "sync_controller.monitor_study", *args], capture_output=True,
+        return subprocess.run([sys.executable, "-m", "actuation_bringup.monitor_study", *args], capture_output=True,
                               text=True, timeout=600)
 
     r = run("-o", str(tmp_path / "a"), "--faults-only", "--no-faults")

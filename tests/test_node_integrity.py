@@ -23,10 +23,10 @@ from rosbags.highlevel import AnyReader
 
 from actuation_core.integrity import (Rejections, finite, foreign_publishers, new_master_id, new_run_id, non_finite,
                                       refuse_start, UNKNOWN_NODE)
-from sync_controller.monolithic import System, simulate
-from sync_controller.runner import RunConfig, free_domain_id, loopback_env, resolve_executable, run_scenario
+from actuation_bringup.monolithic import System, simulate
+from actuation_bringup.runner import RunConfig, free_domain_id, loopback_env, resolve_executable, run_scenario
 from conftest import assert_stayed_up
-from sync_controller.scenarios import scenario_overrides
+from actuation_bringup.scenarios import scenario_overrides
 
 HERE = Path(__file__).parent
 INVALID, DEGRADED = 2, 1

@@ -18,7 +18,7 @@ import yaml
 
 from actuation_core.params import default_params_file
 from actuation_core.ros import loopback_env, qos
-from sync_controller.runner import free_domain_id, resolve_executable
+from actuation_bringup.runner import free_domain_id, resolve_executable
 
 
 def start(node: str, domain: int, log: Path, *extra: str, params: Path | None = None) -> subprocess.Popen:
@@ -263,7 +263,7 @@ def test_a_shared_name_no_node_declares_is_refused_by_the_runner_and_others_are_
     node's (sync_controller's pid.* beside ha_plant's ha.*), so the node cannot refuse it; the runner asks
     every node of the run and refuses a name none of them declares, exit 2, before the start."""
     def run_cli(*args):
-        return subprocess.run([str(resolve_executable("sync_controller", "run")), *map(str, args)],
+        return subprocess.run([str(resolve_executable("actuation_bringup", "run")), *map(str, args)],
                               capture_output=True, text=True, timeout=300)
 
     doc = yaml.safe_load(default_params_file().read_text())

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sync_controller.monolithic import System, simulate
+from actuation_bringup.monolithic import System, simulate
 
 PAPER = {"square": (8350.0, -6800.0), "sine": (8350.0, -4430.0)}
 

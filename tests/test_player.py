@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from actuation_core.ros import loopback_env, qos
-from sync_controller.runner import free_domain_id
+from actuation_bringup.runner import free_domain_id
 
 PY = sys.executable
 NS = 1_000_000_000

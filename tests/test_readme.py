@@ -113,7 +113,7 @@ def fresh_env(home: Path) -> dict[str, str]:
 def test_readme_has_sh_blocks():
     """The parser finds the README's commands (a renamed fence would silently drop them all)."""
     cmds = [c for _, body in sh_blocks(README.read_text()) for c in commands(body)]
-    assert any(c.startswith(".venv/lib/sync_controller/monolithic") for c in cmds), cmds
+    assert any(c.startswith(".venv/lib/actuation_bringup/monolithic") for c in cmds), cmds
     assert any(c.startswith("scripts/demo") for c in cmds), cmds
 
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 from rosbags.highlevel import AnyReader
 
-from sync_controller.runner import free_domain_id, loopback_env, resolve_executable
+from actuation_bringup.runner import free_domain_id, loopback_env, resolve_executable
 
 HERE = Path(__file__).resolve().parent
 SPEED, DURATION, PAUSE_AT, PAUSE = 0.1, 1.0, 0.4, 2.0   # [-], [s sim], [s sim], [s wall]
@@ -37,7 +37,7 @@ def paused_run(tmp_path: Path, *options: str, record: bool = False) -> tuple[sub
     pauser = subprocess.Popen([sys.executable, str(HERE / "pause_node.py"), "sync_controller", str(PAUSE_AT),
                                str(PAUSE), str(out)], env=loopback_env(domain))
     try:
-        argv = [str(resolve_executable("sync_controller", "run")), "--scenario", "step", "--duration", str(DURATION),
+        argv = [str(resolve_executable("actuation_bringup", "run")), "--scenario", "step", "--duration", str(DURATION),
                 "--pacing", "realtime", "--speed", str(SPEED), "--domain-id", str(domain), "--out-dir",
                 str(tmp_path), *options] + (["--record", str(bag)] if record else [])
         p = subprocess.run(argv, capture_output=True, text=True, timeout=600)
@@ -167,7 +167,7 @@ def test_the_same_stall_within_a_generous_bound_is_nominal_and_its_lag_is_report
 
 def test_lag_parameters_are_checked_before_anything_runs(tmp_path):
     """A bad sim.on_lag or sim.max_lag: surface_plant refuses it naming the accepted values, exit 2."""
-    run = str(resolve_executable("sync_controller", "run"))
+    run = str(resolve_executable("actuation_bringup", "run"))
     for setting, expect in (("surface_plant.sim.on_lag=abort", "one of 'warn', 'degrade', 'stop', 'fail'"),
                             ("surface_plant.sim.max_lag=-1", "sim.max_lag")):
         p = subprocess.run([run, "--scenario", "step", "--duration", "0.1", "--pacing", "realtime", "--set", setting,

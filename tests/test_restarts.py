@@ -11,7 +11,7 @@ import math
 
 import pytest
 
-from sync_controller.runner import free_domain_id
+from actuation_bringup.runner import free_domain_id
 
 SIM_DURATION = 0.3   # s: the nodes' sim.duration parameter
 INVALID, DEGRADED = 2, 1

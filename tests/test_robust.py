@@ -11,9 +11,9 @@ import pytest
 from actuation_core.params import ParameterError
 from sync_controller.control import Limits, Measurement
 from sync_controller.controllers import CONTROLLERS, make_controller
-from sync_controller.monolithic import System, simulate
+from actuation_bringup.monolithic import System, simulate
 from sync_controller.robust import ROBUST_SPECS, RecursiveLeastSquares, RobustSync
-from sync_controller.study import Case, Variant, run_case
+from actuation_bringup.study import Case, Variant, run_case
 
 
 def test_registry_has_robust_with_specs():

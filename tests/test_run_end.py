@@ -15,7 +15,7 @@ import pytest
 
 from actuation_core.params import default_params_file
 from actuation_core.ros import loopback_env, qos
-from sync_controller.runner import free_domain_id, resolve_executable
+from actuation_bringup.runner import free_domain_id, resolve_executable
 
 NODES = ("surface_plant", "ha_plant", "eha_plant", "sync_controller")
 

@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from actuation_core.params import default_params_file
-from sync_controller.runner import (RunConfig, RunError, free_domain_id, loopback_env, resolve_executable,
+from actuation_bringup.runner import (RunConfig, RunError, free_domain_id, loopback_env, resolve_executable,
                                     run_scenario)
 
 
@@ -76,7 +76,7 @@ def test_runner_stops_everything_when_a_node_dies(tmp_path):
 
 
 def test_runner_command_line_exit_codes(tmp_path):
-    exe = resolve_executable("sync_controller", "run")
+    exe = resolve_executable("actuation_bringup", "run")
     bad = subprocess.run([str(exe), "--scenario", "step", "--duration", "0.2", "--out-dir", str(tmp_path),
                           "--kill", "nobody@0.1"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "nobody" in bad.stderr
@@ -113,7 +113,7 @@ def test_master_services_answer_success_or_a_reason(tmp_path):
     from interfaces.srv import Start
     from std_srvs.srv import Trigger
 
-    from sync_controller.runner import free_domain_id
+    from actuation_bringup.runner import free_domain_id
 
     domain = free_domain_id()
     exe = resolve_executable("surface_plant", "surface_plant")
@@ -184,7 +184,7 @@ def start_script(tmp_path: Path, name: str, source: str, ready: str):
     """``source`` run as its own process (the runner's _Proc, its log in tmp_path) once its log shows ``ready``."""
     import sys
 
-    from sync_controller.runner import _Proc
+    from actuation_bringup.runner import _Proc
 
     script = tmp_path / f"{name}.py"
     script.write_text(source)
@@ -201,7 +201,7 @@ def test_a_node_holding_the_gil_is_stopped_and_its_log_says_where(tmp_path):
     """The runner's stop sequence on a node whose Python threads cannot run (its watchdog cannot either):
     before SIGTERM it sends SIGUSR1, on which the node prints its stacks at C level into its log; the run's
     failure message carries that log's tail."""
-    from sync_controller.runner import _stop
+    from actuation_bringup.runner import _stop
 
     proc, log = start_script(tmp_path, "held", GIL_HOLDER, "stuck in a callback")
     _stop([proc])
@@ -259,7 +259,7 @@ def test_a_clean_up_that_holds_the_gil_ends_by_the_teardown_alarm_with_its_stack
     import signal
 
     from actuation_core.ros import TEARDOWN_LIMIT, TEARDOWN_SIGNAL
-    from sync_controller.runner import _stop
+    from actuation_bringup.runner import _stop
 
     proc, log = start_script(tmp_path, "holder", CLEANUP_HOLDER, "holder: spinning")
     t0 = time.monotonic()
@@ -273,7 +273,7 @@ def test_a_clean_up_that_holds_the_gil_ends_by_the_teardown_alarm_with_its_stack
     assert signal.Signals(-proc.p.returncode) is signal.SIGALRM
     # the runner's judgement of that exit after a run: reported with the stacks, the run not tainted by it
     from actuation_core.verdict import NOMINAL, Verdict
-    from sync_controller.runner import _Run
+    from actuation_bringup.runner import _Run
 
     judge = object.__new__(_Run)
     judge.verdict, judge.lost, judge.killed = Verdict(), [], {}

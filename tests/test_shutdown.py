@@ -20,7 +20,7 @@ import pytest
 
 from actuation_core.params import default_params_file
 from actuation_core.ros import loopback_env
-from sync_controller.runner import free_domain_id, resolve_executable
+from actuation_bringup.runner import free_domain_id, resolve_executable
 
 #: what the issue asks: every node gone within 2 s of SIGINT (launch waits 5 s, then SIGTERM)
 EXIT_WITHIN = 2.0

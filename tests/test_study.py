@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from sync_controller.study import StudyError, load_spec, make_cases
+from actuation_bringup.study import StudyError, load_spec, make_cases
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY = ROOT / ".venv" / "lib" / "sync_controller" / "study"
@@ -22,7 +22,7 @@ SMALL = ROOT / "sync_controller" / "config" / "study_small.yaml"
 
 
 def study(*args: str, timeout: float = 600.0) -> subprocess.CompletedProcess:
-    exe = [str(STUDY)] if STUDY.exists() else [sys.executable, "-m", "sync_controller.study"]
+    exe = [str(STUDY)] if STUDY.exists() else [sys.executable, "-m", "actuation_bringup.study"]
     return subprocess.run(exe + list(args), capture_output=True, text=True, timeout=timeout,
                           stdin=subprocess.DEVNULL)
 
@@ -154,7 +154,7 @@ def test_a_killed_worker_loses_nothing(tmp_path):
     proc = None
     try:
         pids = client.run(os.getpid)
-        exe = [str(STUDY)] if STUDY.exists() else [sys.executable, "-m", "sync_controller.study"]
+        exe = [str(STUDY)] if STUDY.exists() else [sys.executable, "-m", "actuation_bringup.study"]
         proc = subprocess.Popen(exe + ["run", str(spec), "-o", str(out), "--scheduler", cluster.scheduler_address,
                                        "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         ckpt = out / "cases.jsonl"
@@ -216,7 +216,7 @@ def test_an_existing_output_is_not_overwritten(small_grid):
 
 
 def test_rerun_a_case_distributed(tmp_path):
-    """--rerun: the chosen plant again with every node its own process (sync_controller.runner); the
+    """--rerun: the chosen plant again with every node its own process (actuation_bringup.runner); the
     study reports the distance to its reference and succeeds only within the bounds."""
     spec = write_spec(tmp_path, """design: oat
 scenarios: [square]

@@ -28,7 +28,7 @@ ARGUMENTS = (
     ("record", "false", "true: record every topic with the recorder"),
     ("bag", "bags_out/launch", "bag directory the recorder creates (must not exist)"),
     ("fcc", "false", "true: the example FCC emulator sends the demand on /fcc/demand"),
-    ("fcc_profile", PathJoinSubstitution([FindPackageShare("sync_controller"), "config", "fcc_profile.yaml"]),
+    ("fcc_profile", PathJoinSubstitution([FindPackageShare("actuation_bringup"), "config", "fcc_profile.yaml"]),
      "demand profile of the FCC emulator"),
 )
 
@@ -56,6 +56,6 @@ def generate_launch_description():
              parameters=[params, scenario, controller, {"demand.source": "topic"}], condition=IfCondition(var["fcc"])),
         Node(package="bags", executable="recorder", name="recorder", output="screen",
              parameters=[{"output": var["bag"], "use_sim_time": True}], condition=IfCondition(var["record"])),
-        Node(package="sync_controller", executable="fcc_emulator", name="fcc_emulator", output="screen",
+        Node(package="actuation_bringup", executable="fcc_emulator", name="fcc_emulator", output="screen",
              parameters=[{"profile": var["fcc_profile"], "use_sim_time": True}], condition=IfCondition(var["fcc"])),
     ])

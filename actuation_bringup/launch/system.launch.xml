@@ -11,7 +11,7 @@
   <arg name="record" default="false" description="true: record every topic with the recorder"/>
   <arg name="bag" default="bags_out/launch" description="bag directory the recorder creates (must not exist)"/>
   <arg name="fcc" default="false" description="true: the example FCC emulator sends the demand on /fcc/demand"/>
-  <arg name="fcc_profile" default="$(find-pkg-share sync_controller)/config/fcc_profile.yaml" description="demand profile of the FCC emulator"/>
+  <arg name="fcc_profile" default="$(find-pkg-share actuation_bringup)/config/fcc_profile.yaml" description="demand profile of the FCC emulator"/>
 
   <node pkg="surface_plant" exec="surface_plant" name="surface_plant" output="screen">
     <param from="$(var params_file)"/>
@@ -45,7 +45,7 @@
     <param name="output" value="$(var bag)"/>
     <param name="use_sim_time" value="true"/>
   </node>
-  <node pkg="sync_controller" exec="fcc_emulator" name="fcc_emulator" output="screen" if="$(var fcc)">
+  <node pkg="actuation_bringup" exec="fcc_emulator" name="fcc_emulator" output="screen" if="$(var fcc)">
     <param name="profile" value="$(var fcc_profile)"/>
     <param name="use_sim_time" value="true"/>
   </node>

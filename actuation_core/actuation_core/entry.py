@@ -60,7 +60,7 @@ def sync_controller() -> int:
 
 
 def fcc_emulator() -> int:
-    return start("sync_controller.fcc_emulator")
+    return start("actuation_bringup.fcc_emulator")
 
 
 def recorder() -> int:

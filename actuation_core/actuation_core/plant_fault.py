@@ -6,7 +6,7 @@ and lasts to the end of the run. What it does to the model is the actuator's own
 parameter change is :data:`VALVE_JAM`: the servo-valve spool stays where it was, so the
 actuator keeps applying the command of the step before the fault, whatever it is sent.
 
-The actuator nodes and the monolithic reference (:func:`sync_controller.monolithic.simulate`)
+The actuator nodes and the monolithic reference (:func:`actuation_bringup.monolithic.simulate`)
 read the same parameters, so a faulty distributed run can be checked sample by sample.
 """
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The verdict of a run or of a bag: ``nominal``, ``degraded``, ``invalid`` or ``failed``, with every reason.
 
-No ROS imports: the runner (``sync_controller.runner``), the bag analysis (``bags.analyze``), the
+No ROS imports: the runner (``actuation_bringup.runner``), the bag analysis (``bags.analyze``), the
 documentation generator and the tests share it.
 
 Verdicts, from the best to the worst (the worst reason wins):

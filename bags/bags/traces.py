@@ -9,7 +9,7 @@ straight from the CDR bytes, vectorised (:mod:`bags.columns`, after the raw scan
 On top of it:
 
 - :func:`load_trace` returns the layout of the monolithic reference (the keys of
-  :data:`sync_controller.monolithic.TRACE_FIELDS`: plant values at the samples ``t_k``,
+  :data:`actuation_bringup.monolithic.TRACE_FIELDS`: plant values at the samples ``t_k``,
   commands and load over ``[t_k, t_k+1)``), so the distributed and monolithic runs
   compare field by field; a bag with lost samples is refused (:class:`TraceGapError`, one
   line naming the topic and the gap) or, if asked, read onto the whole step grid with NaN

@@ -7,7 +7,7 @@ parameter file, ``actuation_core/config/scenarios/<name>.yaml`` (installed to
 ``-p`` overrides, and the monolithic run reads the same values, so all see one definition.
 
 ``identification`` excites what a record can identify (``identify``, docs/identification.md):
-the demand of ``sync_controller/config/identification.yaml`` (an FCC profile, so an FCC can fly
+the demand of ``actuation_bringup/config/identification.yaml`` (an FCC profile, so an FCC can fly
 the same demand) and the load sweep :data:`IDENTIFICATION_LOAD`, both as table profiles
 (``demand.table.*``, ``load.table.*``), 5 s long. It is computed from those profiles, so it has no
 parameter file (the runner and the monolithic run take it; the launch files take the file scenarios).
@@ -18,7 +18,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from actuation_core.params import default_params_file, load_section
-from sync_controller.fcc_profile import Profile, Segment, config_file, load_profile
+from actuation_bringup.fcc_profile import Profile, Segment, config_file, load_profile
 
 __all__ = ["SCENARIOS", "FILE_SCENARIOS", "scenario_file", "scenario_overrides", "IDENTIFICATION_LOAD"]
 

@@ -46,7 +46,7 @@ from surface_plant.model import SurfaceParams, surface_model
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
 from sync_controller.controllers import CONTROLLERS, controller_specs
 from sync_controller.demand import FCC_SPECS, DemandProfile, FCCDemand
-from sync_controller.scenarios import scenario_overrides
+from actuation_bringup.scenarios import scenario_overrides
 from sync_controller.supervisor import Supervisor
 
 __all__ = ["System", "Trace", "simulate", "trace_metrics", "main"]

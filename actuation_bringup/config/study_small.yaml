@@ -1,5 +1,5 @@
 # A small grid (9 plants): HA leakage and K_q at -20 %, nominal, +20 %; 2 s of the square scenario.
-#   .venv/lib/sync_controller/study run sync_controller/config/study_small.yaml -o study_out/small
+#   .venv/lib/actuation_bringup/study run actuation_bringup/config/study_small.yaml -o study_out/small
 design: grid
 scenarios: [square]
 controllers: [pid, robust]

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from actuation_core.params import yaml_value
-from sync_controller.runner import PLANT_NODES, RunConfig, RunError, run_scenario
+from actuation_bringup.runner import PLANT_NODES, RunConfig, RunError, run_scenario
 
 DEFAULT_SET = ("ha_plant.ha.cylinder.leakage=2e-11",)
 #: metrics compared (keys of actuation_core.metrics.run_metrics)

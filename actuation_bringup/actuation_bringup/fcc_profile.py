@@ -91,14 +91,14 @@ def _num(seg: dict, key: str, where: str, default: float | None = None, positive
 
 
 def config_file(name: str) -> Path:
-    """``sync_controller/config/<name>``, in the source tree or the installed share folder."""
+    """``actuation_bringup/config/<name>``, in the source tree or the installed share folder."""
     here = Path(__file__).resolve().parent
-    for candidate in (here.parent / "config" / name, here.parents[3] / "share" / "sync_controller" / "config" / name):
+    for candidate in (here.parent / "config" / name, here.parents[3] / "share" / "actuation_bringup" / "config" / name):
         if candidate.is_file():
             return candidate
     from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415
 
-    return Path(get_package_share_directory("sync_controller")) / "config" / name
+    return Path(get_package_share_directory("actuation_bringup")) / "config" / name
 
 
 def load_profile(path: str | Path) -> Profile:

@@ -44,7 +44,7 @@ from pathlib import Path
 from rclpy.node import Node
 
 from actuation_core.ros import from_stamp, qos, run, to_stamp
-from sync_controller.fcc_profile import ProfileError, config_file, load_profile
+from actuation_bringup.fcc_profile import ProfileError, config_file, load_profile
 
 
 def default_profile() -> Path:

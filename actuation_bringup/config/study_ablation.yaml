@@ -1,6 +1,6 @@
 # What each design choice of the robust controller buys: the one-at-a-time +-20 % plants under the
 # robust controller with one choice undone at a time (robust.* parameters, docs/robustness.md).
-#   .venv/lib/sync_controller/study run sync_controller/config/study_ablation.yaml -o study_out/ablation
+#   .venv/lib/actuation_bringup/study run actuation_bringup/config/study_ablation.yaml -o study_out/ablation
 report: ablation
 design: oat
 scenarios: [square, sine]

@@ -1,8 +1,8 @@
 # Demand of the identification scenario (`run --scenario identification`; an FCC can fly it with
-# `run --scenario identification --fcc-profile <this file>`). Format: sync_controller/fcc_profile.py.
+# `run --scenario identification --fcc-profile <this file>`). Format: actuation_bringup/fcc_profile.py.
 # A gentle start, two chirps (0.5-6 Hz and 1-8 Hz, beyond the position loops' 0.8 Hz so the commands
 # and pressures move fast), and steps of both signs between them; the scenario adds a load sweep
-# (steps, ramps and a chirp of the air load, sync_controller/scenarios.py). Steps of at most 30 mm
+# (steps, ramps and a chirp of the air load, actuation_bringup/scenarios.py). Steps of at most 30 mm
 # at 100 Hz stay below the controller's demand.max_rate (5 m/s).
 rate: 100.0
 segments:

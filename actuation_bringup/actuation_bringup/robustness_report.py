@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 from sync_controller.controllers import CONTROLLERS
-from sync_controller.study import distribution, parse_spec, tornado
+from actuation_bringup.study import distribution, parse_spec, tornado
 
 __all__ = ["write_report", "TARGETS"]
 
@@ -232,9 +232,9 @@ def write_report(dirs: Sequence[Path], output: Path) -> Path:
            "```sh"]
     for kind in ("oat", "issue", "ablation", "mc"):
         if kind in found:
-            out.append(f".venv/lib/sync_controller/study run sync_controller/config/study_{kind}.yaml "
+            out.append(f".venv/lib/actuation_bringup/study run actuation_bringup/config/study_{kind}.yaml "
                        f"-o study_out/{kind}")
-    out += [".venv/lib/sync_controller/study report " + " ".join(f"study_out/{k}" for k in ("oat", "issue", "ablation", "mc")
+    out += [".venv/lib/actuation_bringup/study report " + " ".join(f"study_out/{k}" for k in ("oat", "issue", "ablation", "mc")
                                                                   if k in found) + f" -o docs/{output.name}",
             "```", "",
             "Reduction = `100 (1 - |e_f extremum under load| / |PID's on the same plant|)`; initial = peak |e_f| "

@@ -1,7 +1,7 @@
 # Issue 11's valve jam (HA spool stuck at 2.0 s, the square load's release) with the fault monitor
 # acting (the default) and switched off, for every controller (docs/monitoring.md, "The valve jam
 # under the robust controller").
-#   .venv/lib/sync_controller/study run sync_controller/config/study_jam.yaml -o study_out/jam
+#   .venv/lib/actuation_bringup/study run actuation_bringup/config/study_jam.yaml -o study_out/jam
 design: oat
 scenarios: [square, sine]
 controllers:

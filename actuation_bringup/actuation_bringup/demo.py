@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from sync_controller.controllers import CONTROLLERS
-from sync_controller.monolithic import System, simulate
-from sync_controller.runner import RunConfig, RunError, run_scenario
+from actuation_bringup.monolithic import System, simulate
+from actuation_bringup.runner import RunConfig, RunError, run_scenario
 
 
 def fidelity(bag: Path, scenario: str, controller: str, duration: float) -> dict[str, float]:

@@ -2,7 +2,7 @@
 # and the surface independently uniform within +-10 % of Table 5, every scenario under every
 # controller; the controller and the monitor keep the nominal model. monitor_thresholds runs it
 # three times (nominal plant, derivation plants, fresh validation plants) and adds the plant faults:
-#   .venv/lib/sync_controller/monitor_thresholds -o bags_out/thresholds
+#   .venv/lib/actuation_bringup/monitor_thresholds -o bags_out/thresholds
 # (the passive mode's bypass damping is no property of the healthy plant and stays nominal)
 design: monte_carlo
 scenarios: [square, sine, step, identification]

@@ -1,11 +1,11 @@
 """monitor_thresholds: the fault monitor's thresholds from healthy runs, their false-alarm rate on fresh
-plants, and every plant fault; every run is a case of a study (:mod:`sync_controller.study`, on Dask).
+plants, and every plant fault; every run is a case of a study (:mod:`actuation_bringup.study`, on Dask).
 
     monitor_thresholds -o DIR [--study FILE] [--plants 200] [--seed 1] [--validation-plants N]
                        [--validation-seed S] [--scenarios S...] [--controllers C...] [--duration T]
                        [--workers 2 | --scheduler ADDRESS] [--no-faults | --faults-only] [--resume]
 
-The study file (default ``sync_controller/config/study_monitor.yaml``) gives the scenarios, the
+The study file (default ``actuation_bringup/config/study_monitor.yaml``) gives the scenarios, the
 controllers, the duration and the plant parameters drawn (every physical parameter of the HA, the EHA
 and the surface, uniform within +-10 %); the controller and the monitor keep the nominal model. Four
 stages, each a study in its own folder of DIR:
@@ -45,7 +45,7 @@ import numpy as np
 
 from actuation_core.params import ParameterError, load_section, validate
 from actuation_core.plant_fault import PlantFault
-from sync_controller.fcc_profile import config_file
+from actuation_bringup.fcc_profile import config_file
 from sync_controller.monitor import MONITOR_SPECS, RESIDUALS
 
 __all__ = ["monitor_row", "derive", "false_alarms", "upper_bound", "main", "FLOORS", "FAULT_CASES", "FAULT_TIMES"]
@@ -105,7 +105,7 @@ def monitor_row(tr: Any, monitor: Any, system: Any, controller: str, duration: f
 
 def _fault_columns(tr: Any, system: Any, controller: str, duration: float, who: str, fault: PlantFault
                    ) -> dict[str, Any]:
-    from sync_controller.monolithic import simulate  # noqa: PLC0415
+    from actuation_bringup.monolithic import simulate  # noqa: PLC0415
 
     tf, other = fault.time, "eha" if who == "ha" else "ha"
     t = tr["t"]
@@ -184,7 +184,7 @@ def monitor_values(thr: Mapping[str, Mapping[str, float]], enabled: bool) -> dic
 def _spec(doc: Mapping[str, Any], settings: Mapping[str, Any], where: str, **top: Any) -> Any:
     """The study ``doc`` with ``settings`` given to every controller and ``top`` replacing top-level entries."""
     from sync_controller.controllers import CONTROLLERS  # noqa: PLC0415
-    from sync_controller.study import parse_spec  # noqa: PLC0415
+    from actuation_bringup.study import parse_spec  # noqa: PLC0415
 
     doc = {**doc, **top}
     ctrls = []
@@ -323,7 +323,7 @@ def _yaml(thr: Mapping[str, Mapping[str, float]], window: int, persistence: int,
 # -- command line --------------------------------------------------------------------------------------
 
 def main(argv: list[str] | None = None) -> int:
-    from sync_controller.study import StudyError, dask_client, load_spec, run_study  # noqa: PLC0415
+    from actuation_bringup.study import StudyError, dask_client, load_spec, run_study  # noqa: PLC0415
 
     ap = argparse.ArgumentParser(prog="monitor_thresholds", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)

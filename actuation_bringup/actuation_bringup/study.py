@@ -36,7 +36,7 @@ at once, so a study that stops keeps what it finished (``--resume`` runs only th
 task lost with a dying worker is resubmitted (``--retries``). Results: ``cases.csv`` (one row per
 plant, scenario and controller), ``study.json`` (the spec, the cases and a summary) and plots
 (``tornado.png`` for ``oat``, ``distribution.png`` for the others). ``--rerun CASE`` re-runs chosen
-cases distributed (every node its own process, :mod:`sync_controller.runner`) and reports their
+cases distributed (every node its own process, :mod:`actuation_bringup.runner`) and reports their
 distance to the reference. ``study report DIR... -o FILE`` writes the robustness report from studies.
 """
 from __future__ import annotations
@@ -58,7 +58,7 @@ import numpy as np
 
 from actuation_core.params import ParameterError, default_params_file, load_section, yaml_value
 from sync_controller.controllers import CONTROLLERS
-from sync_controller.scenarios import SCENARIOS
+from actuation_bringup.scenarios import SCENARIOS
 
 __all__ = ["StudySpec", "Variant", "Case", "load_spec", "parse_spec", "make_cases", "run_case", "run_study", "main"]
 
@@ -269,7 +269,7 @@ def make_cases(spec: StudySpec) -> list[Case]:
                 else:
                     changes[p.label] = p.values[int(rng.integers(len(p.values)))]
             out.append(case(f"mc-{i:05d}", changes))
-    from sync_controller.monolithic import System  # noqa: PLC0415
+    from actuation_bringup.monolithic import System  # noqa: PLC0415
 
     for c in out:  # every plant is valid before anything runs (names the parameter and its range)
         try:
@@ -284,12 +284,12 @@ def run_case(case: Case, scenario: str, variants: Sequence[Variant | str], durat
     """Every controller on the plant of ``case`` in ``scenario`` (monolithic reference, exact coupling).
 
     Returns one row per controller; the first controller is the baseline of ``reduction``. Each row also
-    says what the fault monitor did (:func:`sync_controller.monitor_study.monitor_row`: detections, the
+    says what the fault monitor did (:func:`actuation_bringup.monitor_study.monitor_row`: detections, the
     operating mode, how close each residual came to its threshold, and for a plant fault its detection).
     """
     from sync_controller.control import LIMIT_SPECS, Limits  # noqa: PLC0415
-    from sync_controller.monitor_study import monitor_row  # noqa: PLC0415
-    from sync_controller.monolithic import System, simulate, trace_metrics  # noqa: PLC0415
+    from actuation_bringup.monitor_study import monitor_row  # noqa: PLC0415
+    from actuation_bringup.monolithic import System, simulate, trace_metrics  # noqa: PLC0415
 
     rows = []
     for v in variants:
@@ -644,8 +644,8 @@ def distribution(spec: StudySpec, rows: list[dict[str, Any]], path: Path) -> Pat
 def rerun_distributed(spec: StudySpec, case_ids: Iterable[str], out: Path) -> list[dict[str, Any]]:
     """Re-run chosen cases with every node its own process and compare with the monolithic reference."""
     from bags.traces import load_trace  # noqa: PLC0415
-    from sync_controller.monolithic import System, simulate  # noqa: PLC0415
-    from sync_controller.runner import RunConfig, run_scenario  # noqa: PLC0415
+    from actuation_bringup.monolithic import System, simulate  # noqa: PLC0415
+    from actuation_bringup.runner import RunConfig, run_scenario  # noqa: PLC0415
 
     cases = {c.id: c for c in make_cases(spec)}
     report = []
@@ -704,7 +704,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     try:
         if a.command == "report":
-            from sync_controller.robustness_report import write_report  # noqa: PLC0415
+            from actuation_bringup.robustness_report import write_report  # noqa: PLC0415
 
             write_report(a.studies, a.output)
             print(f"study: report written to {a.output}", file=sys.stderr)

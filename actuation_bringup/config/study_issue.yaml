@@ -1,5 +1,5 @@
 # The plants of the table in issue 11 (controllers on their nominal model), for every controller.
-#   .venv/lib/sync_controller/study run sync_controller/config/study_issue.yaml -o study_out/issue
+#   .venv/lib/actuation_bringup/study run actuation_bringup/config/study_issue.yaml -o study_out/issue
 report: issue_table
 design: oat
 scenarios: [square, sine]

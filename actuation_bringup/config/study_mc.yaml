@@ -1,5 +1,5 @@
 # Monte Carlo: every parameter independently uniform +-10 % (the issue-11 targets).
-#   .venv/lib/sync_controller/study run sync_controller/config/study_mc.yaml -o study_out/mc
+#   .venv/lib/actuation_bringup/study run actuation_bringup/config/study_mc.yaml -o study_out/mc
 # The robust controller was tuned on the one-at-a-time study and on seed 1; this file's seed is
 # the reporting seed.
 report: monte_carlo

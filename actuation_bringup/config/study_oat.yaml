@@ -1,6 +1,6 @@
 # One at a time, every uncertain plant parameter at +-20 % and the armature inductance modelled
 # (the issue-11 targets). Controllers on their nominal model; the first controller is the baseline.
-#   .venv/lib/sync_controller/study run sync_controller/config/study_oat.yaml -o study_out/oat
+#   .venv/lib/actuation_bringup/study run actuation_bringup/config/study_oat.yaml -o study_out/oat
 report: one_at_a_time
 design: oat
 scenarios: [square, sine]

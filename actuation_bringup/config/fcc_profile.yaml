@@ -1,4 +1,4 @@
-# Example demand profile of the FCC emulator (sync_controller/fcc_profile.py documents the format).
+# Example demand profile of the FCC emulator (actuation_bringup/fcc_profile.py documents the format).
 rate: 100.0                 # demands per simulated second [Hz]
 segments:
   - {type: hold, duration: 0.2}

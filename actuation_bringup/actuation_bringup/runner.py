@@ -45,7 +45,7 @@ from actuation_core.topics import RECORDED, TOPICS, by_name
 from actuation_core.verdict import (DEGRADED, EXIT_CODES, EXIT_USAGE, FAILED, INFO, INVALID, LEVELS, NOMINAL, Reason,
                                     Verdict, fault_reasons)
 from sync_controller.controllers import CONTROLLERS
-from sync_controller.scenarios import SCENARIOS, scenario_overrides
+from actuation_bringup.scenarios import SCENARIOS, scenario_overrides
 
 __all__ = ["RunConfig", "RunResult", "RunError", "run_scenario", "resolve_executable", "loopback_env",
            "free_domain_id", "claim_domain", "domain_participants", "check_config", "control_rate_problem", "main"]
@@ -543,7 +543,7 @@ class _Run:
                 argv += ["-p", f"{key}:={_ros_value(value)}"]
             plan.insert(0, ("recorder", argv))
         if cfg.fcc_profile is not None:
-            argv = [str(resolve_executable("sync_controller", "fcc_emulator")), "--ros-args", "-p",
+            argv = [str(resolve_executable("actuation_bringup", "fcc_emulator")), "--ros-args", "-p",
                     "use_sim_time:=true", "-p", f"profile:={Path(cfg.fcc_profile).resolve()}"]
             if cfg.fcc_summary is not None:
                 argv += ["-p", f"summary:={Path(cfg.fcc_summary).resolve()}"]
