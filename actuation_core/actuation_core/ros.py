@@ -537,7 +537,7 @@ def _bound_teardown() -> None:
     """End the process within :data:`TEARDOWN_LIMIT` s of now even if the clean-up blocks in C with the GIL held.
 
     rclpy's ``destroy_node`` does the DDS teardown in C without releasing the GIL, and on a loaded machine it
-    sometimes did not come back (CI, twice in some 2000 node shutdowns: a sync_controller and an ha_plant, both
+    sometimes did not come back (once in each of two full suites: a sync_controller and an ha_plant, both
     after complete runs, stuck over 5.5 s in ``Node.destroy_node`` -> ``destroy_when_not_in_use``; before that a
     surface_plant beside a second run's nodes, until SIGKILL); no Python thread, the exit watchdog included, runs
     meanwhile. Two things that need no Python then: faulthandler's own C thread prints the stacks half a second
