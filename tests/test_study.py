@@ -17,8 +17,8 @@ import pytest
 from actuation_bringup.study import StudyError, load_spec, make_cases
 
 ROOT = Path(__file__).resolve().parents[1]
-STUDY = ROOT / ".venv" / "lib" / "sync_controller" / "study"
-SMALL = ROOT / "sync_controller" / "config" / "study_small.yaml"
+STUDY = ROOT / ".venv" / "lib" / "actuation_bringup" / "study"
+SMALL = ROOT / "actuation_bringup" / "config" / "study_small.yaml"
 
 
 def study(*args: str, timeout: float = 600.0) -> subprocess.CompletedProcess:
