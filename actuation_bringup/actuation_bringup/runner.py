@@ -706,6 +706,9 @@ class _Run:
                 self.verdict.add(FAILED, "sim_failed", f"surface_plant reports failure: {msg.message}",
                                  "surface_plant")
                 self.say(_timing_text(msg))  # the steps it held, as for a finished run
+                # the /faults event that made it fail (e.g. realtime_lag with sim.on_lag = fail) is published just
+                # before this status: without a wait the verdict missed it (once in a fresh-clone suite)
+                _drain(ex, 0.3)
                 return
             if msg is not None and msg.state == S.STATE_FINISHED:
                 self.finished = msg
@@ -732,9 +735,7 @@ class _Run:
         if self.watcher is not None:
             self._confirm_record()
         else:  # let the last events reach us
-            end = time.monotonic() + 0.3
-            while time.monotonic() < end:
-                ex.spin_once(timeout_sec=0.05)
+            _drain(ex, 0.3)
 
     def _check_shared_parameters(self, node, ex, deadline: float) -> None:
         """Every parameter in a section of the parameter file for several nodes (``/**``, patterns) is declared
@@ -1090,6 +1091,13 @@ class _Run:
         worst = res.reasons[0] if res.reasons and v.verdict != NOMINAL else None
         res.message = ("finished" if worst is None else f"{v.verdict}: {worst.kind}: {worst.detail}")
         return res
+
+
+def _drain(ex, seconds: float) -> None:
+    """Spin ``ex`` for ``seconds`` of wall-clock time: the messages already on their way reach their callbacks."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.05)
 
 
 def _timing_text(msg) -> str:
