@@ -332,9 +332,9 @@ def _run_arrays(kind: str):
     return dict(t=t, load=load, ef=ef, xd=xd, xh=xh, xe=xe, ph=ph, pe=pe, ref=ref, demand=np.full_like(t, 0.03))
 
 
-def _write_run_bag(path: Path, kind: str, nan_from: float | None = None) -> dict:
+def _write_run_bag(path: Path, kind: str, nan_from: float | None = None, ends: dict[str, int] | None = None) -> dict:
     """A bag of a synthetic run (``_run_arrays``); ``nan_from``: every state NaN from that time on [s] (what
-    ha.transmission_stiffness 1e300 did before the node refused it)."""
+    ha.transmission_stiffness 1e300 did before the node refused it); ``ends``: topic -> the last seq recorded."""
     from rclpy.serialization import serialize_message
 
     from bags.bagio import BagWriter
@@ -363,6 +363,8 @@ def _write_run_bag(path: Path, kind: str, nan_from: float | None = None) -> dict
         c = ControllerState(seq=k, controller="pid" if kind == "pid" else "integrated_fuzzy", demand=a["demand"][k],
                             reference_position=a["ref"][k])
         for name, m in (("/controller/state", c), ("/surface/state", s), ("/ha/state", h), ("/eha/state", e)):
+            if ends and k > ends.get(name, k):
+                continue
             m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
             w.write(ch[name], ns, serialize_message(m), ns, k)
     w.close()

@@ -169,7 +169,12 @@ def _wait_for(log: Path, text: str, proc: subprocess.Popen, timeout: float = 180
 def test_recorder_paused_12_s_makes_the_run_invalid(tmp_path):
     """SIGSTOP of the recorder for 12 s mid-run: the lock-step topics overflow its history, the bag misses
     samples. Before: exit 0, "5596 lost" only in the recorder's own summary. Now: invalid (exit 4), the
-    reasons name the topics and counts, and analyze finds the same gaps in the bag."""
+    reasons name the topics and counts, and analyze finds the same gaps in the bag.
+
+    Seen about once in ten on a loaded machine: after the pause the recorder never again received anything from
+    one or two of the nodes' participants (and the runner's: no /run/verdict in the bag); its log says "lost the
+    match". Then the record is short, not gapped, for those topics, and the bag lacks the verdict: the runner
+    says so (record_unconfirmed) and analyze still finds the bag invalid from its own checks."""
     bag = tmp_path / "bag"
     p, log = _start_cli(tmp_path, "--scenario", "step", "--duration", "3", "--record", bag, "--out-dir", tmp_path)
     try:
@@ -185,12 +190,17 @@ def test_recorder_paused_12_s_makes_the_run_invalid(tmp_path):
             p.kill()
     err = log.read_text()
     assert p.returncode == INVALID, err
-    assert "verdict: invalid" in err and "record_lost" in err and "missing by seq gaps" in err
-    v = bag_verdict(bag)
-    assert v["verdict"] == "invalid" and "record_lost" in v["kinds"]
     code, doc, out = analyze(bag, tmp_path / "report")
-    assert code == INVALID, out
-    assert "record_lost" in kinds(doc) and "**Verdict: invalid**" in out
+    assert code == INVALID and "**Verdict: invalid**" in out, out
+    assert "verdict: invalid" in err, err
+    if "did not confirm /run/verdict" in err:  # the match lost after the pause (see above)
+        assert "record_short" in err or "record_lost" in err, err
+        assert {"record_short", "record_lost"} & kinds(doc) and "no_run_verdict" in kinds(doc), out
+        return
+    assert "record_lost" in err and "missing by seq gaps" in err, err
+    assert "record_lost" in kinds(doc), out
+    v = bag_verdict(bag)
+    assert v["verdict"] == "invalid" and "record_lost" in v["kinds"], v
 
 
 def test_outside_stop_at_1_s_of_3_s_is_degraded(tmp_path):
@@ -262,6 +272,21 @@ def test_non_finite_values_in_a_bag_are_never_reported_as_nominal(tmp_path):
     assert doc["verdict"] == "invalid" and "non_finite" in kinds(doc) and "**Verdict: invalid**" in out
     assert "/surface/state.position: 3000 of 3001 samples not finite (first at t = 0.001 s)" in out
     assert " nan " in out and "| - |" not in out
+
+
+def test_a_bag_whose_surface_state_stops_early_is_invalid(tmp_path):
+    """A recorder that lost its match with surface_plant and ha_plant at seq 7 (seen after a 12 s SIGSTOP of
+    the recorder) and kept the other nodes' topics to the end: before, analyze measured /surface/state against
+    itself and found nothing short; now both topics are record_short against the furthest one."""
+    from test_bags import _write_run_bag
+
+    bag = tmp_path / "short_bag"
+    _write_run_bag(bag, "pid", ends={"/surface/state": 7, "/ha/state": 7})
+    code, doc, out = analyze(bag, tmp_path / "report")
+    assert code == INVALID and "**Verdict: invalid**" in out, out
+    assert "/surface/state ends at seq 7, /controller/state at seq 3000" in out, out
+    assert "/ha/state ends at seq 7, /controller/state at seq 3000" in out, out
+    assert "/eha/state ends" not in out, out
 
 
 # ----------------------------------------------------------------------------------- orphans

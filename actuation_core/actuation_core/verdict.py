@@ -99,7 +99,7 @@ REASONS: dict[str, tuple[str, str, str]] = {
     "record_duplicate_stamps": (INVALID, "analyze", "two or more messages of one lock-step topic with one stamp"),
     "record_short": (INVALID, "runner, analyze",
                      "the record of a lock-step topic ends before the run did (its last seq against the run's last "
-                     "step; analyze: against the last /surface/state and the time the run reached)"),
+                     "step; analyze: against the furthest lock-step topic and the time the run reached)"),
     "record_unconfirmed": ("invalid/info", "runner",
                            "the recorder never reported what it recorded (invalid), or did not confirm within 5 s "
                            "that it recorded /run/verdict (info: analyze then judges the bag by its checks alone)"),

@@ -226,14 +226,17 @@ def bag_verdict(s: dict[str, Any]) -> Any:
                 v.add(INVALID, kind, f"{topic}: {what}", src)
             else:
                 v.add(INFO, "record_external", f"{topic} (published outside the run): {what}", src)
-    # -- every lock-step topic of the nodes reaches the last step of /surface/state (or the one before: force
-    #    maps and the load announce the coming step); a lost actuator's force map ends with it
-    k = last_seq.get("/surface/state")
-    for topic, last in sorted(last_seq.items()):
-        if k is None or topic not in node_topics or topic.split("/")[1] in stood_in and "interface_map" in topic:
-            continue
-        if last < k - 1:
-            v.add(INVALID, "record_short", f"{topic} ends at seq {last}, /surface/state at seq {k}", src)
+    # -- every lock-step topic of the nodes reaches the last step of the furthest one (or the one before: force
+    #    maps and the load announce the coming step); a lost actuator's force map ends with it. The furthest,
+    #    not /surface/state: a recorder that lost its match with surface_plant has a short /surface/state too
+    judged = {t: last for t, last in last_seq.items()
+              if t in node_topics and not (t.split("/")[1] in stood_in and "interface_map" in t)}
+    if judged:
+        ref = max(judged, key=lambda t: (judged[t], t == "/surface/state"))
+        k = judged[ref]
+        for topic, last in sorted(judged.items()):
+            if last < k - 1:
+                v.add(INVALID, "record_short", f"{topic} ends at seq {last}, {ref} at seq {k}", src)
     # -- non-finite values
     for topic, key in zip(NEEDED, ("surface", "ha", "eha", "controller")):
         for f in _EXPECTED_TYPES[topic]:

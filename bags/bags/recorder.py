@@ -165,6 +165,11 @@ class Recorder:
         counted = self.writer.count != self._last_count and now - self._last_status >= STATUS_PERIOD
         if matched == self._last_matched and not force and not counted:
             return
+        if self._last_matched is not None and self.writer.count:
+            dropped = {n: (self._last_matched[n], k) for n, k in matched.items() if k < self._last_matched.get(n, 0)}
+            if dropped:  # a publisher unmatched mid-record (its node gone, or DDS dropped the match): say when
+                print(f"{PROG}: lost the match with a publisher after {self.writer.count} messages: " + ", ".join(
+                    f"{n} {a} -> {b}" for n, (a, b) in sorted(dropped.items())), file=sys.stderr, flush=True)
         self._last_matched = matched
         self._last_count = self.writer.count
         self._last_status = now
