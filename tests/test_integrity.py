@@ -172,8 +172,8 @@ def test_recorder_paused_12_s_makes_the_run_invalid(tmp_path):
     reasons name the topics and counts, and analyze finds the same gaps in the bag.
 
     Seen about once in ten on a loaded machine: after the pause the recorder never again received anything from
-    one or two of the nodes' participants (and the runner's: no /run/verdict in the bag); its log says "lost the
-    match". Then the record is short, not gapped, for those topics, and the bag lacks the verdict: the runner
+    one or two of the nodes' participants (and the runner's: no /run/verdict in the bag); its summary says "MATCH
+    LOST mid-record". Then the record is short, not gapped, for those topics, and the bag lacks the verdict: the runner
     says so (record_unconfirmed) and analyze still finds the bag invalid from its own checks."""
     bag = tmp_path / "bag"
     p, log = _start_cli(tmp_path, "--scenario", "step", "--duration", "3", "--record", bag, "--out-dir", tmp_path)

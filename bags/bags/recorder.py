@@ -133,6 +133,8 @@ class Recorder:
         self.last_rx = 0
         self.status_pub: Any = None
         self._last_matched: dict[str, int] | None = None
+        #: every drop of a matched-publisher count once recording began: {after_messages, wall_s, publishers}
+        self.unmatched: list[dict[str, Any]] = []
         self._last_count = 0
         self._last_status = 0.0
 
@@ -166,10 +168,10 @@ class Recorder:
         if matched == self._last_matched and not force and not counted:
             return
         if self._last_matched is not None and self.writer.count:
-            dropped = {n: (self._last_matched[n], k) for n, k in matched.items() if k < self._last_matched.get(n, 0)}
-            if dropped:  # a publisher unmatched mid-record (its node gone, or DDS dropped the match): say when
-                print(f"{PROG}: lost the match with a publisher after {self.writer.count} messages: " + ", ".join(
-                    f"{n} {a} -> {b}" for n, (a, b) in sorted(dropped.items())), file=sys.stderr, flush=True)
+            dropped = {n: [self._last_matched[n], k] for n, k in matched.items() if k < self._last_matched.get(n, 0)}
+            if dropped:  # the nodes leaving at the end, or a match DDS dropped mid-record: summary() tells which
+                self.unmatched.append({"after_messages": self.writer.count, "stepped": self._stepped(),
+                                       "wall_s": round(time.time() - self.started_wall, 3), "publishers": dropped})
         self._last_matched = matched
         self._last_count = self.writer.count
         self._last_status = now
@@ -241,8 +243,13 @@ class Recorder:
 
         return handle
 
+    def _stepped(self) -> int:
+        """Sequenced (lock-step) messages recorded so far: they stop when the run ends, whatever else comes."""
+        return sum(st.count for st in self.stats.values() if st.sequenced)
+
     def summary(self) -> dict[str, Any]:
         w = self.writer
+        stepped = self._stepped()
         return {
             "bag": str(w.path),
             "messages": w.count,
@@ -260,6 +267,11 @@ class Recorder:
             "reorder_window_s": w.reorder_window / 1e9,
             "max_lateness_s": w.max_lateness_ns / 1e9,
             "order_violations": w.order_violations,
+            # publishers that unmatched while the run still stepped (not the nodes leaving at its end): a node
+            # gone, or a match DDS dropped (seen after a 12 s SIGSTOP of the recorder: nothing more came from
+            # two nodes' participants); their topics end short in the bag
+            "unmatched_mid_record": [{k: v for k, v in u.items() if k != "stepped"} for u in self.unmatched
+                                     if u["stepped"] < stepped],
         }
 
 
@@ -273,6 +285,10 @@ def format_summary(s: dict[str, Any]) -> str:
                      f"window {s['reorder_window_s'] * 1e3:.0f} ms, "
                      + (f"{s['order_violations']} WRITTEN OUT OF ORDER (later than the window: raise "
                         f"reorder_window)" if s["order_violations"] else "file in log-time order"))
+    for u in s.get("unmatched_mid_record", ()):
+        lines.append(f"  MATCH LOST mid-record, after {u['after_messages']} messages ({u['wall_s']:.1f} s after the "
+                     f"start): " + ", ".join(f"{n} {a} -> {b} publisher(s)" for n, (a, b) in sorted(
+                         u["publishers"].items())))
     lines.append(f"  {'topic':32s} {'count':>8s} {'seq first..last':>19s} {'missing':>8s} {'reord':>6s}  gaps")
     for name, d in s["topics"].items():
         if "first_seq" in d:
