@@ -128,6 +128,20 @@ def test_a_jam_that_the_command_never_leaves_is_harmless_and_not_reported():
     assert np.max(np.abs(tr["surface_position"] - healthy["surface_position"])) < 1e-5
 
 
+def test_the_spool_monitor_resolution_sets_how_soon_a_jam_under_load_is_seen():
+    """Square load, integrated fuzzy, jam at 1.5 s (docs/monitoring.md, the resolution table): the command stays
+    within 20 uA of the stuck opening while the force fighting grows, so the default 0.5 mA monitor finds the jam
+    only at the load change (about 0.5 s later) and a 10 uA one within 50 ms; both isolate the HA."""
+    jam = {"fault.kind": "valve_jam", "fault.time": 1.5}
+    late = []
+    for resolution in (5e-4, 1e-5):
+        ov = {"ha_plant": jam, "sync_controller": {"monitor.ha_valve.absolute": resolution}}
+        tr = simulate(System.from_file(None, "square", overrides=ov), "integrated_fuzzy", duration=2.5)
+        assert tr.detections and {d.residual for d in tr.detections} == {"ha_valve"}, tr.detections
+        late.append(tr.detections[0].t - 1.5)
+    assert late[0] > 0.4 and 0 < late[1] < 0.05, late
+
+
 @pytest.mark.parametrize("scenario", sorted(SCENARIOS))
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_no_false_alarm_on_nominal_monolithic_runs(scenario, controller):
