@@ -274,6 +274,20 @@ def test_non_finite_values_in_a_bag_are_never_reported_as_nominal(tmp_path):
     assert " nan " in out and "| - |" not in out
 
 
+def test_analyze_into_a_closed_pipe_keeps_the_verdict_exit_code(tmp_path):
+    """`analyze BAG | true`: the reader is gone before the report is printed. Before: BrokenPipeError became
+    exit 0 for an invalid bag; now the exit code is still the verdict's (4) and the files are written."""
+    from test_bags import _write_run_bag
+
+    bag = tmp_path / "nan_bag"
+    _write_run_bag(bag, "pid", nan_from=0.001)
+    exe = resolve_executable("bags", "analyze")
+    p = subprocess.run(["bash", "-c", f'"{exe}" "{bag}" --output-dir "{tmp_path / "report"}" --no-plots | true; '
+                        'exit "${PIPESTATUS[0]}"'], capture_output=True, text=True, timeout=300)
+    assert p.returncode == INVALID, p.stderr
+    assert "verdict invalid (exit code 4)" in p.stderr and "Traceback" not in p.stderr, p.stderr
+    assert json.loads((tmp_path / "report" / "comparison.json").read_text())["verdict"] == "invalid"
+
 def test_a_bag_whose_surface_state_stops_early_is_invalid(tmp_path):
     """A recorder that lost its match with surface_plant and ha_plant at seq 7 (seen after a 12 s SIGSTOP of
     the recorder) and kept the other nodes' topics to the end: before, analyze measured /surface/state against

@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -32,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from .bagio import bag_paths
-from .common import BagError, cli, fail
+from .common import BagError, cli, emit, fail
 from .traces import read_columns
 
 PROG = "analyze"
@@ -543,7 +542,7 @@ def _run(argv: list[str] | None = None) -> int:
         for s, lab, tl in zip(series, labels, timelines):
             plot_bag(s, lab, out_dir / f"{_safe(lab)}.png", tl)
         plot_overlay(series, labels, out_dir / "overlay.png")
-    print(md)
+    emit(md)  # a reader that left (`| head`) changes nothing of the verdict below and its exit code
     print(f"{PROG}: wrote {out_dir}/comparison.md, comparison.json" + ("" if args.no_plots else ", *.png"),
           file=sys.stderr)
     for lab, v in zip(labels, verdicts):

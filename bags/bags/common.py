@@ -29,19 +29,39 @@ def fail(msg: str) -> NoReturn:
     raise BagError(msg)
 
 
+def drop_stdout() -> None:
+    """Point stdout at /dev/null after EPIPE (as Python's docs advise), so the flush at exit cannot fail again."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
+
+
+def emit(text: str) -> None:
+    """Print a command's report on stdout; a reader that left (``... | head``) loses the rest of it, not the
+    command's work or exit status."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        drop_stdout()
+
+
 def cli(prog: str, main: Callable[[list[str] | None], int | None], argv: list[str] | None = None) -> int:
     """Run ``main(argv)``; turn :class:`BagError` (and Ctrl-C) into one line on stderr.
 
     Exit status: 0 ok, 2 bad input or usage, 1 a system error such as a full disk (one line, naming
-    the file), 130 interrupted. No traceback for expected problems.
+    the file), 130 interrupted, 141 (a shell's SIGPIPE status) when the reader of stdout left before the
+    command finished (``... | head``): not 0, since what it would have said is unknown. No traceback for
+    expected problems. A command whose exit status carries a verdict (``analyze``) catches the broken
+    pipe itself and keeps it.
     """
     try:
         rc = main(argv)
     except BagError as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
         return 2
-    except BrokenPipeError:  # e.g. `analyze ... | head`
-        return 0
+    except BrokenPipeError:  # e.g. `info ... | head`
+        drop_stdout()
+        return 141
     except OSError as err:  # e.g. the disk is full
         where = f": {err.filename}" if err.filename else ""
         print(f"{prog}: error: {err.strerror or err}{where}", file=sys.stderr)

@@ -34,7 +34,7 @@ import numpy as np
 import yaml
 
 from .bagio import bag_paths
-from .common import BagError, cli, fail
+from .common import BagError, cli, emit, fail
 from .identification import (GROUPS, RESOLUTION, GroupResult, IdentificationError, Record, identify, sources)
 from .traces import _at, read_columns
 
@@ -383,7 +383,7 @@ def _run(argv: list[str] | None = None) -> int:
     if not a.no_plots:
         for g, r in results.items():
             plot(r, out / f"{g}.png")
-    print(md)
+    emit(md)
     incomplete = [f"{g}: {', '.join(e.symbol for e in r.estimates if not e.identified)}" for g, r in results.items()
                   if not r.complete]
     print(f"{PROG}: wrote {out}/identified.yaml, identification.md, identification.json"

@@ -27,7 +27,7 @@ from typing import Any
 import yaml
 
 from .bagio import BagWriter
-from .common import BagError, cli, fail, peek_seq
+from .common import BagError, cli, emit, fail, peek_seq
 
 PROG = "recover"
 
@@ -281,7 +281,7 @@ def _run(argv: list[str] | None = None) -> int:
     if a.json:
         import json
 
-        print(json.dumps(rep, indent=2))
+        emit(json.dumps(rep, indent=2))
     return 0
 
 
