@@ -781,3 +781,31 @@ def test_run_ids_are_read_exactly_and_analyze_names_another_run_s_messages(tmp_p
     assert v.verdict == "invalid" and len(other) == 1, v.text()
     assert other[0].detail.startswith("/eha/state: messages of 2 run ids:") and f"{b:#x} x1" in other[0].detail
 
+
+
+def test_watcher_keeps_the_publishers_the_recorder_lost_while_watching():
+    """RecorderWatcher (what the runner's record_unmatched comes from): a drop of a matched count is kept with the
+    simulated time while the runner watches (start to finish), not before or after (the nodes leaving)."""
+    from std_msgs.msg import String
+
+    from bags.readiness import RecorderWatcher
+
+    class _Node:
+        def create_subscription(self, *args, **kwargs):
+            return None
+
+    w = RecorderWatcher(_Node())
+
+    def status(**matched):
+        w._on(String(data=json.dumps({"matched_publishers": matched})))
+
+    status(**{"/ha/state": 1, "/faults": 4})
+    status(**{"/ha/state": 0, "/faults": 4})  # before the start: not watched
+    status(**{"/ha/state": 1, "/faults": 4})
+    w.watching = lambda: 1.25
+    status(**{"/ha/state": 1, "/faults": 3})
+    status(**{"/ha/state": 0, "/faults": 3})
+    w.watching = None
+    status(**{"/ha/state": 0, "/faults": 0})  # after the finish
+    assert w.drops == [("/faults", 4, 3, 1.25), ("/ha/state", 1, 0, 1.25)]
+    assert w.status == {"matched_publishers": {"/ha/state": 0, "/faults": 0}}

@@ -695,6 +695,8 @@ class _Run:
                 last_reason = future.result().message if future.done() else "/sim/start did not answer"
                 time.sleep(0.2)
         self.say(f"started: {cfg.duration:g} s of simulated time, pacing {cfg.pacing}")
+        if self.watcher is not None:  # publishers the recorder loses from here to the finish: record_unmatched
+            self.watcher.watching = lambda: _sim_s(self.status)
         # 2. follow the run
         t_start = time.monotonic()
         last_print = t_start
@@ -712,6 +714,8 @@ class _Run:
                 return
             if msg is not None and msg.state == S.STATE_FINISHED:
                 self.finished = msg
+                if self.watcher is not None:  # the nodes leaving after the finish are no loss
+                    self.watcher.watching = None
                 self.say(f"finished: {msg.message}, real-time factor {msg.real_time_factor:.2f} "
                          f"({time.monotonic() - t_start:.1f} s wall)")
                 self.say(_timing_text(msg))
@@ -939,6 +943,10 @@ class _Run:
         if topics is None:
             v.add(INVALID, "record_unconfirmed", "the recorder never reported what it recorded", "recorder")
             return
+        for name, before, after, t_drop in self.watcher.drops:
+            v.add(INFO, "record_unmatched", f"the recorder's match with {name}'s publishers fell from {before} to "
+                  f"{after} around t = {t_drop:.3f} s, while the run went on (a node gone, or a match DDS dropped): "
+                  f"its record of {name} ends there unless the match came back", "recorder")
         takeover = self._takeovers()
         for t in RECORDED:
             d = topics.get(t.name)

@@ -103,6 +103,10 @@ REASONS: dict[str, tuple[str, str, str]] = {
     "record_unconfirmed": ("invalid/info", "runner",
                            "the recorder never reported what it recorded (invalid), or did not confirm within 5 s "
                            "that it recorded /run/verdict (info: analyze then judges the bag by its checks alone)"),
+    "record_unmatched": (INFO, "runner",
+                         "the recorder lost a publisher while the run went on (a node gone, or a match DDS dropped, "
+                         "seen after a 12 s SIGSTOP of the recorder): why a topic's record ends short; the loss "
+                         "itself is judged by record_short / record_lost"),
     "record_not_finalised": (INVALID, "runner",
                              "the recorder exited with an error or was killed: the bag is not finalised (recover "
                              "it with `recover`)"),

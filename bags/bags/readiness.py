@@ -23,21 +23,35 @@ STATUS_TOPIC = "/recorder/status"
 
 
 class RecorderWatcher:
-    """Keeps the latest recorder status; :meth:`matched` compares it with the graph."""
+    """Keeps the latest recorder status; :meth:`matched` compares it with the graph.
+
+    While :attr:`watching` is a callable (the runner sets it for the run's duration, returning the
+    current simulated time), every drop of a matched-publisher count is kept in :attr:`drops` as
+    ``(topic, before, after, t)``: the recorder lost a publisher mid-run (its node gone, or a match DDS
+    dropped), so its record of that topic ends there.
+    """
 
     def __init__(self, node: Any, topic: str = STATUS_TOPIC) -> None:
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from std_msgs.msg import String
 
         self.status: dict[str, Any] | None = None
+        self.watching: Any = None
+        self.drops: list[tuple[str, int, int, float]] = []
         qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self._sub = node.create_subscription(String, topic, self._on, qos)
 
     def _on(self, msg: Any) -> None:
         try:
-            self.status = json.loads(msg.data)
+            status = json.loads(msg.data)
         except ValueError:
-            pass
+            return
+        before = (self.status or {}).get("matched_publishers") or {}
+        if self.watching is not None:
+            for name, n in sorted((status.get("matched_publishers") or {}).items()):
+                if int(n) < int(before.get(name, 0)):
+                    self.drops.append((name, int(before[name]), int(n), float(self.watching())))
+        self.status = status
 
     def matched(self, node: Any, topics: Iterable[str]) -> tuple[bool, str]:
         """(True, "") when, for every topic, the recorder matched as many publishers as the graph
