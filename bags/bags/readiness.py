@@ -17,9 +17,16 @@ import time
 from pathlib import Path
 from typing import Any, Iterable
 
-__all__ = ["RecorderWatcher", "STATUS_TOPIC", "wait_line"]
+__all__ = ["RecorderWatcher", "STATUS_TOPIC", "matched_drops", "wait_line"]
 
 STATUS_TOPIC = "/recorder/status"
+
+
+def matched_drops(before: dict[str, Any] | None, after: dict[str, Any]) -> dict[str, tuple[int, int]]:
+    """Topic -> (before, after) for every matched-publisher count that fell from ``before`` to ``after``
+    (the recorder's ``matched_publishers``; what both the recorder and :class:`RecorderWatcher` report)."""
+    before = before or {}
+    return {n: (int(before[n]), int(k)) for n, k in sorted(after.items()) if int(k) < int(before.get(n, 0))}
 
 
 class RecorderWatcher:
@@ -46,11 +53,10 @@ class RecorderWatcher:
             status = json.loads(msg.data)
         except ValueError:
             return
-        before = (self.status or {}).get("matched_publishers") or {}
         if self.watching is not None:
-            for name, n in sorted((status.get("matched_publishers") or {}).items()):
-                if int(n) < int(before.get(name, 0)):
-                    self.drops.append((name, int(before[name]), int(n), float(self.watching())))
+            for name, (a, b) in matched_drops((self.status or {}).get("matched_publishers"),
+                                              status.get("matched_publishers") or {}).items():
+                self.drops.append((name, a, b, float(self.watching())))
         self.status = status
 
     def matched(self, node: Any, topics: Iterable[str]) -> tuple[bool, str]:

@@ -61,6 +61,7 @@ import yaml
 from .bagio import COMPRESSIONS, BagWriter
 from .common import BagError, check_env, fail, import_msg_type, peek_seq, peek_stamp_ns, qos_to_dict, stop_flag, table_qos
 from .msgdefs import DefinitionNotFound, full_definition, type_hash
+from .readiness import matched_drops
 
 PROG = "recorder"
 #: topics whose header.stamp may be wall time (an external FCC): they never move the sim clock
@@ -168,7 +169,7 @@ class Recorder:
         if matched == self._last_matched and not force and not counted:
             return
         if self._last_matched is not None and self.writer.count:
-            dropped = {n: [self._last_matched[n], k] for n, k in matched.items() if k < self._last_matched.get(n, 0)}
+            dropped = {n: list(ab) for n, ab in matched_drops(self._last_matched, matched).items()}
             if dropped:  # the nodes leaving at the end, or a match DDS dropped mid-record: summary() tells which
                 self.unmatched.append({"after_messages": self.writer.count, "stepped": self._stepped(),
                                        "wall_s": round(time.time() - self.started_wall, 3), "publishers": dropped})
