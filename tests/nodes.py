@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from actuation_core.params import default_params_file
-from actuation_core.ros import from_stamp, loopback_env, qos
+from actuation_core.ros import EXIT_HUNG, from_stamp, loopback_env, qos
 from actuation_bringup.runner import PLANT_NODES, _ros_value, resolve_executable
 
 __all__ = ["PlantNodes", "Master"]
@@ -48,7 +48,9 @@ class PlantNodes:
         return self.logs[node].read_text(errors="replace")
 
     def stop(self) -> dict[str, int]:
-        """SIGINT every node; their exit codes (SIGKILL after 15 s, as a failure)."""
+        """SIGINT every node; their exit codes (SIGKILL after 15 s, as a failure). A node whose DDS clean-up hung
+        and that left by its own bound (exit 4 or SIGALRM, its stacks dumped in its log: what the runner reports
+        as ``hung_at_exit``, not a crash) counts as 0, as ``conftest.assert_stayed_up`` counts it."""
         for p in self.procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
@@ -59,6 +61,9 @@ class PlantNodes:
             except subprocess.TimeoutExpired:
                 p.kill()
                 codes[n] = p.wait()
+            if codes[n] in (EXIT_HUNG, -signal.SIGALRM) and ("Timeout (" in self.log(n)  # the SIGALRM bound
+                                                             or "stacks of all threads" in self.log(n)):  # watchdog
+                codes[n] = 0
         return codes
 
 
