@@ -5,14 +5,16 @@ Configurations, run in turn ``--repeats`` times (interleaved, so that a change o
 
 - **floor**: bench/floor_node.py, the same four processes, hops, topics, QoS, executor and message sizes as the
   distributed run without any physics (messages built once, restamped): the latency and CPU floor of rclpy +
-  EventsExecutor + Fast DDS over UDP loopback on this machine, for three sequential hops per step;
+  EventsExecutor + Fast DDS over UDP loopback on this machine, for two sequential hops per step (surface ->
+  controller -> surface, with surface -> actuators -> surface beside them);
 - **distributed**: the real run (``run_scenario``: square load, PID, no recorder);
 - **distributed + recorder**: the same with the bag recorder.
 
 Every process marks its steps (actuation_core.steptrace); the table gives, per configuration, the median of each
-part of a step (hop1: trajectory to the actuators, their work, hop2: states to the controller, its work, hop3:
-command to the surface, its solve and publication), the mean step and the real-time factor it gives (h / mean
-step), each process's CPU per step (all its threads) and the time it waits, and the ratios to the floor.
+part of a step (hop1: the three states to the controller, its work, hop2: the command to the surface, its solve
+and publication; beside them the trajectory to the actuators, their work, and how much later than the command
+their maps went out), the mean step and the real-time factor it gives (h / mean step), each process's CPU per
+step (all its threads) and the time it waits, and the ratios to the floor.
 Not a test: the numbers depend on the machine and its load (printed with them).
 """
 from __future__ import annotations
@@ -27,13 +29,12 @@ import time
 from pathlib import Path
 
 from actuation_core.ros import loopback_env
-from actuation_core.steptrace import ENV, breakdown, load_traces
+from actuation_core.steptrace import ENV, PARTS, breakdown, load_traces
 from actuation_bringup.runner import RunConfig, free_domain_id, run_scenario
 
 HERE = Path(__file__).resolve().parent
 ROLES = ("surface_plant", "ha_plant", "eha_plant", "sync_controller")
 H = 1e-3
-PARTS = ("hop1", "actuators", "hop2", "controller", "hop3", "surface", "step", "step mean", "map after command")
 
 
 def load() -> str:
@@ -106,14 +107,13 @@ def main(argv=None) -> int:
         print(row)
     rtf = {c: H / med[c]["step mean"] for c in configs}
     print(f"{'real-time factor (h / mean step)':28s}" + "".join(f"{rtf[c]:24.3f}" for c in configs))
-    print(f"\ndistributed RTF / floor RTF (same three hops): {rtf['distributed'] / rtf['floor']:.3f} "
+    print(f"\ndistributed RTF / floor RTF (same two hops): {rtf['distributed'] / rtf['floor']:.3f} "
           f"(issue 13 target >= 0.85)")
     if "distributed + recorder" in rtf:
         cost = 1 - rtf["distributed + recorder"] / rtf["distributed"]
         print(f"recorder's cost on the exchange: {cost * 100:.1f} % of the distributed RTF (target <= 20 %)")
-    print(f"the floor's hops (hop1 + hop2 + hop3, medians): "
-          f"{(med['floor']['hop1'] + med['floor']['hop2'] + med['floor']['hop3']) * 1e3:.3f} ms; the distributed "
-          f"run's: {(med['distributed']['hop1'] + med['distributed']['hop2'] + med['distributed']['hop3']) * 1e3:.3f} ms")
+    print(f"the floor's hops (hop1 + hop2, medians): {(med['floor']['hop1'] + med['floor']['hop2']) * 1e3:.3f} ms; "
+          f"the distributed run's: {(med['distributed']['hop1'] + med['distributed']['hop2']) * 1e3:.3f} ms")
     return 0
 
 

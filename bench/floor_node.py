@@ -3,11 +3,12 @@ distributed run, without any physics (bench only; run by bench/bench_floor.py).
 
     python bench/floor_node.py ROLE STEPS        # ROLE: surface_plant, ha_plant, eha_plant, sync_controller
 
-Per exchange step, as the real nodes do: surface_plant publishes the trajectory (M = 10 positions), its state,
-``/clock`` and the load; each actuator, holding the trajectory and the command of the step before, publishes
-its state and its force map (M offsets, M command gains, its model state; the M x M surface gains in its first
-map only); the controller, holding the three states, publishes the command and its state; surface_plant,
-holding both maps and the command, closes the step. Messages are built once and only restamped: what is left is
+Per exchange step, as the real nodes do: surface_plant publishes the trajectory (M = 10 positions), both
+actuators' states, its own state, ``/clock`` and the load; each actuator, holding the trajectory and the command
+of the step before, publishes its maps (M offsets, M command gains, K = 7 output values at the start, K output
+offsets and command gains, its model state; the M x M surface gains and K x M output gains in its first map
+only); the controller, holding the three states, publishes the command and its state; surface_plant, holding
+both maps and the command, closes the step. Messages are built once and only restamped: what is left is
 the cost of rclpy, the executor and DDS. Every process marks its steps (actuation_core.steptrace) when
 ACTUATION_STEP_TRACE is set, and the nodes are named like the real ones, so one breakdown serves both.
 """
@@ -24,7 +25,7 @@ from rclpy.parameter import Parameter
 from actuation_core.ros import float_array, qos, run, to_stamp
 from actuation_core.steptrace import StepTrace
 
-M, H_NS = 10, 1_000_000
+M, K, H_NS = 10, 7, 1_000_000
 
 
 class Floor(Node):
@@ -46,8 +47,12 @@ class Floor(Node):
             typ, topic, lambda m: self._on(key, m), qos(topic))
         if role == "surface_plant":
             self.p = [pub(InterfaceTrajectory, "/surface/interface_trajectory"), pub(SurfaceState, "/surface/state"),
-                      pub(ClockMsg, "/clock"), pub(Load, "/surface/load")]
+                      pub(ClockMsg, "/clock"), pub(Load, "/surface/load"), pub(ActuatorState, "/ha/state"),
+                      pub(ActuatorState, "/eha/state")]
             self.traj, self.state, self.clock, self.load = InterfaceTrajectory(), SurfaceState(), ClockMsg(), Load()
+            self.astate = {"ha": ActuatorState(), "eha": ActuatorState()}
+            for w, st in self.astate.items():
+                st.header.frame_id = w
             self.traj.step, self.traj.nodes, self.traj.next_step, self.traj.next_nodes = 1e-3, M, 1e-3, M
             self.traj.position = float_array(np.linspace(0, 1e-3, M))
             self.load.profile = "square"
@@ -59,13 +64,14 @@ class Floor(Node):
             self.create_timer(0.05, self._try_start, clock=self.wall)
         elif role in ("ha_plant", "eha_plant"):
             w = role.split("_")[0]
-            self.p = [pub(ActuatorState, f"/{w}/state"), pub(InterfaceMap, f"/{w}/interface_map")]
-            self.state, self.map = ActuatorState(), InterfaceMap()
-            self.state.header.frame_id = self.map.header.frame_id = w
+            self.p = [pub(InterfaceMap, f"/{w}/interface_map")]
+            self.map = InterfaceMap()
+            self.map.header.frame_id = w
             self.map.step, self.map.nodes = 1e-3, M
             self.offset, self.gain = float_array(np.ones(M)), float_array(np.ones(M))
+            self.outputs = float_array(np.ones(K))
             self.x = float_array(np.ones(3 if w == "ha" else 4))
-            self.first_gain = float_array(np.ones(M * M))
+            self.first_gain, self.first_output_gain = float_array(np.ones(M * M)), float_array(np.ones(K * M))
             sub(InterfaceTrajectory, "/surface/interface_trajectory", "traj")
             sub(ActuatorCommand, "/actuators/command", "cmd")
         else:
@@ -98,6 +104,8 @@ class Floor(Node):
         self.p[0].publish(tr)
         if self.trace is not None:
             self.trace.mark("out", self.k)
+        if not start:  # the actuators' states at the start come with their first maps
+            self._publish_states(stamp)
         self.state.header.stamp, self.state.seq = stamp, self.k
         self.p[1].publish(self.state)
         self.clock.clock = stamp
@@ -107,6 +115,11 @@ class Floor(Node):
             self.p[3].publish(self.load)
         if final:
             self._finish()
+
+    def _publish_states(self, stamp) -> None:
+        for i, st in enumerate(self.astate.values()):
+            st.header.stamp, st.seq = stamp, self.k
+            self.p[4 + i].publish(st)
 
     # -- every role ----------------------------------------------------------------------------------
     def _idle(self) -> None:
@@ -119,6 +132,10 @@ class Floor(Node):
         self.last = time.monotonic()
         if self.role == "surface_plant":
             self.have[key] = j
+            if self.k == 0 and key != "cmd" and j == 0:  # an actuator's first state comes with its first map
+                st = self.astate[key]
+                st.header.stamp, st.seq = to_stamp(0), 0
+                self.p[4 if key == "ha" else 5].publish(st)
             if all(self.have.get(n) == self.k for n in ("ha", "eha", "cmd")):
                 if self.trace is not None:
                     self.trace.mark("in", self.k)
@@ -155,22 +172,19 @@ class Floor(Node):
     def _publish_actuator(self, t: int) -> None:
         if self.trace is not None and t > 0:
             self.trace.mark("in", t)
-        stamp = to_stamp(t * H_NS)
-        st, m = self.state, self.map
-        st.header.stamp, st.seq = stamp, t
-        self.p[0].publish(st)
-        if self.trace is not None and not self.final:
-            self.trace.mark("out", t)
         if self.final:
             self.k = t + 1
             self._finish()
             return
-        m.header.stamp, m.seq = stamp, t
+        m = self.map
+        m.header.stamp, m.seq = to_stamp(t * H_NS), t
         m.offset, m.command_gain, m.state = self.offset, self.gain, self.x
+        m.output_start, m.output_offset, m.output_command_gain = self.outputs, self.outputs, self.outputs
         m.surface_gain = self.first_gain if t == 0 else float_array([])
-        self.p[1].publish(m)
+        m.output_surface_gain = self.first_output_gain if t == 0 else float_array([])
+        self.p[0].publish(m)
         if self.trace is not None:
-            self.trace.mark("map", t)
+            self.trace.mark("out", t)
         self.k = t + 1
 
 

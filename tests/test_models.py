@@ -155,6 +155,40 @@ def test_actuator_map_is_what_advance_does(system):
         np.testing.assert_allclose(held.forces(xd[1:], sent), imap.forces(xd[1:], u), rtol=1e-12)
 
 
+@pytest.mark.parametrize("inductance", [False, True])
+def test_output_map_is_the_state_advance_then_reaches(system, inductance):
+    """The output map (what surface_plant publishes as /eha/state and /ha/state at the step's end) equals the
+    outputs of the state the actuator then reaches, every ActuatorState field; with a jammed valve, whatever
+    current is sent."""
+    from dataclasses import replace
+
+    from actuation_core.cylinder import STATE_OUTPUTS, state_readout
+    from eha_plant.model import motor_current, motor_readout
+
+    p = replace(system.eha, model_inductance=inductance)
+    model = eha_model(p)
+    n = model.A.shape[0]
+    c = ActuatorCoupling(model, 1e-3, 10, readout=state_readout(model, motor_readout(p)))
+    rng = np.random.default_rng(2)
+    x0 = rng.normal(size=n) * np.array([1e-3, 1e-2, 1e6, 10.0, 5.0][:n])
+    xd = np.cumsum(rng.normal(size=11)) * 1e-5
+    u = 37.0
+    x1 = c.advance(x0, xd[0], xd[1:], u)
+    y = c.output_map(x0, xd[0]).values(xd[1:], u)
+    assert y.shape == (len(STATE_OUTPUTS),)
+    want = np.array([*model.output(x1, np.array([u, xd[-1]])), u, x1[3], motor_current(p, x1, u)])
+    np.testing.assert_allclose(y, want, rtol=1e-10, atol=1e-12 * np.abs(want).max())
+    np.testing.assert_allclose(c.outputs(x1, xd[-1], u), want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+    ha = ha_model(system.ha)
+    h = ActuatorCoupling(ha, 1e-3, 10, readout=state_readout(ha))
+    xh = np.array([1e-3, 2e-2, 3e6])
+    held = h.output_map(xh, xd[0]).with_command_held(0.004)
+    for sent in (0.0, -0.01, 0.02):
+        got = held.values(xd[1:], sent)
+        np.testing.assert_allclose(got, h.output_map(xh, xd[0]).values(xd[1:], 0.004), rtol=1e-12)
+        assert got[4] == pytest.approx(0.004) and got[5] == got[6] == 0.0
+
+
 @pytest.mark.parametrize("t, square, sine", [
     (0.5, 0.0, 0.0), (1.0, 15000.0, 0.0), (1.5, 15000.0, 15000.0), (2.5, 0.0, -15000.0),
     (3.2, 15000.0, math.sin(2 * math.pi * 2.2 / 2) * 15000.0), (4.99, 0.0, None), (5.5, 0.0, None)])

@@ -112,24 +112,27 @@ def test_step_trace_breakdown_of_a_known_chain(tmp_path, monkeypatch):
     monkeypatch.setenv(ENV, str(tmp_path))
     traces = {n: StepTrace.from_env(n) for n in ("surface_plant", "ha_plant", "eha_plant", "sync_controller")}
     us = 1000  # ns
-    # per step (300 us hop1, 100/150 us actuators, 200 us hop2, 50 us controller, 120 us hop3, 80 us surface)
+    # per step: the states reach the controller 300 us after the trajectory went out, it works 50 us, the command
+    # reaches the surface 120 us later, the surface works 130 us; beside that the actuators get the trajectory after
+    # 300/280 us and send their maps 100/170 us later, the later map 100 us after the command
     t, cpu = 0, 0
     for j in range(300):
         marks = [("surface_plant", "out", t), ("ha_plant", "in", t + 300 * us), ("eha_plant", "in", t + 280 * us),
                  ("ha_plant", "out", t + 400 * us), ("eha_plant", "out", t + 450 * us),
-                 ("sync_controller", "in", t + 650 * us), ("sync_controller", "out", t + 700 * us),
-                 ("surface_plant", "in", t + 820 * us)]
+                 ("sync_controller", "in", t + 300 * us), ("sync_controller", "out", t + 350 * us),
+                 ("surface_plant", "in", t + 470 * us)]
         for node, ev, wall in marks:
             traces[node].marks[ev].append((j, wall, cpu))
-        t += 900 * us
+        t += 600 * us
         cpu += 250 * us
     for tr in traces.values():
         tr.write()
     b = breakdown(load_traces(tmp_path))
-    expect = {"hop1": 300, "actuators": 150, "hop2": 200, "controller": 50, "hop3": 120, "surface": 80, "step": 900}
+    expect = {"hop1": 300, "controller": 50, "hop2": 120, "surface": 130, "step": 600, "trajectory hop": 300,
+              "actuators": 150, "map after command": 100}
     for k, v in expect.items():
         assert b[k] == pytest.approx(v * 1e-6), k
-    assert b["cpu ha_plant"] == pytest.approx(250e-6) and b["wait ha_plant"] == pytest.approx(650e-6)
+    assert b["cpu ha_plant"] == pytest.approx(250e-6) and b["wait ha_plant"] == pytest.approx(350e-6)
     with pytest.raises(ValueError, match="only 0 steps"):
         breakdown(load_traces(tmp_path), skip=1000)
     assert steptrace.ENV == "ACTUATION_STEP_TRACE"

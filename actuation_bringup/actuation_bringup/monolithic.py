@@ -30,13 +30,13 @@ import numpy as np
 
 from actuation_core.assembly import assemble
 from actuation_core.coupling import ActuatorCoupling, SurfaceCoupling
-from actuation_core.cylinder import MODES
+from actuation_core.cylinder import MODES, state_readout
 from actuation_core.lti import discretize
 from actuation_core.metrics import run_metrics
 from actuation_core.params import ParameterError, default_params_file, load_section, subtree, validate
 from actuation_core.plant_fault import VALVE_JAM, PlantFault
 from eha_plant.model import FAULTS as EHA_FAULTS
-from eha_plant.model import EHAParams, eha_model, motor_current
+from eha_plant.model import EHAParams, eha_model, motor_current, motor_readout
 from eha_plant.model import with_fault as eha_with_fault
 from ha_plant.model import FAULTS as HA_FAULTS
 from ha_plant.model import HAParams, ha_model
@@ -184,9 +184,19 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
 
         x = np.zeros(nh + ne + sm.A.shape[0])
     elif coupling == "interface":
-        couplings = {key: ActuatorCoupling(m, dt, nodes) for key, m in models.items()}
+        motors = {"ha": None, "eha": motor_readout(system.eha)}
+
+        def make_couplings():  # each with the readout of its ActuatorState, as the nodes
+            return {key: ActuatorCoupling(m, dt, nodes, readout=state_readout(m, motors[key[0]]))
+                    for key, m in models.items()}
+
+        couplings = make_couplings()
         cs = SurfaceCoupling(sm, dt, nodes)
         xh, xe, xs = np.zeros(nh), np.zeros(ne), np.zeros(sm.A.shape[0])
+        # what the controller measures: the actuators' outputs (STATE_OUTPUTS), as surface_plant publishes them
+        yh = couplings["ha", "active"].outputs(xh, 0.0, 0.0)
+        ye = couplings["eha", "active"].outputs(xe, 0.0, 0.0)
+        fh_surface, fe_surface = yh[0], ye[0]
     else:
         raise ValueError(f"coupling {coupling!r}: expected 'exact' or 'interface'")
     uh = ue = load = 0.0
@@ -200,11 +210,12 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
             y = full.output(x, w)
             fh, fe, xd, vd = y[0], y[1], y[2], y[3]
             sh, se = x[:nh], x[nh:nh + ne]
+            yh = (fh, sh[0], sh[1], sh[2], uh, 0.0, 0.0)
+            ye = (fe, se[0], se[1], se[2], ue, se[3], motor_current(system.eha, se, ue))
         else:
             ch, ce = couplings["ha", mode_h], couplings["eha", mode_e]
-            fh, fe = ch.force(xh, xs[0]), ce.force(xe, xs[0])
+            fh, fe = fh_surface, fe_surface
             xd, vd = xs[0], xs[1]
-            sh, se = xh, xe
         while pending and pending[0][0] <= t + 1e-12:
             _, what, value = pending.pop(0)
             if what == "mode":
@@ -215,13 +226,13 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
             stamp, position = offers.pop(0)
             sup.fcc.offer(position, stamp, t, "monolithic", seq)
             seq += 1
-        m = Measurement(t=t, demand=0.0, ha_position=sh[0], ha_velocity=sh[1], ha_pressure=sh[2],
-                        ha_force=fh, eha_position=se[0], eha_velocity=se[1], eha_pressure=se[2], eha_force=fe,
-                        surface_position=xd, surface_velocity=vd, ha_applied_current=uh, eha_motor_speed=se[3],
-                        eha_motor_current=motor_current(system.eha, se, ue))
-        for key, value in (("t", t), ("ha_position", sh[0]), ("ha_velocity", sh[1]),
-                           ("ha_pressure", sh[2]), ("ha_force", fh), ("eha_position", se[0]),
-                           ("eha_velocity", se[1]), ("eha_pressure", se[2]), ("eha_force", fe), ("eha_motor_speed", se[3]),
+        m = Measurement(t=t, demand=0.0, ha_position=yh[1], ha_velocity=yh[2], ha_pressure=yh[3],
+                        ha_force=yh[0], eha_position=ye[1], eha_velocity=ye[2], eha_pressure=ye[3], eha_force=ye[0],
+                        surface_position=xd, surface_velocity=vd, ha_applied_current=yh[4], eha_motor_speed=ye[5],
+                        eha_motor_current=ye[6])
+        for key, value in (("t", t), ("ha_position", yh[1]), ("ha_velocity", yh[2]),
+                           ("ha_pressure", yh[3]), ("ha_force", fh), ("eha_position", ye[1]),
+                           ("eha_velocity", ye[2]), ("eha_pressure", ye[3]), ("eha_force", fe), ("eha_motor_speed", ye[5]),
                            ("surface_position", xd), ("surface_velocity", vd), ("load", load)):
             out[key][k] = value
         d = sup.step(m)  # the node also answers the last samples; the command is not applied
@@ -243,7 +254,7 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
                     if coupling == "exact":
                         full, step_map = plant(mode_h, mode_e)
                     else:
-                        couplings = {key: ActuatorCoupling(m, dt, nodes) for key, m in models.items()}
+                        couplings = make_couplings()
                         ch, ce = couplings["ha", mode_h], couplings["eha", mode_e]
         out["ha_current"][k], out["eha_voltage"][k] = d.command.ha_current, d.command.eha_voltage
         uh = d.command.ha_current if jammed is None else jammed
@@ -255,6 +266,9 @@ def simulate(system: System, controller: str = "pid", duration: float = 5.0, dt:
         else:
             mh, me = ch.interface_map(xh, xs[0]), ce.interface_map(xe, xs[0])
             sol = cs.solve(xs, mh, me, uh, ue, load)
+            yh = ch.output_map(xh, xs[0]).values(sol.positions, uh)
+            ye = ce.output_map(xe, xs[0]).values(sol.positions, ue)
+            fh_surface, fe_surface = float(sol.ha_forces[-1]), float(sol.eha_forces[-1])
             xh = ch.advance(xh, xs[0], sol.positions, uh)
             xe = ce.advance(xe, xs[0], sol.positions, ue)
             xs = sol.state

@@ -2,12 +2,16 @@
 
 Per exchange step ``[t_k, t_k + h]``:
 
-1. after finishing the previous step it publishes its state at ``t_k`` and the
-   affine map of its force over the coming step (``/<name>/interface_map``);
+1. after finishing the previous step it publishes the affine maps of its force
+   over the coming step and of its outputs at ``t_k + h`` (``/<name>/interface_map``,
+   with its outputs and state at ``t_k``);
 2. it receives its command for ``t_k`` (``/actuators/command``) and the
    surface trajectory solved by the surface (``/surface/interface_trajectory``),
    in either order;
 3. it advances its state to ``t_k + h`` and starts again at 1.
+
+It publishes no state of its own: surface_plant evaluates the output map as soon as it has solved the
+step and publishes ``/<name>/state`` at ``t_k + h`` (one message hop earlier than this node could).
 
 ``ha_plant`` and ``eha_plant`` are this node with their own model.
 
@@ -31,7 +35,7 @@ import numpy as np
 from rclpy.node import Node
 
 from actuation_core.coupling import ActuatorCoupling
-from actuation_core.cylinder import MODES
+from actuation_core.cylinder import MODES, state_readout
 from actuation_core.integrity import MAX_NODES, MAX_STEP, RUN_SPECS, finite, non_finite, refuse_start, run_text
 from actuation_core.lti import LinearModel
 from actuation_core.params import Spec
@@ -49,8 +53,9 @@ class ActuatorSpec:
     name: str                                  # "ha" or "eha"
     specs: tuple[Spec, ...]                    # physical parameters
     build: Callable[[dict], tuple[Callable[[str, PlantFault | None], LinearModel],
-                                  Callable[[np.ndarray, float], dict]]]
-    # build(values) -> (model(mode, fault or None), extra(x, u)); extra gives the additional ActuatorState fields
+                                  tuple[np.ndarray, np.ndarray] | None]]
+    # build(values) -> (model(mode, fault or None), motor); motor: the (C, D) rows of the motor speed and current
+    # in ActuatorState (actuation_core.cylinder.state_readout), None for an actuator without a motor
     command_field: str                         # field of ActuatorCommand: "ha_current" / "eha_voltage"
     faults: Mapping[str, str] = field(default_factory=dict)  # plant faults (fault.kind) -> what each does
 
@@ -73,7 +78,7 @@ class ActuatorNode(Node):
         values.update(declare_and_validate(self, fault_specs(spec.faults)))
         values.update(declare_and_validate(self, RUN_SPECS))
         self._master = values["run.master_id"]
-        self._make_model, self._extra = spec.build(values)
+        self._make_model, self._motor = spec.build(values)
         self.models = {mode: self._make_model(mode, None) for mode in MODES}
         self._fault = PlantFault(values["fault.kind"], values["fault.time"], values["fault.factor"])
         self._fault_on = False
@@ -97,9 +102,7 @@ class ActuatorNode(Node):
         self._previous_run = 0
         self._past_runs: set[int] = set()
         self._silent = ""                  # why this node takes no part in the rest of its run ("": it does)
-        self._seq_state = 0
         self._seq_map = 0
-        self._pub_state = self.create_publisher(ActuatorState, f"/{spec.name}/state", qos(f"/{spec.name}/state"))
         self._pub_map = self.create_publisher(InterfaceMap, f"/{spec.name}/interface_map",
                                               qos(f"/{spec.name}/interface_map"))
         self._pub_fault = self.create_publisher(FaultEvent, "/faults", qos("/faults"))
@@ -205,7 +208,7 @@ class ActuatorNode(Node):
             self.models = {mode: self._make_model(mode, None) for mode in MODES}
             self._couplings.clear()
         self._fault_on, self._jammed = False, None
-        self._seq_state = self._seq_map = 0
+        self._seq_map = 0
         self._k = 0
         self._t_ns = from_stamp(msg.header.stamp)
         self._gain_sent_for = None
@@ -264,24 +267,10 @@ class ActuatorNode(Node):
                                   f"controller commands the step an actuator is at): discarded, never applied")
 
     def _publish(self, next_step: float, next_nodes: int) -> None:
-        stamp = to_stamp(self._t_ns)
-        y = self.models[self.mode].output(self._x, np.array([self._u, self._xd]))
-        if next_nodes == 0 and not finite(y, self._x):  # else the map's offset, linear in the state, tells
-            self._non_finite({"state": self._x, "outputs (force, position, velocity, load pressure)": y})
-            return
-        st = self._State()
-        st.header.stamp = stamp
-        st.header.frame_id = self.spec.name
-        st.seq = self._seq_state
-        st.run_id = self.run_id
-        st.mode = self._State.MODE_DAMPING if self.mode == "damping" else self._State.MODE_ACTIVE
-        st.force, st.position, st.velocity, st.load_pressure = (float(v) for v in y[:4])
-        st.command = self._u
-        for key, value in self._extra(self._x, self._u).items():
-            setattr(st, key, value)
-        if next_nodes == 0:  # the run is over
-            self._pub_state.publish(st)
-            self._seq_state += 1
+        """The map of the step starting now (the run's end: nothing, surface_plant publishes the final state)."""
+        if next_nodes == 0:  # the run is over; else the map's offsets, affine in the state, tell
+            if not finite(self._x):
+                self._non_finite({"state": self._x})
             return
         if not self._fault_on and self._fault.due(self._t_ns):
             self._inject_fault()
@@ -293,11 +282,13 @@ class ActuatorNode(Node):
         c = self._couplings.get(key)
         if c is None:
             try:
-                c = ActuatorCoupling(self.models[self.mode], next_step, int(next_nodes))
                 model = self.models[self.mode]
-                why = None if finite(c.surface_gain.ravel(), c.command_gain, model.C.ravel(), model.D.ravel()) \
+                c = ActuatorCoupling(model, next_step, int(next_nodes), readout=state_readout(model, self._motor))
+                why = None if finite(c.surface_gain.ravel(), c.command_gain, c.output_surface_gain.ravel(),
+                                     c.output_command_gain) \
                     else non_finite({"surface_gain": c.surface_gain.ravel(), "command_gain": c.command_gain,
-                                     "output matrix C": model.C.ravel(), "feed-through D": model.D.ravel()})
+                                     "output_surface_gain": c.output_surface_gain.ravel(),
+                                     "output_command_gain": c.output_command_gain})
             except (ValueError, np.linalg.LinAlgError) as exc:
                 why = str(exc)
             if why is not None:  # checked once per model and step: the per-step check then covers the state
@@ -305,21 +296,19 @@ class ActuatorNode(Node):
                 return
             self._couplings[key] = c
         self._coupling = c
-        imap = c.interface_map(self._x, self._xd)
+        imap, omap = c.interface_map(self._x, self._xd), c.output_map(self._x, self._xd)
         if self._jammed is not None:  # the surface solves with the command sent: fold the held one in
-            imap = imap.with_command_held(self._jammed)
+            imap, omap = imap.with_command_held(self._jammed), omap.with_command_held(self._jammed)
+        start = c.outputs(self._x, self._xd, self._u)
         send_gain = c is not self._gain_sent_for  # constant for a given model and step: sent when it changes
-        if not math.isfinite(imap.force_start + float(imap.offset.sum())):  # affine in the state: covers it
-            self._non_finite({"force_start": imap.force_start, "offset": imap.offset, "state": self._x,
-                              "command_gain": imap.command_gain},
+        if not math.isfinite(imap.force_start + float(imap.offset.sum()) + float(omap.offset.sum())
+                             + float(start.sum())):  # affine in the state: covers it
+            self._non_finite({"force_start": imap.force_start, "offset": imap.offset, "output_offset": omap.offset,
+                              "output_start": start, "state": self._x, "command_gain": imap.command_gain},
                              f"the interface map of the step of {next_step:g} s with {next_nodes} nodes")
             return
-        self._pub_state.publish(st)
-        self._seq_state += 1
-        if self.trace is not None:
-            self.trace.mark("out", self._k)
         m = self._Map()
-        m.header.stamp = stamp
+        m.header.stamp = to_stamp(self._t_ns)
         m.header.frame_id = self.spec.name
         m.seq = self._seq_map
         m.run_id = self.run_id
@@ -329,14 +318,18 @@ class ActuatorNode(Node):
         m.offset = float_array(imap.offset)
         if send_gain:
             m.surface_gain = float_array(imap.surface_gain)
+            m.output_surface_gain = float_array(omap.surface_gain)
             self._gain_sent_for = c
         m.command_gain = float_array(imap.command_gain)
         m.mode = self._State.MODE_DAMPING if self.mode == "damping" else self._State.MODE_ACTIVE
+        m.output_start = float_array(start)
+        m.output_offset = float_array(omap.offset)
+        m.output_command_gain = float_array(omap.command_gain)
         m.state = float_array(self._x)
         self._pub_map.publish(m)
         self._seq_map += 1
         if self.trace is not None:
-            self.trace.mark("map", self._k)
+            self.trace.mark("out", self._k)
 
     def _non_finite(self, named: dict, what: str = "the model") -> None:
         """This node's own physics gave a non-finite value: report it (the master fails the run), stay silent."""

@@ -15,6 +15,13 @@ with ``M`` node instants ``t_j = t0 + j h / M``:
 3. each actuator advances its state with that surface trajectory
    (:meth:`ActuatorCoupling.advance`).
 
+Each actuator also sends the affine map of its *outputs at the end of the step*
+(:meth:`ActuatorCoupling.output_map`: the same unknowns, the same exactness), so
+that whoever holds the solved surface trajectory and the command has the
+actuator's outputs at ``t0 + h`` at once (:meth:`OutputMap.values`), without
+waiting for the actuator to advance: the surface publishes them, which cuts the
+exchange to two sequential message hops per step.
+
 Each side integrates its own equations exactly for piecewise-linear interface
 signals, so the only approximation is the piecewise-linear interpolation of
 the interface variables between nodes; the error falls as ``(h/M)^2`` (see
@@ -30,7 +37,7 @@ import numpy as np
 
 from actuation_core.lti import LinearModel, discretize
 
-__all__ = ["InterfaceMap", "ActuatorCoupling", "SurfaceCoupling", "SurfaceSolution"]
+__all__ = ["InterfaceMap", "OutputMap", "ActuatorCoupling", "SurfaceCoupling", "SurfaceSolution"]
 
 
 @dataclass(frozen=True)
@@ -49,6 +56,26 @@ class InterfaceMap:
         """The map of an actuator that applies ``u`` whatever it is sent (a jammed servo valve)."""
         return InterfaceMap(self.force_start, self.offset + self.command_gain * u, self.surface_gain,
                             np.zeros_like(self.command_gain))
+
+
+@dataclass(frozen=True)
+class OutputMap:
+    """``y = offset + surface_gain @ x_d[1:] + command_gain * u``: an actuator's outputs at the end of a step.
+
+    ``surface_gain`` is ``(K, M)``, ``offset`` and ``command_gain`` are ``(K,)`` for the ``K`` outputs of the
+    actuator's readout (:class:`ActuatorCoupling`).
+    """
+
+    offset: np.ndarray
+    surface_gain: np.ndarray
+    command_gain: np.ndarray
+
+    def values(self, xd_nodes: np.ndarray, u: float) -> np.ndarray:
+        return self.offset + self.surface_gain @ xd_nodes + self.command_gain * u
+
+    def with_command_held(self, u: float) -> "OutputMap":
+        """The map of an actuator that applies ``u`` whatever it is sent (a jammed servo valve)."""
+        return OutputMap(self.offset + self.command_gain * u, self.surface_gain, np.zeros_like(self.command_gain))
 
 
 def _affine_propagation(model: LinearModel, dt: float, nodes: int, fixed_inputs: tuple[int, ...]):
@@ -96,9 +123,13 @@ class ActuatorCoupling:
         Exchange step [s].
     nodes : int
         Number of interface nodes M per step.
+    readout : (ndarray, ndarray), optional
+        ``(C_y, D_y)``, ``(K, n)`` and ``(K, 2)``: the outputs ``y = C_y x + D_y (command, surface_position)``
+        that :meth:`outputs` and :meth:`output_map` give; the model's own ``(C, D)`` by default.
     """
 
-    def __init__(self, model: LinearModel, dt: float, nodes: int):
+    def __init__(self, model: LinearModel, dt: float, nodes: int,
+                 readout: tuple[np.ndarray, np.ndarray] | None = None):
         if nodes < 1:
             raise ValueError(f"interface nodes = {nodes} must be >= 1")
         self.model, self.dt, self.nodes = model, dt, nodes
@@ -120,6 +151,14 @@ class ActuatorCoupling:
         self._x_end_xd = end[:, xd.start + 1:xd.stop]
         self._x_end_u = end[:, layout[0].start]
         self._c_f, self._d_f = c_f, d_f
+        c_y, d_y = (model.C, model.D) if readout is None else (np.asarray(readout[0]), np.asarray(readout[1]))
+        self._c_y, self._d_y = c_y, d_y
+        self._y_x0 = c_y @ self._x_end                 # (K, n)
+        self._y_xd0 = c_y @ self._x_end_xd0            # (K,)
+        y_xd = c_y @ self._x_end_xd                    # (K, M): the feed-through acts at the last node
+        y_xd[:, -1] += d_y[:, 1]
+        self.output_surface_gain = y_xd
+        self.output_command_gain = c_y @ self._x_end_u + d_y[:, 0]
 
     def force(self, x: np.ndarray, xd: float) -> float:
         """Force on the surface [N] for actuator state ``x`` and surface position ``xd``."""
@@ -130,6 +169,15 @@ class ActuatorCoupling:
         return InterfaceMap(force_start=self.force(x0, xd0),
                             offset=self._x0_to_force @ x0 + self._xd0_to_force * xd0,
                             surface_gain=self.surface_gain, command_gain=self.command_gain)
+
+    def outputs(self, x: np.ndarray, xd: float, u: float) -> np.ndarray:
+        """The readout's outputs for state ``x``, surface position ``xd`` and command ``u`` (held up to now)."""
+        return self._c_y @ x + self._d_y[:, 0] * u + self._d_y[:, 1] * xd
+
+    def output_map(self, x0: np.ndarray, xd0: float) -> OutputMap:
+        """The affine map of the outputs at the end of the step starting from ``x0`` with surface at ``xd0``."""
+        return OutputMap(offset=self._y_x0 @ x0 + self._y_xd0 * xd0, surface_gain=self.output_surface_gain,
+                         command_gain=self.output_command_gain)
 
     def advance(self, x0: np.ndarray, xd0: float, xd_nodes: np.ndarray, u: float) -> np.ndarray:
         """State at the end of the step, given the surface positions at nodes 1..M and the command."""

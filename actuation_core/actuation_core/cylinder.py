@@ -17,7 +17,7 @@ import numpy as np
 
 from actuation_core.params import Spec, non_negative, positive
 
-__all__ = ["CYLINDER_SPECS", "Cylinder", "OUTPUTS", "cylinder_matrices"]
+__all__ = ["CYLINDER_SPECS", "Cylinder", "OUTPUTS", "STATE_OUTPUTS", "cylinder_matrices", "state_readout"]
 
 CYLINDER_SPECS: tuple[Spec, ...] = (
     Spec("cylinder.area", "m^2", "piston area A", low=1e-6, high=1.0),
@@ -37,6 +37,25 @@ CYLINDER_SPECS: tuple[Spec, ...] = (
 MODES = ("active", "damping")
 
 OUTPUTS = ("force", "position", "velocity", "load_pressure")
+
+#: what an actuator reports of itself (interfaces/msg/ActuatorState, in this order): the model's outputs, the
+#: command applied over the step, the EHA motor's speed and current (0 for the HA)
+STATE_OUTPUTS = OUTPUTS + ("command", "motor_speed", "motor_current")
+
+
+def state_readout(model, motor: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(C_y, D_y)`` of :data:`STATE_OUTPUTS` for an actuator ``model`` (inputs ``(command, surface_position)``).
+
+    ``motor``: the ``(2, n)`` and ``(2, 2)`` rows of the motor speed and current (the EHA's); zero without.
+    """
+    n = model.A.shape[0]
+    c = np.zeros((len(STATE_OUTPUTS), n))
+    d = np.zeros((len(STATE_OUTPUTS), 2))
+    c[:len(OUTPUTS)], d[:len(OUTPUTS)] = model.C[:len(OUTPUTS)], model.D[:len(OUTPUTS)]
+    d[len(OUTPUTS), 0] = 1.0
+    if motor is not None:
+        c[len(OUTPUTS) + 1:], d[len(OUTPUTS) + 1:] = motor
+    return c, d
 
 
 @dataclass(frozen=True)

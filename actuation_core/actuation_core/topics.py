@@ -41,12 +41,11 @@ class Topic:
     sequenced: bool = True  # carries a seq field incremented by one per message
     deadline: float = 0.0   # offered/requested DDS deadline [s of wall-clock time]; 0: none
     lease: float = 0.0      # DDS liveliness lease (automatic) [s]; 0: none
-    also_by: tuple[str, ...] = ()  # other nodes that may publish on it (surface_plant's stand-in for a lost actuator)
 
     @property
     def publishers(self) -> tuple[str, ...]:
         """Every node that may publish on the topic (one endpoint each); any other publisher is foreign."""
-        return (self.publisher, *self.also_by)
+        return (self.publisher,)
 
     @property
     def type_module(self) -> tuple[str, str]:
@@ -58,12 +57,12 @@ class Topic:
 TOPICS: tuple[Topic, ...] = (
     Topic("/clock", "rosgraph_msgs/msg/Clock", "surface_plant", "once per exchange step",
           "simulation time; the time base of every node (use_sim_time)", sequenced=False),
-    Topic("/ha/state", "interfaces/msg/ActuatorState", "ha_plant", "once per exchange step",
-          "HA rod position, velocity, load pressure, force, applied current", deadline=0.25, lease=1.0,
-          also_by=("surface_plant",)),
-    Topic("/eha/state", "interfaces/msg/ActuatorState", "eha_plant", "once per exchange step",
-          "EHA rod position, velocity, load pressure, force, applied voltage, motor speed", deadline=0.25, lease=1.0,
-          also_by=("surface_plant",)),
+    Topic("/ha/state", "interfaces/msg/ActuatorState", "surface_plant", "once per exchange step",
+          "HA rod position, velocity, load pressure, force, applied current (from ha_plant's output map, or the "
+          "stand-in's)", deadline=0.25, lease=1.0),
+    Topic("/eha/state", "interfaces/msg/ActuatorState", "surface_plant", "once per exchange step",
+          "EHA rod position, velocity, load pressure, force, applied voltage, motor speed and current (from "
+          "eha_plant's output map, or the stand-in's)", deadline=0.25, lease=1.0),
     Topic("/surface/state", "interfaces/msg/SurfaceState", "surface_plant", "once per exchange step",
           "surface position, velocity, acceleration, load, both forces and the force fighting"),
     Topic("/surface/load", "interfaces/msg/Load", "surface_plant", "once per exchange step",
@@ -73,9 +72,10 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/controller/state", "interfaces/msg/ControllerState", "sync_controller", "once per control period",
           "demand, reference trajectory and every controller component"),
     Topic("/ha/interface_map", "interfaces/msg/InterfaceMap", "ha_plant", "once per exchange step",
-          "coupling: HA force at the step's nodes as an affine map of surface position and command"),
+          "coupling: HA force at the step's nodes and HA state at the step's end as affine maps of surface "
+          "position and command"),
     Topic("/eha/interface_map", "interfaces/msg/InterfaceMap", "eha_plant", "once per exchange step",
-          "coupling: EHA force map"),
+          "coupling: EHA force and state maps"),
     Topic("/surface/interface_trajectory", "interfaces/msg/InterfaceTrajectory", "surface_plant",
           "once per exchange step", "coupling: solved surface positions at the step's nodes"),
     Topic("/sim/status", "interfaces/msg/SimStatus", "surface_plant", "1 Hz wall clock and on change",

@@ -24,7 +24,7 @@ from actuation_core.cylinder import CYLINDER_SPECS, OUTPUTS, Cylinder, cylinder_
 from actuation_core.lti import LinearModel
 from actuation_core.params import Spec, non_negative, positive, validate
 
-__all__ = ["SPECS", "FAULTS", "EHAParams", "eha_model", "with_fault"]
+__all__ = ["SPECS", "FAULTS", "EHAParams", "eha_model", "motor_readout", "with_fault"]
 
 SPECS: tuple[Spec, ...] = (
     Spec("motor.inductance", "H", "armature inductance L_e", low=1e-6, high=10.0),
@@ -112,6 +112,20 @@ def eha_model(p: EHAParams, mode: str = "active") -> LinearModel:
     D = np.zeros((len(OUTPUTS), 2))
     D[:, 1] = d_xd
     return LinearModel(a, b, C, D, states=states, inputs=("motor_voltage", "surface_position"), outputs=OUTPUTS)
+
+
+def motor_readout(p: EHAParams) -> tuple[np.ndarray, np.ndarray]:
+    """Rows ``(C, D)`` of the motor speed and armature current, linear in the state and ``(voltage, x_d)``
+    (the current is a state when the inductance is modelled, else ``(voltage - K_e omega) / R_e``)."""
+    n = 5 if p.model_inductance else 4
+    c, d = np.zeros((2, n)), np.zeros((2, 2))
+    c[0, 3] = 1.0
+    if p.model_inductance:
+        c[1, 4] = 1.0
+    else:
+        c[1, 3] = -p.K_e / p.R_e
+        d[1, 0] = 1.0 / p.R_e
+    return c, d
 
 
 def motor_current(p: EHAParams, x: np.ndarray, voltage: float) -> float:

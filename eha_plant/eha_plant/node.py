@@ -5,13 +5,13 @@ import sys
 
 from actuation_core.actuator_node import ActuatorNode, ActuatorSpec
 from actuation_core.ros import run
-from eha_plant.model import FAULTS, SPECS, EHAParams, eha_model, motor_current, with_fault
+from eha_plant.model import FAULTS, SPECS, EHAParams, eha_model, motor_readout, with_fault
 
 
 def _build(values):
     p = EHAParams.from_values(values)
-    return (lambda mode, fault: eha_model(with_fault(p, fault.kind, fault.factor) if fault else p, mode)), (
-        lambda x, u: {"motor_speed": float(x[3]), "motor_current": motor_current(p, x, u)})
+    return (lambda mode, fault: eha_model(with_fault(p, fault.kind, fault.factor) if fault else p, mode)), \
+        motor_readout(p)
 
 
 SPEC = ActuatorSpec(name="eha", specs=SPECS, build=_build, command_field="eha_voltage", faults=FAULTS)

@@ -10,8 +10,7 @@ from ha_plant.model import FAULTS, SPECS, HAParams, ha_model, with_fault
 
 def _build(values):
     p = HAParams.from_values(values)
-    return (lambda mode, fault: ha_model(with_fault(p, fault.kind, fault.factor) if fault else p, mode)), \
-        (lambda x, u: {})
+    return (lambda mode, fault: ha_model(with_fault(p, fault.kind, fault.factor) if fault else p, mode)), None
 
 
 SPEC = ActuatorSpec(name="ha", specs=SPECS, build=_build, command_field="ha_current", faults=FAULTS)

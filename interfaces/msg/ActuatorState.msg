@@ -1,5 +1,6 @@
 # State of one actuator (HA or EHA) at the end of a simulation step.
-# Published by ha_plant on /ha/state and by eha_plant on /eha/state.
+# Published by surface_plant on /ha/state and /eha/state, evaluated from the actuator's output map
+# (InterfaceMap) as soon as the step is solved; by its stand-in model (mode FAILED) for a lost actuator.
 
 uint8 MODE_ACTIVE=0      # actuator follows its command
 uint8 MODE_DAMPING=1     # cylinder bypassed: acts as a viscous damper (passive)

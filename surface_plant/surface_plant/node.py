@@ -30,7 +30,8 @@ import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from actuation_core.coupling import InterfaceMap, SurfaceCoupling
+from actuation_core.coupling import InterfaceMap, OutputMap, SurfaceCoupling
+from actuation_core.cylinder import STATE_OUTPUTS
 from actuation_core.steptrace import StepTrace
 from actuation_core.pacing import LAG_POLICIES, LagPolicy, RealtimePacer, StepStats
 from actuation_core.integrity import MAX_NODES, MAX_STEP, RUN_SPECS, new_master_id, new_run_id, non_finite, run_text
@@ -38,7 +39,7 @@ from actuation_core.params import MAX_SIM_TIME, Spec, positive
 from actuation_core.ros import (Guard, declare_and_validate, float_array, from_stamp, missing_lockstep_peers, qos, run,
                                to_stamp)
 from surface_plant.loads import LOAD_SPECS, LoadProfile
-from eha_plant.model import SPECS as EHA_SPECS, EHAParams, eha_model
+from eha_plant.model import SPECS as EHA_SPECS, EHAParams, eha_model, motor_readout
 from ha_plant.model import SPECS as HA_SPECS, HAParams, ha_model
 from surface_plant.model import SPECS, SurfaceParams, surface_model
 from surface_plant.substitute import Substitute
@@ -97,6 +98,7 @@ class SurfaceNode(Node):
         hp = HAParams.from_values(declare_and_validate(self, HA_SPECS, prefix="ha."))
         ep = EHAParams.from_values(declare_and_validate(self, EHA_SPECS, prefix="eha."))
         self.actuator_models = {"ha": lambda mode: ha_model(hp, mode), "eha": lambda mode: eha_model(ep, mode)}
+        self.actuator_motors = {"ha": None, "eha": motor_readout(ep)}
         self.peer_timeout = v["sim.peer_timeout"]
         self.params = SurfaceParams.from_values(v)
         self.load = LoadProfile.from_values(v)
@@ -131,7 +133,9 @@ class SurfaceNode(Node):
         self.pub_status = self.create_publisher(SimStatus, "/sim/status", qos("/sim/status"))
         self.pub_fault = self.create_publisher(FaultEvent, "/faults", qos("/faults"))
         self.guard = Guard(self, FaultEvent, self.pub_fault, lambda: self.k * self.h_ns)
-        self.pub_standin: dict[str, object] = {}
+        # the actuators' states, evaluated from their output maps as soon as a step is solved (or the stand-in's)
+        self.pub_astate = {w: self.create_publisher(ActuatorState, f"/{w}/state", qos(f"/{w}/state"))
+                           for w in ("ha", "eha")}
         self._map_subs = {
             "ha": self.create_subscription(MapMsg, "/ha/interface_map", lambda m: self._on_map("ha", m),
                                            qos("/ha/interface_map")),
@@ -200,6 +204,7 @@ class SurfaceNode(Node):
         self.substitutes: dict[str, Substitute] = {}
         self.stood_in: list[str] = []            # in the order they were taken over, sent in every trajectory
         self.gains: dict[str, np.ndarray] = {}
+        self.output_gains: dict[str, np.ndarray] = {}
         self.last_step: dict[str, object] = {}   # what a substitute needs of the last solved step
 
     def _running(self) -> bool:
@@ -325,10 +330,13 @@ class SurfaceNode(Node):
             self.guard.ignore(topic, f"{who}_plant's late maps after surface_plant stood in for it")
             return
         if not math.isfinite(msg.force_start + sum(msg.offset) + sum(msg.command_gain) + sum(msg.surface_gain)
-                             + sum(msg.state)):
+                             + sum(msg.state) + sum(msg.output_start) + sum(msg.output_offset)
+                             + sum(msg.output_surface_gain) + sum(msg.output_command_gain)):
             what = non_finite({"force_start": msg.force_start, "offset": msg.offset,
                                "command_gain": msg.command_gain, "surface_gain": msg.surface_gain,
-                               "state": msg.state})
+                               "state": msg.state, "output_start": msg.output_start, "output_offset": msg.output_offset,
+                               "output_surface_gain": msg.output_surface_gain,
+                               "output_command_gain": msg.output_command_gain})
             self.guard.reject(topic, "not finite", f"{what} in the map stamped "
                               f"{from_stamp(msg.header.stamp) * 1e-9:.6f} s; discarded, the exchange waits for a "
                               f"finite map of the step")
@@ -336,19 +344,25 @@ class SurfaceNode(Node):
         t_ns = from_stamp(msg.header.stamp)
         if not self._this_step(topic, msg, t_ns):
             return
-        gains = len(msg.surface_gain)
+        gains, outputs, ogains = len(msg.surface_gain), len(STATE_OUTPUTS), len(msg.output_surface_gain)
         if msg.nodes != self.nodes or abs(msg.step - self.h) > 1e-12 or len(msg.offset) != self.nodes \
                 or len(msg.command_gain) != self.nodes or gains not in (0, self.nodes * self.nodes) \
-                or (not gains and who not in self.gains):
+                or (not gains and who not in self.gains) or ogains != (gains and outputs * self.nodes) \
+                or not len(msg.output_start) == len(msg.output_offset) == len(msg.output_command_gain) == outputs:
             self.guard.reject(topic, "wrong layout", f"M = {msg.nodes}, step {msg.step} s, {len(msg.offset)} "
-                              f"offsets, {len(msg.command_gain)} command gains, {gains} surface gains; the exchange "
-                              f"runs M = {self.nodes}, step {self.h} s ({self.nodes * self.nodes} surface gains in "
-                              f"an actuator's first map)")
+                              f"offsets, {len(msg.command_gain)} command gains, {gains} surface gains, "
+                              f"{len(msg.output_start)}/{len(msg.output_offset)}/{len(msg.output_command_gain)}/{ogains} "
+                              f"output start/offsets/command gains/surface gains; the exchange runs M = {self.nodes}, "
+                              f"step {self.h} s ({self.nodes * self.nodes} surface gains and {outputs * self.nodes} "
+                              f"output surface gains in an actuator's first map, none or as many in the next ones; "
+                              f"{outputs} outputs: {', '.join(STATE_OUTPUTS)})")
             return
         if who in self.maps:
             self.guard.reject(topic, "duplicate", f"a second map for the step starting at {t_ns * 1e-9:.6f} s")
             return
         self.maps[who] = msg
+        if self.k == 0:  # the run's first state of this actuator (later ones: from the solved step's output map)
+            self._publish_actuator_state(who, msg.output_start, msg.mode)
         self._try_step()
 
     def _on_command(self, msg) -> None:
@@ -415,16 +429,18 @@ class SurfaceNode(Node):
         for w, sub in self.substitutes.items():
             sub.advance(xd0, sol.positions)
         self.force_h, self.force_e = float(sol.ha_forces[-1]), float(sol.eha_forces[-1])
+        outputs = {w: self.substitutes[w].state_outputs(float(sol.positions[-1])) if w in self.substitutes
+                   else self._as_output_map(w, msgs[w]).values(sol.positions, uh if w == "ha" else ue)
+                   for w in ("ha", "eha")}
         self.k += 1
         self.last_progress = time.monotonic()
         self.step_stats.add(self.last_progress - self.step_begun)
         lag = self.pacer.hold(self.k) if self.pacing == "realtime" else 0.0
         final = self.k >= self.steps
         self._publish_time_and_state(self.k * self.h_ns, sol.positions, next_nodes=0 if final else self.nodes,
-                                     load=load)
+                                     load=load, outputs=outputs,
+                                     modes={w: None if w in self.substitutes else msgs[w].mode for w in outputs})
         self.step_begun = time.monotonic()
-        for w in self.substitutes:
-            self._publish_standin_state(w)
         if self.pacing == "realtime" and self._check_lag(lag):
             return
         if final:
@@ -469,8 +485,8 @@ class SurfaceNode(Node):
         return True
 
     def _publish_time_and_state(self, t_ns: int, positions: np.ndarray, next_nodes: int, start: bool = False,
-                                load: float = 0.0) -> None:
-        # critical path first: the actuators wait for the trajectory, the controller for the state
+                                load: float = 0.0, outputs: dict | None = None, modes: dict | None = None) -> None:
+        # critical path first: the actuators wait for the trajectory, the controller for the three states
         stamp = to_stamp(t_ns)
         tr = self._msgs["traj"]()
         tr.header.stamp = stamp
@@ -486,6 +502,8 @@ class SurfaceNode(Node):
         self.pub_traj.publish(tr)
         if self.trace is not None:
             self.trace.mark("out", self.k)
+        for w, y in (outputs or {}).items():
+            self._publish_actuator_state(w, y, modes[w])
         st = self._msgs["state"]()
         st.header.stamp = stamp
         st.seq = self.k
@@ -508,6 +526,25 @@ class SurfaceNode(Node):
             lm.force = self.load.step_value(t_ns * 1e-9, self.h)
             lm.profile = self.load.profile
             self.pub_load.publish(lm)
+
+    def _publish_actuator_state(self, w: str, y, mode: int | None) -> None:
+        """``/<w>/state`` at the current step from the outputs ``y`` (STATE_OUTPUTS); mode None: a stand-in's."""
+        st = self._msgs["astate"]()
+        st.header.stamp = to_stamp(self.k * self.h_ns)
+        st.header.frame_id = w
+        st.seq = self.k
+        st.run_id = self.run_id
+        st.mode = st.MODE_FAILED if mode is None else mode
+        st.force, st.position, st.velocity, st.load_pressure, st.command, st.motor_speed, st.motor_current = \
+            (float(v) for v in y)
+        self.pub_astate[w].publish(st)
+
+    def _as_output_map(self, who: str, msg) -> OutputMap:
+        """The output map of a message; an empty output_surface_gain repeats the actuator's previous one."""
+        if len(msg.output_surface_gain):
+            self.output_gains[who] = np.asarray(msg.output_surface_gain).reshape(len(STATE_OUTPUTS), self.nodes)
+        return OutputMap(offset=np.asarray(msg.output_offset), surface_gain=self.output_gains[who],
+                         command_gain=np.asarray(msg.output_command_gain))
 
     def _as_map(self, who: str, msg) -> InterfaceMap:
         """The coupling map of a message; an empty surface_gain repeats the actuator's previous one."""
@@ -534,7 +571,7 @@ class SurfaceNode(Node):
             mode = "damping" if last.mode == self._msgs["astate"].MODE_DAMPING else "active"
             self.substitutes[w] = Substitute(self.actuator_models[w], self.h, self.nodes, np.asarray(last.state),
                                              mode, self.last_step["xd0"], self.last_step["positions"],
-                                             self.last_step["u"][w])
+                                             self.last_step["u"][w], self.actuator_motors[w])
             self.stood_in.append(w)
             alive = w + "_plant" in self.get_node_names()
             why = (f"{w}_plant sent no force map for t = {t_ns * 1e-9:.3f} s within {self.peer_timeout:g} s "
@@ -544,30 +581,8 @@ class SurfaceNode(Node):
             self.get_logger().error(why)
             self.message = why
             self.guard.fault("actuator_lost", f"{w}_plant", why, self._Fault.SEVERITY_DEGRADED)
-            self.pub_standin[w] = self.pub_standin.get(w) or self.create_publisher(
-                self._msgs["astate"], f"/{w}/state", qos(f"/{w}/state"))
-            self._publish_standin_state(w)
         self._publish_status()
         self._try_step()
-
-    def _publish_standin_state(self, w: str) -> None:
-        sub = self.substitutes[w]
-        xd = float(self.xs[0])
-        y = sub.outputs(xd)
-        st = self._msgs["astate"]()
-        st.header.stamp = to_stamp(self.k * self.h_ns)
-        st.header.frame_id = w
-        st.seq = self.k
-        st.run_id = self.run_id
-        st.mode = st.MODE_FAILED
-        st.force, st.position, st.velocity, st.load_pressure = (float(v) for v in y[:4])
-        if w == "eha":
-            st.motor_speed = float(sub.x[3])
-        self.pub_standin[w].publish(st)
-        if w == "ha":
-            self.force_h = st.force
-        else:
-            self.force_e = st.force
 
     # -- status -----------------------------------------------------------------------------------
     def _rtf(self) -> float:

@@ -15,6 +15,7 @@ from typing import Callable
 import numpy as np
 
 from actuation_core.coupling import ActuatorCoupling, InterfaceMap
+from actuation_core.cylinder import state_readout
 from actuation_core.lti import LinearModel
 
 __all__ = ["Substitute"]
@@ -34,14 +35,17 @@ class Substitute:
     xd0, positions, command : float, ndarray, float
         Surface position at the start of that step, the surface positions solved at its nodes, and the
         command the actuator held over it.
+    motor : (ndarray, ndarray), optional
+        The actuator's motor rows of :func:`actuation_core.cylinder.state_readout` (the EHA's).
     """
 
     def __init__(self, model: Callable[[str], LinearModel], h: float, nodes: int, last_state: np.ndarray,
-                 last_mode: str, xd0: float, positions: np.ndarray, command: float):
+                 last_mode: str, xd0: float, positions: np.ndarray, command: float,
+                 motor: tuple[np.ndarray, np.ndarray] | None = None):
         finish = ActuatorCoupling(model(last_mode), h, nodes)
         self.x = finish.advance(np.asarray(last_state, dtype=float), xd0, positions, command)
         self.model = model("damping")
-        self.coupling = ActuatorCoupling(self.model, h, nodes)
+        self.coupling = ActuatorCoupling(self.model, h, nodes, readout=state_readout(self.model, motor))
 
     def interface_map(self, xd0: float) -> InterfaceMap:
         return self.coupling.interface_map(self.x, xd0)
@@ -49,6 +53,6 @@ class Substitute:
     def advance(self, xd0: float, positions: np.ndarray) -> None:
         self.x = self.coupling.advance(self.x, xd0, positions, 0.0)
 
-    def outputs(self, xd: float) -> np.ndarray:
-        """``(force, position, velocity, load_pressure)`` at surface position ``xd``."""
-        return self.model.output(self.x, np.array([0.0, xd]))
+    def state_outputs(self, xd: float) -> np.ndarray:
+        """:data:`~actuation_core.cylinder.STATE_OUTPUTS` at surface position ``xd`` (no command: passive)."""
+        return self.coupling.outputs(self.x, xd, 0.0)

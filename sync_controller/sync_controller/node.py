@@ -1,7 +1,8 @@
 """sync_controller: the controller node, closing the loop over topics at a fixed rate.
 
 Each control step it waits for the samples of both actuators and of the
-surface at ``t_k`` (``/ha/state``, ``/eha/state``, ``/surface/state``),
+surface at ``t_k`` (``/ha/state``, ``/eha/state``, ``/surface/state``, all three published by
+surface_plant as soon as it has solved the step: the actuators' from their output maps),
 computes the commands of the selected controller and publishes them on
 ``/actuators/command`` (held over ``[t_k, t_k + 1/control_rate)``) together
 with every component on ``/controller/state``.
@@ -379,12 +380,14 @@ class ControllerNode(Node):
             self._status_soon()
             self.get_logger().warn(f"{key}_plant: no /{key}/state sample for {by_name(f'/{key}/state').deadline:g} s "
                                    f"of wall-clock time (DDS deadline missed {event.total_count} times): the "
-                                   f"lock-step waits for it")
+                                   f"lock-step waits for it (surface_plant publishes it once it has {key}_plant's "
+                                   f"map and the command)")
 
     def _on_liveliness(self, key: str, event) -> None:
         """Diagnostics only, like :meth:`_on_deadline`."""
         if event.alive_count == 0 and event.not_alive_count_change > 0:
-            self.get_logger().warn(f"{key}_plant lost its DDS liveliness (lease expired): its process may be gone")
+            self.get_logger().warn(f"/{key}/state lost its DDS liveliness (lease expired): its publisher, "
+                                   f"surface_plant, may be gone")
             self.silent.add(key)
 
     def _on_incompatible_type(self, event=None, who: str = "a publisher") -> None:
