@@ -4,8 +4,10 @@
 exponential over each control step, inputs held): the yardstick for the
 distributed run. ``coupling="interface"`` runs the very code the nodes run
 (:mod:`actuation_core.coupling`: actuator maps, surface solve, actuator
-advance) in one process, without DDS; the distributed run must equal it to
-the last bit, and its distance to ``exact`` is the coupling error.
+advance, and the controller's samples of the actuators evaluated from their
+output maps, as surface_plant publishes them) in one process, without DDS;
+the distributed run must equal it to the last bit, and its distance to
+``exact`` is the coupling error.
 
 Samples follow the distributed run: plant outputs at ``t_k = k h``,
 ``k = 0..N``; the command computed from the samples at ``t_k`` is held over

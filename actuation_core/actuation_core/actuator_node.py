@@ -18,9 +18,11 @@ step and publishes ``/<name>/state`` at ``t_k + h`` (one message hop earlier tha
 Run integrity (:mod:`actuation_core.integrity`): the node adopts the run id of a start message
 (``InterfaceTrajectory`` with nodes = 0) it may accept, and then takes only that run's trajectory and
 command for the step it is at (stamp, seq), once, with finite values; anything else is rejected and
-reported (``actuation_core.ros.Guard``). A command stamped ahead of the step is held back, never used:
-commands are sent for the step the actuator is at, so one that arrives early is reported when the
-actuator reaches its step (or the run ends), unless the node was stood in for meanwhile. Once a
+reported (``actuation_core.ros.Guard``). The command of the next step may come before this node has
+advanced (the controller has the states at ``t_k + h`` from surface_plant as soon as the step is solved):
+it is kept, once, and applied in that step. A command stamped further ahead is held back, never used,
+and reported when the actuator reaches its step (or the run ends), unless the node was stood in for
+meanwhile. Once a
 trajectory names this actuator in ``stood_in``, or its own physics gives a non-finite value (reported
 on ``/faults`` as ``non_finite``, which makes the master fail the run), the node stays silent until
 the next run starts.
@@ -96,6 +98,7 @@ class ActuatorNode(Node):
         self._k = 0                        # index (seq) of the current step
         self._u = 0.0                      # last applied command
         self._command: tuple[float, str] | None = None   # command of the current step
+        self._early: tuple[float, str] | None = None     # command of the next step, come before this node advanced
         self._ahead: dict[int, int] = {}   # stamp -> count of commands stamped ahead of the step, held back
         self._trajectory = None
         self.run_id = 0
@@ -135,6 +138,15 @@ class ActuatorNode(Node):
                               f"{self.spec.name}_mode {mode_code}")
             return
         t_ns = from_stamp(msg.header.stamp)
+        command = (float(value), MODES[1] if mode_code == self._State.MODE_DAMPING else MODES[0])
+        if t_ns > self._t_ns and self._coupling is not None and msg.seq == self._k + 1 \
+                and t_ns == self._t_ns + round(self._coupling.dt * 1e9):
+            if self._early is not None:
+                self.guard.reject(topic, "duplicate", f"a second command for the step starting at "
+                                  f"{t_ns * 1e-9:.6f} s (seq {msg.seq}), the next one of this actuator")
+                return
+            self._early = command  # the next step's, sent once the surface had solved this one: applied there
+            return
         if t_ns > self._t_ns:  # never sent for a step this node has not reached: held back, reported there
             if len(self._ahead) >= self.AHEAD_LIMIT:
                 self.guard.reject(topic, "stamp ahead of the step", f"stamp {t_ns * 1e-9:.6f} s while this actuator "
@@ -148,7 +160,7 @@ class ActuatorNode(Node):
             self.guard.reject(topic, reason, f"stamp {t_ns * 1e-9:.6f} s, seq {msg.seq}; this actuator is at the "
                               f"step starting at {self._t_ns * 1e-9:.6f} s (seq {self._k})")
             return
-        self._command = (float(value), MODES[1] if mode_code == self._State.MODE_DAMPING else MODES[0])
+        self._command = command
         self._try_advance()
 
     def _on_trajectory(self, msg) -> None:
@@ -201,7 +213,7 @@ class ActuatorNode(Node):
         self._xd = 0.0
         self._u = 0.0
         self.mode = self._next_mode = "active"
-        self._command = None
+        self._command = self._early = None
         self._ahead.clear()
         self._trajectory = None
         if self._fault_on:
@@ -226,7 +238,7 @@ class ActuatorNode(Node):
     def _go_silent(self, why: str) -> None:
         self._silent = why
         self._ahead.clear()  # they were the run's commands for the stand-in's steps
-        self._command = self._trajectory = None
+        self._command = self._early = self._trajectory = None
         self.guard.end_of_run()
 
     # -- stepping ---------------------------------------------------------------------------------
@@ -247,6 +259,7 @@ class ActuatorNode(Node):
         self._u = u
         self._t_ns = from_stamp(traj.header.stamp)
         self._k += 1
+        self._command, self._early = self._early, None
         if self._ahead:
             self._reject_ahead(final=traj.next_nodes == 0)
         self._publish(traj.next_step, traj.next_nodes)
@@ -263,8 +276,9 @@ class ActuatorNode(Node):
         for t in sorted(due):
             for _ in range(self._ahead.pop(t)):
                 self.guard.reject("/actuators/command", "stamp ahead of the step",
-                                  f"stamp {t * 1e-9:.6f} s arrived before this actuator reached that step (the "
-                                  f"controller commands the step an actuator is at): discarded, never applied")
+                                  f"stamp {t * 1e-9:.6f} s arrived before this actuator reached the step before "
+                                  f"it (the controller commands the step an actuator is at, or the next one once "
+                                  f"the surface has solved this one): discarded, never applied")
 
     def _publish(self, next_step: float, next_nodes: int) -> None:
         """The map of the step starting now (the run's end: nothing, surface_plant publishes the final state)."""
