@@ -543,7 +543,7 @@ def integrity_section() -> list[str]:
         "**A node that was stood in for does not come back.** Once `surface_plant` takes over a silent actuator "
         "(`sim.peer_timeout`), every trajectory names it in `stood_in`; the actuator, when it resumes, stays "
         "silent until the next run (`stood_in`, DEGRADED); its late messages are ignored by `surface_plant` and "
-        "`sync_controller` (the one state it may have been publishing when it stalled can still reach a bag).",
+        "`sync_controller` (the one map it may have been publishing when it stalled can still reach a bag).",
         "",
         "**Non-finite physics.** A node whose own maths gives a non-finite value (state, force map, surface "
         "solution, command) sends nothing more in the run and reports it (`non_finite`, INVALID, naming the node "

@@ -63,9 +63,10 @@ SIM_SPECS = (
          kind=bool, default=False),
     positive("sim.stall_timeout", "s", "wall-clock time without progress after which the run is declared failed",
              default=10.0, high=3600.0),
-    positive("sim.peer_timeout", "s", "wall-clock time an actuator's force map may be late before the surface "
-             "takes the actuator over with its damping model (lost node); long enough that a loaded machine's "
-             "scheduling pause is never taken for a lost node", default=1.5, high=3600.0),
+    positive("sim.peer_timeout", "s", "wall-clock time an actuator's force map may be late, counted from the "
+             "controller's command of the step, before the surface takes the actuator over with its damping model "
+             "(lost node); long enough that a loaded machine's scheduling pause is never taken for a lost node",
+             default=1.5, high=3600.0),
 )
 
 
@@ -196,6 +197,7 @@ class SurfaceNode(Node):
         self.force_h = self.force_e = 0.0
         self.maps: dict[str, object] = {}        # this step's force map of each actuator
         self.command: tuple[float, float] | None = None   # this step's command
+        self.command_at = 0.0                    # time.monotonic() when it came
         self.wall_start = 0.0
         self.wall_end: float | None = None       # wall clock at the end of the run (FINISHED/stopped/FAILED)
         self.last_progress = self.step_begun = time.monotonic()
@@ -386,6 +388,7 @@ class SurfaceNode(Node):
                        f"set the controller's control_rate to {1.0 / self.h:g} Hz")
             return
         self.command = (msg.ha_current, msg.eha_voltage)
+        self.command_at = time.monotonic()
         self._try_step()
 
     def _on_fault(self, ev) -> None:
@@ -555,10 +558,16 @@ class SurfaceNode(Node):
 
     # -- lost actuators ---------------------------------------------------------------------------
     def _watch_peers(self) -> None:
-        """Take over an actuator whose force map is late by more than sim.peer_timeout (its node is lost)."""
-        if not self._running() or self.k == 0:
+        """Take over an actuator whose force map is late by more than sim.peer_timeout (its node is lost).
+
+        Counted from when the controller's command of the step came: an actuator needs the command of the step
+        before to send its map, and a stalled controller may have sent that one to the surface but not yet to
+        the actuator (measured: a controller stopped for 2 s had an actuator stood in for after 1.5 s). While
+        the command is missing the controller is late too: the stall watch (sim.stall_timeout) decides.
+        """
+        if not self._running() or self.k == 0 or self.command is None:
             return
-        if time.monotonic() - self.last_progress < self.peer_timeout:
+        if time.monotonic() - max(self.last_progress, self.command_at) < self.peer_timeout:
             return
         t_ns = self.k * self.h_ns
         late = [w for w in ("ha", "eha") if w not in self.substitutes and w not in self.maps]
