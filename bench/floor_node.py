@@ -6,9 +6,9 @@ distributed run, without any physics (bench only; run by bench/bench_floor.py).
 Per exchange step, as the real nodes do: surface_plant publishes the trajectory (M = 10 positions), both
 actuators' states, its own state, ``/clock`` and the load; each actuator, holding the trajectory and the command
 of the step before, publishes its maps (M offsets, M command gains, K = 7 output values at the start, K output
-offsets and command gains, its model state; the M x M surface gains and K x M output gains in its first map
-only); the controller, holding the three states, publishes the command and its state; surface_plant, holding
-both maps and the command, closes the step. Messages are built once and only restamped: what is left is
+offsets and command gains, the M x M surface gains and K x M output gains, its model state); the controller,
+holding the three states, publishes the command and its state; surface_plant, holding both maps and the
+command, closes the step. Messages are built once and only restamped: what is left is
 the cost of rclpy, the executor and DDS. Every process marks its steps (actuation_core.steptrace) when
 ACTUATION_STEP_TRACE is set, and the nodes are named like the real ones, so one breakdown serves both.
 """
@@ -71,7 +71,7 @@ class Floor(Node):
             self.offset, self.gain = float_array(np.ones(M)), float_array(np.ones(M))
             self.outputs = float_array(np.ones(K))
             self.x = float_array(np.ones(3 if w == "ha" else 4))
-            self.first_gain, self.first_output_gain = float_array(np.ones(M * M)), float_array(np.ones(K * M))
+            self.gains, self.output_gains = float_array(np.ones(M * M)), float_array(np.ones(K * M))
             sub(InterfaceTrajectory, "/surface/interface_trajectory", "traj")
             sub(ActuatorCommand, "/actuators/command", "cmd")
         else:
@@ -180,8 +180,7 @@ class Floor(Node):
         m.header.stamp, m.seq = to_stamp(t * H_NS), t
         m.offset, m.command_gain, m.state = self.offset, self.gain, self.x
         m.output_start, m.output_offset, m.output_command_gain = self.outputs, self.outputs, self.outputs
-        m.surface_gain = self.first_gain if t == 0 else float_array([])
-        m.output_surface_gain = self.first_output_gain if t == 0 else float_array([])
+        m.surface_gain, m.output_surface_gain = self.gains, self.output_gains
         self.p[0].publish(m)
         if self.trace is not None:
             self.trace.mark("out", t)

@@ -39,6 +39,39 @@ def test_distributed_equals_in_process_coupling(distributed, scenario):
     assert np.max(np.abs(tr["eha_voltage"][:-1] - ref["eha_voltage"][:-1])) < 1e-9
 
 
+def test_every_recorded_message_decodes_and_the_states_are_the_maps_evaluated(distributed):
+    """Every message of a distributed bag decodes with rosbags from the bag's own definitions (an InterfaceMap
+    with an empty float64[] was refused: Fast CDR sized it with alignment padding it did not write), and the
+    /ha/state and /eha/state surface_plant published at t_k + h are the actuators' output maps of the step
+    evaluated on the recorded trajectory and command (two hops per step: the controller used these)."""
+    from rosbags.highlevel import AnyReader
+
+    from actuation_core.cylinder import STATE_OUTPUTS
+
+    bag = distributed("square", "pid")
+    msgs: dict[str, dict[int, object]] = {}
+    with AnyReader([bag]) as r:
+        for c, _, raw in r.messages():
+            m = r.deserialize(raw, c.msgtype)
+            if hasattr(m, "seq"):
+                msgs.setdefault(c.topic, {})[m.seq] = m
+    traj, cmd = msgs["/surface/interface_trajectory"], msgs["/actuators/command"]
+    checked = 0
+    for w, field in (("ha", "ha_current"), ("eha", "eha_voltage")):
+        maps, states = msgs[f"/{w}/interface_map"], msgs[f"/{w}/state"]
+        assert len(maps) == len(states) - 1 == 5000
+        for k in range(0, 5000, 250):
+            m = maps[k]
+            y = (np.asarray(m.output_offset)
+                 + np.asarray(m.output_surface_gain).reshape(len(STATE_OUTPUTS), m.nodes) @ traj[k + 1].position
+                 + np.asarray(m.output_command_gain) * getattr(cmd[k], field))
+            got = np.array([getattr(states[k + 1], f) for f in STATE_OUTPUTS])
+            np.testing.assert_allclose(got, y, rtol=1e-12, atol=1e-12 * np.abs(y).max())
+            checked += 1
+        assert [getattr(states[0], f) for f in STATE_OUTPUTS] == list(maps[0].output_start)
+    assert checked == 40
+
+
 @pytest.mark.parametrize("scenario, loaded", [("square", -6800.0), ("sine", -4430.0)])
 def test_distributed_pid_reproduces_paper_rows(distributed, scenario, loaded):
     tr = load_trace(distributed(scenario, "pid"))

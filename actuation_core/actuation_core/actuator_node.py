@@ -87,11 +87,11 @@ class ActuatorNode(Node):
         self._jammed: float | None = None
         self.mode = "active"             # mode of the current step
         self._next_mode = "active"       # mode asked for by the last command: from the next step on
-        self._couplings: dict[tuple[str, float, int], ActuatorCoupling] = {}
+        # per (mode, step, nodes): the coupling and its two gain matrices as message arrays (built once)
+        self._couplings: dict[tuple[str, float, int], tuple[ActuatorCoupling, object, object]] = {}
         self.done = False
         self.exit_code = 0
         self._coupling: ActuatorCoupling | None = None
-        self._gain_sent_for: ActuatorCoupling | None = None
         self._x = np.zeros(self.models["active"].A.shape[0])
         self._xd = 0.0                     # surface position at the start of the current step
         self._t_ns: int | None = None      # start of the current step
@@ -223,7 +223,6 @@ class ActuatorNode(Node):
         self._seq_map = 0
         self._k = 0
         self._t_ns = from_stamp(msg.header.stamp)
-        self._gain_sent_for = None
         self._publish(msg.next_step, msg.next_nodes)
 
     def _stood_in(self, msg) -> None:
@@ -293,7 +292,7 @@ class ActuatorNode(Node):
                                    f"t = {self._t_ns * 1e-9:.3f} s")
             self.mode = self._next_mode
         key = (self.mode, next_step, int(next_nodes))
-        c = self._couplings.get(key)
+        c, gains, output_gains = self._couplings.get(key, (None, None, None))
         if c is None:
             try:
                 model = self.models[self.mode]
@@ -308,13 +307,13 @@ class ActuatorNode(Node):
             if why is not None:  # checked once per model and step: the per-step check then covers the state
                 self._non_finite({}, f"the {self.mode} model discretised over {next_step:g} s ({why})")
                 return
-            self._couplings[key] = c
+            gains, output_gains = float_array(c.surface_gain), float_array(c.output_surface_gain)
+            self._couplings[key] = c, gains, output_gains
         self._coupling = c
         imap, omap = c.interface_map(self._x, self._xd), c.output_map(self._x, self._xd)
         if self._jammed is not None:  # the surface solves with the command sent: fold the held one in
             imap, omap = imap.with_command_held(self._jammed), omap.with_command_held(self._jammed)
         start = c.outputs(self._x, self._xd, self._u)
-        send_gain = c is not self._gain_sent_for  # constant for a given model and step: sent when it changes
         if not math.isfinite(imap.force_start + float(imap.offset.sum()) + float(omap.offset.sum())
                              + float(start.sum())):  # affine in the state: covers it
             self._non_finite({"force_start": imap.force_start, "offset": imap.offset, "output_offset": omap.offset,
@@ -330,10 +329,10 @@ class ActuatorNode(Node):
         m.nodes = int(next_nodes)
         m.force_start = imap.force_start
         m.offset = float_array(imap.offset)
-        if send_gain:
-            m.surface_gain = float_array(imap.surface_gain)
-            m.output_surface_gain = float_array(omap.surface_gain)
-            self._gain_sent_for = c
+        # in every map, never left empty: a map then stands alone (a bag cut anywhere, a late subscriber), and
+        # Fast CDR sizes an empty float64[] with its alignment but writes it without: the payload then ends in
+        # junk bytes that rosbags refuses ("CDR message size mismatch")
+        m.surface_gain, m.output_surface_gain = gains, output_gains
         m.command_gain = float_array(imap.command_gain)
         m.mode = self._State.MODE_DAMPING if self.mode == "damping" else self._State.MODE_ACTIVE
         m.output_start = float_array(start)

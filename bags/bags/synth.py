@@ -39,6 +39,9 @@ def _template(topic, msg_cls):  # noqa: ANN001
         m.offset = [1.0, 2.0, 3.0, 4.0]
         m.surface_gain = [float(i) for i in range(16)]
         m.command_gain = [0.5, 0.6, 0.7, 0.8]
+        m.output_start = m.output_offset = m.output_command_gain = [0.1 * i for i in range(7)]
+        m.output_surface_gain = [float(i) for i in range(28)]
+        m.state = [0.0, 0.0, 0.0]
     elif name == "InterfaceTrajectory":
         m.step, m.nodes, m.next_step = 1e-3, 4, 1e-3
         m.position = [0.001, 0.002, 0.003, 0.004]

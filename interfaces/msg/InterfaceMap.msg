@@ -21,13 +21,12 @@ float64 step             # step length [s]
 uint32 nodes             # number of nodes M after t0
 float64 force_start      # F at t0 [N]
 float64[] offset         # M values [N]
-float64[] surface_gain   # M x M, row-major, lower triangular [N/m]; empty: the same as in this actuator's
-                         # previous map (it only changes with the step, M, the mode or a plant fault)
+float64[] surface_gain   # M x M, row-major, lower triangular [N/m] (in every map: each map stands alone)
 float64[] command_gain   # M values [N/A] (HA) or [N/V] (EHA)
 uint8 mode               # ActuatorState.MODE_* of the actuator over this step
 float64[] output_start   # the K outputs at t0 (surface_plant publishes them as the state of a run's first step)
 float64[] output_offset  # K values
-float64[] output_surface_gain  # K x M, row-major; empty: the same as in this actuator's previous map
+float64[] output_surface_gain  # K x M, row-major
 float64[] output_command_gain  # K values (the command row is 1, or 0 with a jammed valve: the held current
                                # is in output_offset)
 float64[] state          # the actuator's model state at t0 (x [m], v [m/s], P [Pa], then its own states):

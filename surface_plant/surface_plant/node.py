@@ -205,8 +205,6 @@ class SurfaceNode(Node):
         self.lag_policy.new_run()
         self.substitutes: dict[str, Substitute] = {}
         self.stood_in: list[str] = []            # in the order they were taken over, sent in every trajectory
-        self.gains: dict[str, np.ndarray] = {}
-        self.output_gains: dict[str, np.ndarray] = {}
         self.last_step: dict[str, object] = {}   # what a substitute needs of the last solved step
 
     def _running(self) -> bool:
@@ -348,16 +346,17 @@ class SurfaceNode(Node):
             return
         gains, outputs, ogains = len(msg.surface_gain), len(STATE_OUTPUTS), len(msg.output_surface_gain)
         if msg.nodes != self.nodes or abs(msg.step - self.h) > 1e-12 or len(msg.offset) != self.nodes \
-                or len(msg.command_gain) != self.nodes or gains not in (0, self.nodes * self.nodes) \
-                or (not gains and who not in self.gains) or ogains != (gains and outputs * self.nodes) \
+                or len(msg.command_gain) != self.nodes or gains != self.nodes * self.nodes \
+                or ogains != outputs * self.nodes \
                 or not len(msg.output_start) == len(msg.output_offset) == len(msg.output_command_gain) == outputs:
             self.guard.reject(topic, "wrong layout", f"M = {msg.nodes}, step {msg.step} s, {len(msg.offset)} "
                               f"offsets, {len(msg.command_gain)} command gains, {gains} surface gains, "
                               f"{len(msg.output_start)}/{len(msg.output_offset)}/{len(msg.output_command_gain)}/{ogains} "
                               f"output start/offsets/command gains/surface gains; the exchange runs M = {self.nodes}, "
-                              f"step {self.h} s ({self.nodes * self.nodes} surface gains and {outputs * self.nodes} "
-                              f"output surface gains in an actuator's first map, none or as many in the next ones; "
-                              f"{outputs} outputs: {', '.join(STATE_OUTPUTS)})")
+                              f"step {self.h} s: {self.nodes} offsets and command gains, {self.nodes * self.nodes} "
+                              f"surface gains, {outputs} output start values, offsets and command gains and "
+                              f"{outputs * self.nodes} output surface gains ({outputs} outputs: "
+                              f"{', '.join(STATE_OUTPUTS)})")
             return
         if who in self.maps:
             self.guard.reject(topic, "duplicate", f"a second map for the step starting at {t_ns * 1e-9:.6f} s")
@@ -543,18 +542,16 @@ class SurfaceNode(Node):
         self.pub_astate[w].publish(st)
 
     def _as_output_map(self, who: str, msg) -> OutputMap:
-        """The output map of a message; an empty output_surface_gain repeats the actuator's previous one."""
-        if len(msg.output_surface_gain):
-            self.output_gains[who] = np.asarray(msg.output_surface_gain).reshape(len(STATE_OUTPUTS), self.nodes)
-        return OutputMap(offset=np.asarray(msg.output_offset), surface_gain=self.output_gains[who],
+        """The output map of a message."""
+        return OutputMap(offset=np.asarray(msg.output_offset),
+                         surface_gain=np.asarray(msg.output_surface_gain).reshape(len(STATE_OUTPUTS), self.nodes),
                          command_gain=np.asarray(msg.output_command_gain))
 
     def _as_map(self, who: str, msg) -> InterfaceMap:
-        """The coupling map of a message; an empty surface_gain repeats the actuator's previous one."""
-        if len(msg.surface_gain):
-            self.gains[who] = np.asarray(msg.surface_gain).reshape(self.nodes, self.nodes)
+        """The coupling map of a message."""
         return InterfaceMap(force_start=msg.force_start, offset=np.asarray(msg.offset),
-                            surface_gain=self.gains[who], command_gain=np.asarray(msg.command_gain))
+                            surface_gain=np.asarray(msg.surface_gain).reshape(self.nodes, self.nodes),
+                            command_gain=np.asarray(msg.command_gain))
 
     # -- lost actuators ---------------------------------------------------------------------------
     def _watch_peers(self) -> None:
