@@ -43,7 +43,7 @@ from actuation_core.lti import LinearModel
 from actuation_core.params import Spec
 from actuation_core.plant_fault import VALVE_JAM, PlantFault, fault_specs
 from actuation_core.steptrace import StepTrace
-from actuation_core.ros import Guard, declare_and_validate, float_array, from_stamp, qos, to_stamp
+from actuation_core.ros import Guard, declare_and_validate, float_array, from_stamp, qos, set_stamp
 
 __all__ = ["ActuatorSpec", "ActuatorNode"]
 
@@ -108,6 +108,8 @@ class ActuatorNode(Node):
         self._seq_map = 0
         self._pub_map = self.create_publisher(InterfaceMap, f"/{spec.name}/interface_map",
                                               qos(f"/{spec.name}/interface_map"))
+        self._map_msg = InterfaceMap()
+        self._map_msg.header.frame_id = spec.name
         self._pub_fault = self.create_publisher(FaultEvent, "/faults", qos("/faults"))
         self.guard = Guard(self, FaultEvent, self._pub_fault, lambda: self._t_ns or 0)
         self.create_subscription(ActuatorCommand, "/actuators/command", self._on_command, qos("/actuators/command"))
@@ -320,9 +322,8 @@ class ActuatorNode(Node):
                               "output_start": start, "state": self._x, "command_gain": imap.command_gain},
                              f"the interface map of the step of {next_step:g} s with {next_nodes} nodes")
             return
-        m = self._Map()
-        m.header.stamp = to_stamp(self._t_ns)
-        m.header.frame_id = self.spec.name
+        m = self._map_msg  # built once, every field filled in here (a new message cost more than its publication)
+        set_stamp(m.header.stamp, self._t_ns)
         m.seq = self._seq_map
         m.run_id = self.run_id
         m.step = next_step

@@ -31,7 +31,7 @@ from actuation_core import stop
 from actuation_core.params import ParameterError, Spec, default_params_file, validate, yaml_value
 from actuation_core.topics import Topic, by_name
 
-__all__ = ["qos", "declare_and_validate", "float_array", "to_stamp", "from_stamp", "fault_event", "Guard",
+__all__ = ["qos", "declare_and_validate", "float_array", "set_stamp", "to_stamp", "from_stamp", "fault_event", "Guard",
            "loopback_env", "run", "ParameterError", "addressed_parameters", "unknown_parameter", "refuse_unknown_parameters"]
 
 NS_PER_S = 1_000_000_000
@@ -275,6 +275,11 @@ def float_array(values) -> array.array:
     out = array.array("d")
     out.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
     return out
+
+
+def set_stamp(stamp, t_ns: int) -> None:
+    """Set a ``builtin_interfaces/Time`` to ``t_ns`` nanoseconds in place (the per-step path: no new message)."""
+    stamp.sec, stamp.nanosec = divmod(t_ns, NS_PER_S)
 
 
 def to_stamp(t_ns: int):

@@ -37,7 +37,7 @@ from actuation_core.pacing import LAG_POLICIES, LagPolicy, RealtimePacer, StepSt
 from actuation_core.integrity import MAX_NODES, MAX_STEP, RUN_SPECS, new_master_id, new_run_id, non_finite, run_text
 from actuation_core.params import MAX_SIM_TIME, Spec, positive
 from actuation_core.ros import (Guard, declare_and_validate, float_array, from_stamp, missing_lockstep_peers, qos, run,
-                               to_stamp)
+                               set_stamp, to_stamp)
 from surface_plant.loads import LOAD_SPECS, LoadProfile
 from eha_plant.model import SPECS as EHA_SPECS, EHAParams, eha_model, motor_readout
 from ha_plant.model import SPECS as HA_SPECS, HAParams, ha_model
@@ -137,6 +137,11 @@ class SurfaceNode(Node):
         # the actuators' states, evaluated from their output maps as soon as a step is solved (or the stand-in's)
         self.pub_astate = {w: self.create_publisher(ActuatorState, f"/{w}/state", qos(f"/{w}/state"))
                            for w in ("ha", "eha")}
+        # every message of a step, built once and filled in at each step (_publish_time_and_state)
+        self._out = {"traj": InterfaceTrajectory(), "state": SurfaceState(), "clock": ClockMsg(), "load": Load(),
+                     "ha": ActuatorState(), "eha": ActuatorState()}
+        for w in ("ha", "eha"):
+            self._out[w].header.frame_id = w
         self._map_subs = {
             "ha": self.create_subscription(MapMsg, "/ha/interface_map", lambda m: self._on_map("ha", m),
                                            qos("/ha/interface_map")),
@@ -488,10 +493,12 @@ class SurfaceNode(Node):
 
     def _publish_time_and_state(self, t_ns: int, positions: np.ndarray, next_nodes: int, start: bool = False,
                                 load: float = 0.0, outputs: dict | None = None, modes: dict | None = None) -> None:
-        # critical path first: the actuators wait for the trajectory, the controller for the three states
-        stamp = to_stamp(t_ns)
-        tr = self._msgs["traj"]()
-        tr.header.stamp = stamp
+        # critical path first: the actuators wait for the trajectory, the controller for the three states.
+        # The messages are built once (self._out) and only filled in: a message's construction (its header, its
+        # stamp, the imports rosidl's __init__ does) cost more CPU than its publication
+        o = self._out
+        tr = o["traj"]
+        set_stamp(tr.header.stamp, t_ns)
         tr.seq = self.k
         tr.run_id = self.run_id
         tr.step = 0.0 if start else self.h
@@ -499,15 +506,14 @@ class SurfaceNode(Node):
         tr.position = float_array(positions if not start else [])
         tr.next_step = self.h
         tr.next_nodes = next_nodes
-        if self.stood_in:
-            tr.stood_in = self.stood_in
+        tr.stood_in = self.stood_in
         self.pub_traj.publish(tr)
         if self.trace is not None:
             self.trace.mark("out", self.k)
         for w, y in (outputs or {}).items():
             self._publish_actuator_state(w, y, modes[w])
-        st = self._msgs["state"]()
-        st.header.stamp = stamp
+        st = o["state"]
+        set_stamp(st.header.stamp, t_ns)
         st.seq = self.k
         st.run_id = self.run_id
         w = np.array([self.force_h, self.force_e, load])
@@ -517,12 +523,12 @@ class SurfaceNode(Node):
         st.ha_force, st.eha_force = self.force_h, self.force_e
         st.force_fighting = self.force_h - self.force_e
         self.pub_state.publish(st)
-        clock = self._msgs["clock"]()
-        clock.clock = stamp
+        clock = o["clock"]
+        set_stamp(clock.clock, t_ns)
         self.pub_clock.publish(clock)
         if next_nodes:  # announce the load held over the coming step
-            lm = self._msgs["load"]()
-            lm.header.stamp = stamp
+            lm = o["load"]
+            set_stamp(lm.header.stamp, t_ns)
             lm.seq = self.k
             lm.run_id = self.run_id
             lm.force = self.load.step_value(t_ns * 1e-9, self.h)
@@ -531,9 +537,8 @@ class SurfaceNode(Node):
 
     def _publish_actuator_state(self, w: str, y, mode: int | None) -> None:
         """``/<w>/state`` at the current step from the outputs ``y`` (STATE_OUTPUTS); mode None: a stand-in's."""
-        st = self._msgs["astate"]()
-        st.header.stamp = to_stamp(self.k * self.h_ns)
-        st.header.frame_id = w
+        st = self._out[w]
+        set_stamp(st.header.stamp, self.k * self.h_ns)
         st.seq = self.k
         st.run_id = self.run_id
         st.mode = st.MODE_FAILED if mode is None else mode

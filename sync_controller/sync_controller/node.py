@@ -43,7 +43,7 @@ from actuation_core.integrity import RUN_SPECS, non_finite, refuse_start, run_te
 from actuation_core.params import Spec, positive
 from actuation_core.topics import FCC_DEPTH, by_name
 from actuation_core.steptrace import StepTrace
-from actuation_core.ros import Guard, declare_and_validate, from_stamp, qos, run, to_stamp
+from actuation_core.ros import Guard, declare_and_validate, from_stamp, qos, run, set_stamp, to_stamp
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
 from eha_plant.model import SPECS as EHA_SPECS, EHAParams
 from ha_plant.model import SPECS as HA_SPECS, HAParams
@@ -124,6 +124,7 @@ class ControllerNode(Node):
         self.halted = False                 # a non-finite command: no part in the rest of the run
         self.pub_cmd = self.create_publisher(ActuatorCommand, "/actuators/command", qos("/actuators/command"))
         self.pub_state = self.create_publisher(ControllerState, "/controller/state", qos("/controller/state"))
+        self._cmd_msg, self._cstate_msg = ActuatorCommand(), ControllerState()
         self.pub_status = self.create_publisher(ControllerStatus, "/controller/status", qos("/controller/status"))
         self.pub_fault = self.create_publisher(FaultEvent, "/faults", qos("/faults"))
         self._Fault = FaultEvent
@@ -512,9 +513,8 @@ class ControllerNode(Node):
                              + c.eha_feedforward + c.eha_feedback + c.eha_force_fighting + d.measurement.demand):
             self._non_finite(t_ns, c, d.measurement.demand)
             return
-        stamp = to_stamp(t_ns)
-        cmd = self._Cmd()
-        cmd.header.stamp = stamp
+        cmd = self._cmd_msg  # both messages built once, every field filled in here (cheaper than new ones)
+        set_stamp(cmd.header.stamp, t_ns)
         cmd.seq = self.seq
         cmd.run_id = self.run_id
         cmd.step = self.dt
@@ -526,8 +526,8 @@ class ControllerNode(Node):
         self.pub_cmd.publish(cmd)
         if self.trace is not None:
             self.trace.mark("out", self.seq)
-        st = self._CState()
-        st.header.stamp = stamp
+        st = self._cstate_msg
+        set_stamp(st.header.stamp, t_ns)
         st.seq = self.seq
         st.run_id = self.run_id
         st.controller = self.sup.controller.name
