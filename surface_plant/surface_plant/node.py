@@ -201,6 +201,7 @@ class SurfaceNode(Node):
         self.xs = np.zeros(self.model.A.shape[0])
         self.force_h = self.force_e = 0.0
         self.maps: dict[str, object] = {}        # this step's force map of each actuator
+        self.commanded: set[str] = set()         # actuators that sent a map after a command (step 1 on) in this run
         self.command: tuple[float, float] | None = None   # this step's command
         self.command_at = 0.0                    # time.monotonic() when it came
         self.wall_start = 0.0
@@ -367,6 +368,8 @@ class SurfaceNode(Node):
             self.guard.reject(topic, "duplicate", f"a second map for the step starting at {t_ns * 1e-9:.6f} s")
             return
         self.maps[who] = msg
+        if self.k:
+            self.commanded.add(who)
         if self.k == 0:  # the run's first state of this actuator (later ones: from the solved step's output map)
             self._publish_actuator_state(who, msg.output_start, msg.mode)
         self._try_step()
@@ -566,13 +569,17 @@ class SurfaceNode(Node):
         before to send its map, and a stalled controller may have sent that one to the surface but not yet to
         the actuator (measured: a controller stopped for 2 s had an actuator stood in for after 1.5 s). While
         the command is missing the controller is late too: the stall watch (sim.stall_timeout) decides.
+        Only an actuator that has sent a map which needed a command (step 1 or later) can be taken for lost: until
+        then it may not yet have discovered the controller (measured: with a second run's eight nodes on the same
+        domain an actuator got its first command only after 1.5 s; before the cut to two hops the controller's
+        wait for the actuator's own state held step 0 instead, where no stand-in is made).
         """
         if not self._running() or self.k == 0 or self.command is None:
             return
         if time.monotonic() - max(self.last_progress, self.command_at) < self.peer_timeout:
             return
         t_ns = self.k * self.h_ns
-        late = [w for w in ("ha", "eha") if w not in self.substitutes and w not in self.maps]
+        late = [w for w in ("ha", "eha") if w not in self.substitutes and w not in self.maps and w in self.commanded]
         if not late or not self.last_step:
             return
         for w in late:
