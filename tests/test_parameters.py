@@ -55,26 +55,40 @@ class Params:
         self.node = Node("param_client", context=self.ctx)
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)
+        self.clients: dict = {}
 
     def client(self, target: str):
+        """One client per node, kept: a new one's response reader must be matched by the server again."""
         from rclpy.parameter_client import AsyncParameterClient
 
-        c = AsyncParameterClient(self.node, target)
-        assert c.wait_for_services(timeout_sec=60.0), f"{target}: parameter services not available"
-        return c
+        if target not in self.clients:
+            c = AsyncParameterClient(self.node, target)
+            assert c.wait_for_services(timeout_sec=60.0), f"{target}: parameter services not available"
+            self.clients[target] = c
+        return self.clients[target]
 
-    def wait(self, fut, timeout: float = 30.0):
+    def poll(self, fut, timeout: float):
         end = time.monotonic() + timeout
         while not fut.done() and time.monotonic() < end:
             self.ex.spin_once(timeout_sec=0.05)
-        assert fut.done(), "no answer"
-        return fut.result()
+        return fut.result() if fut.done() else None
+
+    def wait(self, fut, timeout: float = 30.0):
+        res = self.poll(fut, timeout)
+        assert res is not None, "no answer"
+        return res
 
     def set(self, target: str, name: str, value):
+        """Set one parameter; asked again (it is idempotent) when no answer came in 10 s: rmw_fastrtps drops a
+        service response when the client's response reader is not matched within 100 ms ("failed to send
+        response (timeout)", ros2/rmw_fastrtps#467), as happened once under load (no answer in 30 s)."""
         from rclpy.parameter import Parameter
 
-        res = self.wait(self.client(target).set_parameters([Parameter(name, value=value)]))
-        return res.results[0]
+        for _ in range(3):
+            res = self.poll(self.client(target).set_parameters([Parameter(name, value=value)]), timeout=10.0)
+            if res is not None:
+                return res.results[0]
+        raise AssertionError(f"no answer from {target} to setting {name} in 3 x 10 s")
 
     def close(self):
         import rclpy
