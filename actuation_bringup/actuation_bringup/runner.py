@@ -795,11 +795,14 @@ class _Run:
                    else f"exited with code {p.p.returncode}, not asked for (noticed by {now})")
             if p.name in SURVIVABLE and self.started:
                 self.lost.append(p.name)
-                self.say(f"{p.name} {how} during the run; the run goes on with surface_plant's damping-model "
-                         f"stand-in")
+                # what follows is surface_plant's to say (actuator_lost on /faults): it stands in once the node's map
+                # is sim.peer_timeout late, and only for a node that has taken part in a step (killed at t = 0 the
+                # run stalls and fails instead)
+                self.say(f"{p.name} {how} during the run; surface_plant stands in for it with its damping model "
+                         f"once its map is late (sim.peer_timeout)")
                 self.verdict.add(DEGRADED, "node_lost",
-                                 f"{p.name} {how}: surface_plant stood in for it with its damping model (exit code "
-                                 f"{p.p.returncode})")
+                                 f"{p.name} {how}: surface_plant stands in for it with its damping model once its "
+                                 f"map is late (exit code {p.p.returncode})")
                 continue
             if not self.started and p.p.returncode == EXIT_USAGE:
                 # the node refused its parameters (a value outside its range: e.g. --set of 1e300): bad input,
