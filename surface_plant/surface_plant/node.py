@@ -201,7 +201,6 @@ class SurfaceNode(Node):
         self.xs = np.zeros(self.model.A.shape[0])
         self.force_h = self.force_e = 0.0
         self.maps: dict[str, object] = {}        # this step's force map of each actuator
-        self.commanded: set[str] = set()         # actuators that sent a map after a command (step 1 on) in this run
         self.command: tuple[float, float] | None = None   # this step's command
         self.command_at = 0.0                    # time.monotonic() when it came
         self.wall_start = 0.0
@@ -368,8 +367,6 @@ class SurfaceNode(Node):
             self.guard.reject(topic, "duplicate", f"a second map for the step starting at {t_ns * 1e-9:.6f} s")
             return
         self.maps[who] = msg
-        if self.k:
-            self.commanded.add(who)
         if self.k == 0:  # the run's first state of this actuator (later ones: from the solved step's output map)
             self._publish_actuator_state(who, msg.output_start, msg.mode)
         self._try_step()
@@ -574,12 +571,12 @@ class SurfaceNode(Node):
         domain an actuator got its first command only after 1.5 s; before the cut to two hops the controller's
         wait for the actuator's own state held step 0 instead, where no stand-in is made).
         """
-        if not self._running() or self.k == 0 or self.command is None:
+        if not self._running() or self.k < 2 or self.command is None:  # k >= 2: each has sent a map after a command
             return
         if time.monotonic() - max(self.last_progress, self.command_at) < self.peer_timeout:
             return
         t_ns = self.k * self.h_ns
-        late = [w for w in ("ha", "eha") if w not in self.substitutes and w not in self.maps and w in self.commanded]
+        late = [w for w in ("ha", "eha") if w not in self.substitutes and w not in self.maps]
         if not late or not self.last_step:
             return
         for w in late:
