@@ -5,6 +5,9 @@ The nodes are started as ``ros2 launch`` starts them (each its own process, the 
 (launch escalates to SIGTERM when a process is still there 5 s later). Before the stop-flag
 (actuation_core.ros.run), a SIGINT mid-run raised KeyboardInterrupt inside a callback: launch printed
 ``[FATAL] ... Exception in 'subscriptions' callback`` (measured: 2 of 3 stops after 45 s).
+
+The one exception is the README's: a node whose DDS teardown (rclpy's ``destroy_node``, GIL held) does not return
+leaves by its own alarm within TEARDOWN_LIMIT, its stacks in its log (:func:`bounded_teardown_hang`, counted).
 """
 from __future__ import annotations
 
@@ -14,12 +17,13 @@ import re
 import signal
 import subprocess
 import time
+import warnings
 from pathlib import Path
 
 import pytest
 
 from actuation_core.params import default_params_file
-from actuation_core.ros import loopback_env
+from actuation_core.ros import SPIN_PERIOD, TEARDOWN_LIMIT, TEARDOWN_SIGNAL, loopback_env
 from actuation_bringup.runner import free_domain_id, resolve_executable
 
 #: what the issue asks: every node gone within 2 s of SIGINT (launch waits 5 s, then SIGTERM)
@@ -80,9 +84,31 @@ def sigint_all(procs: dict) -> dict[str, tuple[float | None, int | None]]:
     return out
 
 
+#: the documented exception (README, "Ctrl-C stops every node within 2 s"): rclpy's destroy_node, in DDS teardown
+#: with the GIL held, rarely does not return on a loaded machine (once in main's CI of 3e0887c: 1 of 20 attempts, a
+#: sync_controller); the node then leaves by its own C-level bound (actuation_core.ros._bound_teardown) with its
+#: stacks. Accepted only with that stack, within that bound, and at most this many times per session
+HUNG_TEARDOWNS_ALLOWED = 2
+HUNG_TEARDOWNS: list[str] = []
+
+
+def bounded_teardown_hang(text: str, dt: float | None, code: int | None) -> bool:
+    """The node left by the teardown alarm, its clean-up stuck in rclpy's destroy_node (not in the project's code)."""
+    stacks = text.split("Timeout (", 1)
+    return (code == -TEARDOWN_SIGNAL and dt is not None and dt <= TEARDOWN_LIMIT + SPIN_PERIOD + 0.5
+            and len(stacks) == 2 and re.search(r'rclpy/node\.py", line \d+ in destroy_node', stacks[1]) is not None)
+
+
 def check_clean(procs: dict, exits: dict, when: str) -> None:
     for name, (dt, code) in exits.items():
         text = procs[name][2].read_text(errors="replace")
+        if bounded_teardown_hang(text, dt, code):
+            HUNG_TEARDOWNS.append(f"{when}: {name} left after {dt:.2f} s by the teardown alarm (destroy_node hung)")
+            warnings.warn(HUNG_TEARDOWNS[-1], stacklevel=2)
+            assert len(HUNG_TEARDOWNS) <= HUNG_TEARDOWNS_ALLOWED, HUNG_TEARDOWNS
+            before = [line for line in text.split("Timeout (", 1)[0].splitlines() if BAD.search(line)]
+            assert not before, f"{when}: {name} printed {before[:5]} before its teardown hung"
+            continue
         bad = [line for line in text.splitlines() if BAD.search(line)]
         assert dt is not None, f"{when}: {name} still running 15 s after SIGINT:\n{text[-3000:]}"
         assert code == 0, f"{when}: {name} exit {code}:\n{text[-3000:]}"
@@ -164,3 +190,18 @@ def test_sigint_at_any_moment(tmp_path, attempt):
     finally:
         exits = sigint_all(procs)
     check_clean(procs, exits, f"attempt {attempt} ({when})")
+
+
+def test_only_a_bounded_hang_in_rclpy_destroy_node_is_excused():
+    """The exception is narrow: main's CI log of the hang is excused; the same alarm with the project's code on
+    top of the stack, a late exit or a plain non-zero code is not."""
+    ci = ("[INFO] [1797467241.590013320] [sync_controller]: run a70c58ddd439aa42 starts\n"
+          "Timeout (0:00:03.900001)!\nThread 0x00007f9ad141b740 (most recent call first):\n"
+          '  File "/check/work/main/.venv/lib/python3.11/site-packages/rclpy/node.py", line 1965 in destroy_node\n'
+          '  File "/check/work/main/actuation_core/actuation_core/ros.py", line 523 in run\n')
+    assert bounded_teardown_hang(ci, 4.45, -TEARDOWN_SIGNAL)
+    assert not bounded_teardown_hang(ci, 4.45, 1)
+    assert not bounded_teardown_hang(ci, 9.0, -TEARDOWN_SIGNAL)
+    ours = ci.replace("rclpy/node.py\", line 1965 in destroy_node", "surface_plant/node.py\", line 12 in close")
+    assert not bounded_teardown_hang(ours, 4.45, -TEARDOWN_SIGNAL)
+    assert not bounded_teardown_hang(ci.split("Timeout (")[0], 4.45, -TEARDOWN_SIGNAL)
