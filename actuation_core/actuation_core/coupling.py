@@ -31,40 +31,19 @@ relaxation instead.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from actuation_core.lti import LinearModel, discretize
 
-__all__ = ["InterfaceMap", "OutputMap", "ActuatorCoupling", "SurfaceCoupling", "SurfaceSolution"]
+__all__ = ["AffineMap", "InterfaceMap", "OutputMap", "ActuatorCoupling", "SurfaceCoupling", "SurfaceSolution"]
 
 
 @dataclass(frozen=True)
-class InterfaceMap:
-    """``F[j] = offset[j] + surface_gain[j] @ x_d[1:] + command_gain[j] * u`` for j = 1..M [N]."""
-
-    force_start: float
-    offset: np.ndarray
-    surface_gain: np.ndarray
-    command_gain: np.ndarray
-
-    def forces(self, xd_nodes: np.ndarray, u: float) -> np.ndarray:
-        return self.offset + self.surface_gain @ xd_nodes + self.command_gain * u
-
-    def with_command_held(self, u: float) -> "InterfaceMap":
-        """The map of an actuator that applies ``u`` whatever it is sent (a jammed servo valve)."""
-        return InterfaceMap(self.force_start, self.offset + self.command_gain * u, self.surface_gain,
-                            np.zeros_like(self.command_gain))
-
-
-@dataclass(frozen=True)
-class OutputMap:
-    """``y = offset + surface_gain @ x_d[1:] + command_gain * u``: an actuator's outputs at the end of a step.
-
-    ``surface_gain`` is ``(K, M)``, ``offset`` and ``command_gain`` are ``(K,)`` for the ``K`` outputs of the
-    actuator's readout (:class:`ActuatorCoupling`).
-    """
+class AffineMap:
+    """``y = offset + surface_gain @ x_d[1:] + command_gain * u``: what an actuator sends for one step, as an
+    affine map of the surface positions at the step's nodes and of its command."""
 
     offset: np.ndarray
     surface_gain: np.ndarray
@@ -73,9 +52,29 @@ class OutputMap:
     def values(self, xd_nodes: np.ndarray, u: float) -> np.ndarray:
         return self.offset + self.surface_gain @ xd_nodes + self.command_gain * u
 
-    def with_command_held(self, u: float) -> "OutputMap":
+    def with_command_held(self, u: float):
         """The map of an actuator that applies ``u`` whatever it is sent (a jammed servo valve)."""
-        return OutputMap(self.offset + self.command_gain * u, self.surface_gain, np.zeros_like(self.command_gain))
+        return replace(self, offset=self.offset + self.command_gain * u, command_gain=np.zeros_like(self.command_gain))
+
+
+@dataclass(frozen=True)
+class InterfaceMap(AffineMap):
+    """``F[j] = offset[j] + surface_gain[j] @ x_d[1:] + command_gain[j] * u`` for j = 1..M [N]; ``force_start``
+    is the force at the step's start."""
+
+    force_start: float
+
+    def forces(self, xd_nodes: np.ndarray, u: float) -> np.ndarray:
+        return self.values(xd_nodes, u)
+
+
+@dataclass(frozen=True)
+class OutputMap(AffineMap):
+    """An actuator's outputs at the end of a step.
+
+    ``surface_gain`` is ``(K, M)``, ``offset`` and ``command_gain`` are ``(K,)`` for the ``K`` outputs of the
+    actuator's readout (:class:`ActuatorCoupling`).
+    """
 
 
 def _affine_propagation(model: LinearModel, dt: float, nodes: int, fixed_inputs: tuple[int, ...]):
