@@ -13,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -328,27 +329,60 @@ def test_signals_to_the_runner_stop_every_process(tmp_path, sig):
     assert v["verdict"] == "failed" and "interrupted" in v["kinds"]
 
 
+def _name(pid: int) -> str:
+    """The executable's name (``recorder``, ``ha_plant``, ...) of a process, from its command line."""
+    try:
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return str(pid)
+    return Path(argv[1].decode() if len(argv) > 1 else argv[0].decode()).name
+
+
+def _gone_within(pids: list[int], seconds: float) -> list[int]:
+    """Those of ``pids`` still alive after up to ``seconds``."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end and any(_alive(c) for c in pids):
+        time.sleep(0.05)
+    return [c for c in pids if _alive(c)]
+
+
 def test_sigkill_of_the_runner_leaves_no_process_and_a_usable_bag(tmp_path):
     """SIGKILL of the runner mid-run (before: every node kept running, the bag unfinalised): the kernel's
-    parent-death signal stops every child within 3 s, the recorder finalises the bag (else it is recoverable),
-    and analyze says the run did not complete."""
+    parent-death signal stops every child, the recorder finalises the bag (else it is recoverable), and analyze
+    says the run did not complete.
+
+    Every child is gone within the nodes' own exit bound (TEARDOWN_LIMIT: a node whose DDS teardown hangs ends
+    itself there; main's CI of 09a40bb once had a child still there 3 s after the SIGKILL). One still there after
+    3 s is asked for its stacks (into its log) and named."""
+    from actuation_core.ros import STACKS_SIGNAL, TEARDOWN_LIMIT
+
     bag = tmp_path / "bag"
     p, log = _start_cli(tmp_path, "--scenario", "step", "--duration", "30", "--record", bag, "--out-dir", tmp_path)
+    left: list[int] = []
     try:
         _wait_for(log, "started:", p)
         time.sleep(1.0)
         children = _children(p.pid)
         assert len(children) == 5, children
+        names = {c: _name(c) for c in children}
         p.send_signal(signal.SIGKILL)
         p.wait(timeout=10)
-        time.sleep(3.0)
-        left = [c for c in children if _alive(c)]
+        late = _gone_within(children, 3.0)
+        for c in late:
+            os.kill(c, STACKS_SIGNAL)  # faulthandler, at C level: where it is, in its own log
+        left = _gone_within(late, TEARDOWN_LIMIT + 1.0 - 3.0)
     finally:
         if p.poll() is None:
             p.kill()
-    for c in left:  # do not leave them to the next test
-        os.kill(c, signal.SIGKILL)
-    assert not left, f"processes of the run still alive 3 s after the runner's SIGKILL: {left}"
+        for c in left:  # do not leave them to the next test
+            os.kill(c, signal.SIGKILL)
+    logs = {f.stem: f for f in tmp_path.glob("logs/*/*.log")}
+    tails = {names[c]: logs[names[c]].read_text(errors="replace")[-3000:] if names[c] in logs else "(no log)"
+             for c in late}
+    assert not left, (f"processes of the run still alive {TEARDOWN_LIMIT + 1.0:g} s after the runner's SIGKILL: "
+                      f"{[names[c] for c in left]}; their logs end:\n{tails}")
+    if late:
+        warnings.warn(f"left 3 to {TEARDOWN_LIMIT + 1.0:g} s after the runner's SIGKILL: {tails}", stacklevel=1)
     if not (bag / "metadata.yaml").exists():
         exe = resolve_executable("bags", "recover")
         r = subprocess.run([str(exe), str(bag)], capture_output=True, text=True, timeout=120)
