@@ -20,7 +20,6 @@ import time
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 
 from actuation_core.ros import float_array, qos, run, to_stamp
 from actuation_core.steptrace import StepTrace
@@ -30,8 +29,7 @@ M, K, H_NS = 10, 7, 1_000_000
 
 class Floor(Node):
     def __init__(self, role: str, steps: int) -> None:
-        sim_time = [] if role == "surface_plant" else [Parameter("use_sim_time", value=True)]
-        super().__init__(role, parameter_overrides=sim_time)
+        super().__init__(role)  # no use_sim_time, as the runner starts the nodes
         from interfaces.msg import (ActuatorCommand, ActuatorState, ControllerState, InterfaceMap,  # noqa: PLC0415
                                     InterfaceTrajectory, Load, SurfaceState)
         from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: PLC0415

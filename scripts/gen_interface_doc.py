@@ -695,7 +695,8 @@ def generate() -> str:
         "override single values with `-p name:=value`. Column *applies*: `live` parameters can be changed while "
         "the node runs (`ros2 param set`, checked against the same range; a refused value leaves the old one and "
         "says why), `start` ones are read-only (their descriptor says so; set them at start). Every node also has "
-        "ROS's own `use_sim_time` (set it `true` on every node except `surface_plant`, which publishes `/clock`).",
+        "ROS's own `use_sim_time`, which none of them needs: they take time from the stamps of the messages they get "
+        "(`surface_plant` publishes `/clock` for FCCs and tools; the FCC emulator runs with it).",
         "",
     ]
     missing_required = []

@@ -32,8 +32,6 @@ class PlantNodes:
         for node, (pkg, exe) in zip((n for n, _ in PLANT_NODES), PLANT_NODES):
             command = (commands or {}).get(node) or [str(resolve_executable(pkg, exe))]  # e.g. a test's wrapper
             argv = [*command, "--ros-args", "--params-file", str(default_params_file())]
-            if node != "surface_plant":
-                argv += ["-p", "use_sim_time:=true"]
             for key, value in (overrides or {}).get(node, {}).items():
                 argv += ["-p", f"{key}:={_ros_value(value)}"]
             log = logs / f"{node}{tag}.log"

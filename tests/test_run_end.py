@@ -25,8 +25,7 @@ def system(tmp_path):
     domain = free_domain_id()
     params = str(default_params_file())
     extra = {"surface_plant": ["-p", "sim.autostart:=true", "-p", "sim.duration:=0.5"],
-             "ha_plant": ["-p", "use_sim_time:=true"], "eha_plant": ["-p", "use_sim_time:=true"],
-             "sync_controller": ["-p", "use_sim_time:=true"]}
+             "ha_plant": [], "eha_plant": [], "sync_controller": []}
     procs = {}
     for n in NODES:
         fh = open(tmp_path / f"{n}.log", "wb")  # noqa: SIM115

@@ -37,12 +37,11 @@ def start_system(tmp: Path, domain: int, duration: float, record: Path | None = 
     env = loopback_env(domain)
     extra = {"surface_plant": ["-p", "sim.autostart:=true", "-p", f"sim.duration:={duration}",
                                "-p", "load.profile:=sine"],
-             "ha_plant": ["-p", "use_sim_time:=true"], "eha_plant": ["-p", "use_sim_time:=true"],
-             "sync_controller": ["-p", "use_sim_time:=true"]}
+             "ha_plant": [], "eha_plant": [], "sync_controller": []}
     plan = {n: [str(resolve_executable(n, n)), "--ros-args", "--params-file", params, *extra[n]] for n in NODES}
     if record is not None:
-        plan = {"recorder": [str(resolve_executable("bags", "recorder")), "--ros-args", "-p", f"output:={record}",
-                             "-p", "use_sim_time:=true"], **plan}
+        plan = {"recorder": [str(resolve_executable("bags", "recorder")), "--ros-args", "-p", f"output:={record}"],
+                **plan}
     procs = {}
     for name, argv in plan.items():
         log = tmp / f"{name}.log"

@@ -529,16 +529,15 @@ class _Run:
         over = _overrides(cfg)
         plan = []
         for node, (pkg, exe) in zip(NODE_NAMES, PLANT_NODES):
+            # no use_sim_time: the nodes take every step's time from its messages' stamps and never read the ROS
+            # clock, and each /clock subscription costs every step (README: "Time")
             argv = [str(resolve_executable(pkg, exe)), "--ros-args", "--params-file", str(self.params)]
-            if node != "surface_plant":
-                argv += ["-p", "use_sim_time:=true"]
             for key, value in over.get(node, {}).items():
                 argv += ["-p", f"{key}:={_ros_value(value)}"]
             argv += ["-p", f"{MASTER_SPEC.name}:={self.master_id}"]
             plan.append((node, argv))
         if cfg.record is not None:
-            argv = [str(resolve_executable("bags", "recorder")), "--ros-args", "-p", f"output:={cfg.record}",
-                    "-p", "use_sim_time:=true"]
+            argv = [str(resolve_executable("bags", "recorder")), "--ros-args", "-p", f"output:={cfg.record}"]
             for key, value in over.get("recorder", {}).items():
                 argv += ["-p", f"{key}:={_ros_value(value)}"]
             plan.insert(0, ("recorder", argv))

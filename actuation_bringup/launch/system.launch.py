@@ -38,8 +38,8 @@ def generate_launch_description():
     params = var["params_file"]
     # a list of substitutions is a parameter file's path: share/actuation_core/config/scenarios/<scenario>.yaml
     scenario = [FindPackageShare("actuation_core"), "/config/scenarios/", var["scenario"], ".yaml"]
-    sim_time = {"use_sim_time": True}
-    controller = {"use_sim_time": True, "controller": var["controller"]}
+    # only the FCC emulator runs on /clock (use_sim_time): the other nodes take time from the messages' stamps
+    controller = {"controller": var["controller"]}
     return LaunchDescription([
         *(DeclareLaunchArgument(name, default_value=default, description=text) for name, default, text in ARGUMENTS),
         Node(package="surface_plant", executable="surface_plant", name="surface_plant", output="screen",
@@ -47,15 +47,15 @@ def generate_launch_description():
                                             "sim.pacing": var["pacing"],
                                             "sim.autostart": ParameterValue(var["autostart"], value_type=bool)}]),
         Node(package="ha_plant", executable="ha_plant", name="ha_plant", output="screen",
-             parameters=[params, sim_time]),
+             parameters=[params]),
         Node(package="eha_plant", executable="eha_plant", name="eha_plant", output="screen",
-             parameters=[params, sim_time]),
+             parameters=[params]),
         Node(package="sync_controller", executable="sync_controller", name="sync_controller", output="screen",
              parameters=[params, scenario, controller], condition=UnlessCondition(var["fcc"])),
         Node(package="sync_controller", executable="sync_controller", name="sync_controller", output="screen",
              parameters=[params, scenario, controller, {"demand.source": "topic"}], condition=IfCondition(var["fcc"])),
         Node(package="bags", executable="recorder", name="recorder", output="screen",
-             parameters=[{"output": var["bag"], "use_sim_time": True}], condition=IfCondition(var["record"])),
+             parameters=[{"output": var["bag"]}], condition=IfCondition(var["record"])),
         Node(package="actuation_bringup", executable="fcc_emulator", name="fcc_emulator", output="screen",
              parameters=[{"profile": var["fcc_profile"], "use_sim_time": True}], condition=IfCondition(var["fcc"])),
     ])

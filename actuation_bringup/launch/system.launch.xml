@@ -22,28 +22,23 @@
   </node>
   <node pkg="ha_plant" exec="ha_plant" name="ha_plant" output="screen">
     <param from="$(var params_file)"/>
-    <param name="use_sim_time" value="true"/>
   </node>
   <node pkg="eha_plant" exec="eha_plant" name="eha_plant" output="screen">
     <param from="$(var params_file)"/>
-    <param name="use_sim_time" value="true"/>
   </node>
   <node pkg="sync_controller" exec="sync_controller" name="sync_controller" output="screen" unless="$(var fcc)">
     <param from="$(var params_file)"/>
     <param from="$(find-pkg-share actuation_core)/config/scenarios/$(var scenario).yaml"/>
-    <param name="use_sim_time" value="true"/>
     <param name="controller" value="$(var controller)"/>
   </node>
   <node pkg="sync_controller" exec="sync_controller" name="sync_controller" output="screen" if="$(var fcc)">
     <param from="$(var params_file)"/>
     <param from="$(find-pkg-share actuation_core)/config/scenarios/$(var scenario).yaml"/>
-    <param name="use_sim_time" value="true"/>
     <param name="controller" value="$(var controller)"/>
     <param name="demand.source" value="topic"/>
   </node>
   <node pkg="bags" exec="recorder" name="recorder" output="screen" if="$(var record)">
     <param name="output" value="$(var bag)"/>
-    <param name="use_sim_time" value="true"/>
   </node>
   <node pkg="actuation_bringup" exec="fcc_emulator" name="fcc_emulator" output="screen" if="$(var fcc)">
     <param name="profile" value="$(var fcc_profile)"/>

@@ -56,7 +56,8 @@ class Topic:
 
 TOPICS: tuple[Topic, ...] = (
     Topic("/clock", "rosgraph_msgs/msg/Clock", "surface_plant", "once per exchange step",
-          "simulation time; the time base of every node (use_sim_time)", sequenced=False),
+          "simulation time for FCCs and tools (use_sim_time); the system's nodes take it from the stamps",
+          sequenced=False),
     Topic("/ha/state", "interfaces/msg/ActuatorState", "surface_plant", "once per exchange step",
           "HA rod position, velocity, load pressure, force, applied current (from ha_plant's output map, or the "
           "stand-in's)", deadline=0.25, lease=1.0),
