@@ -530,7 +530,7 @@ class _Run:
         plan = []
         for node, (pkg, exe) in zip(NODE_NAMES, PLANT_NODES):
             # no use_sim_time: the nodes take every step's time from its messages' stamps and never read the ROS
-            # clock, and each /clock subscription costs every step (README: "Time")
+            # clock, and each /clock subscription costs every step (README, "Nodes, topics, time base")
             argv = [str(resolve_executable(pkg, exe)), "--ros-args", "--params-file", str(self.params)]
             for key, value in over.get(node, {}).items():
                 argv += ["-p", f"{key}:={_ros_value(value)}"]
