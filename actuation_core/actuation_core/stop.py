@@ -15,10 +15,32 @@ import signal
 import sys
 import threading
 
-__all__ = ["STOP", "SIGNALS", "arm", "stopping"]
+__all__ = ["Flag", "STOP", "SIGNALS", "arm", "stopping"]
+
+class Flag:
+    """A flag that a signal handler may set at any moment: ``set`` and ``is_set`` take no lock.
+
+    ``threading.Event.set`` takes the Event's lock, and a second signal arriving while the handler held it (two
+    signals close together: launch's SIGINT then SIGTERM, a double Ctrl-C, a parent's death signal during a
+    stop) ran the handler again inside that one, where it waited forever for the lock its own thread held:
+    seen in main's CI of 6023315, a recorder and ha_plant deadlocked in ``_on_signal`` after the runner's
+    SIGKILL, the bag never finalised. A plain attribute is set atomically under the GIL.
+    """
+
+    __slots__ = ("_flag",)
+
+    def __init__(self) -> None:
+        self._flag = False
+
+    def set(self) -> None:
+        self._flag = True
+
+    def is_set(self) -> bool:
+        return self._flag
+
 
 #: set by the first SIGINT/SIGTERM/SIGHUP (or by code that wants the process to stop)
-STOP = threading.Event()
+STOP = Flag()
 SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 #: the signal that set STOP (0: none yet)
 received = [0]
@@ -38,7 +60,7 @@ def _on_signal(signum: int, frame: object) -> None:  # noqa: ARG001
         os._exit(0)
 
 
-def arm(exit_now: bool = False) -> threading.Event:
+def arm(exit_now: bool = False) -> Flag:
     """Install the handlers (main thread only; idempotent); returns :data:`STOP`.
 
     ``exit_now``: until ``arm()`` is called again without it, a signal ends the process at once with

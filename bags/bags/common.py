@@ -10,7 +10,10 @@ import importlib
 import os
 import struct
 import sys
-from typing import Any, Callable, NoReturn
+from typing import TYPE_CHECKING, Any, Callable, NoReturn
+
+if TYPE_CHECKING:
+    from actuation_core.stop import Flag
 
 __all__ = [
     "BagError", "fail", "cli", "peek_stamp_ns", "peek_seq", "import_msg_type",
@@ -193,7 +196,7 @@ def check_env(prog: str) -> None:
               "DDS discovery may leave this machine", file=sys.stderr)
 
 
-def stop_flag() -> "threading.Event":
+def stop_flag() -> "Flag":
     """The process's stop flag (actuation_core.stop), armed: SIGINT/SIGTERM/SIGHUP only set it.
 
     The commands check the flag between two messages, so a signal never interrupts a write or a send.
