@@ -42,22 +42,27 @@ def wait_ready(p: subprocess.Popen, log, text: str, timeout: float = 120.0) -> N
         time.sleep(0.05)
 
 
-@pytest.mark.parametrize("attempt", range(3))
-def test_a_burst_of_signals_stops_the_recorder_cleanly_and_the_bag_is_finalised(tmp_path, attempt):
-    bag, log = tmp_path / "bag", tmp_path / "recorder.log"
+def stopped_by_a_burst(argv: list[str], log, ready: str, delay: float) -> tuple[int, str]:
+    """Start ``argv``, wait for ``ready`` in its log, ``delay`` s more, then the burst: its exit code and log."""
     with open(log, "wb") as fh:
-        p = subprocess.Popen([str(resolve_executable("bags", "recorder")), "--ros-args", "-p", f"output:={bag}"],
-                             env=loopback_env(free_domain_id()), stdout=fh, stderr=subprocess.STDOUT)
+        p = subprocess.Popen(argv, env=loopback_env(free_domain_id()), stdout=fh, stderr=subprocess.STDOUT)
         try:
-            wait_ready(p, log, "ready: recording")
-            time.sleep(0.2 * attempt)
+            wait_ready(p, log, ready)
+            time.sleep(delay)
             burst(p)
             code = p.wait(timeout=30)
         finally:
             if p.poll() is None:
                 p.kill()
                 p.wait()
-    text = log.read_text(errors="replace")
+    return code, log.read_text(errors="replace")
+
+
+@pytest.mark.parametrize("attempt", range(3))
+def test_a_burst_of_signals_stops_the_recorder_cleanly_and_the_bag_is_finalised(tmp_path, attempt):
+    bag = tmp_path / "bag"
+    code, text = stopped_by_a_burst([str(resolve_executable("bags", "recorder")), "--ros-args", "-p",
+                                     f"output:={bag}"], tmp_path / "recorder.log", "ready: recording", 0.2 * attempt)
     assert code == 0, (code, text[-3000:])
     assert (bag / "metadata.yaml").is_file(), text[-3000:]
     assert "_on_signal" not in text, text[-3000:]
@@ -67,20 +72,8 @@ def test_a_burst_of_signals_stops_the_recorder_cleanly_and_the_bag_is_finalised(
 def test_a_burst_of_signals_stops_a_node_cleanly(tmp_path, attempt):
     from actuation_core.params import default_params_file
 
-    log = tmp_path / "ha_plant.log"
-    with open(log, "wb") as fh:
-        p = subprocess.Popen([str(resolve_executable("ha_plant", "ha_plant")), "--ros-args", "--params-file",
-                              str(default_params_file())], env=loopback_env(free_domain_id()), stdout=fh,
-                             stderr=subprocess.STDOUT)
-        try:
-            wait_ready(p, log, "model ready")
-            time.sleep(0.2 * attempt)
-            burst(p)
-            code = p.wait(timeout=30)
-        finally:
-            if p.poll() is None:
-                p.kill()
-                p.wait()
-    text = log.read_text(errors="replace")
+    code, text = stopped_by_a_burst([str(resolve_executable("ha_plant", "ha_plant")), "--ros-args", "--params-file",
+                                     str(default_params_file())], tmp_path / "ha_plant.log", "model ready",
+                                    0.2 * attempt)
     assert code == 0, (code, text[-3000:])
     assert "still running" not in text and "_on_signal" not in text, text[-3000:]
