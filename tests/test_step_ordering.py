@@ -76,14 +76,18 @@ rclpy.try_shutdown()
 """
 
 
-def drive_actuator(events: list) -> dict:
-    """ha_plant's node fed ``events`` ([("traj", k[, last]) | ("cmd", k, current)], in that order)."""
-    script = ACTUATOR % {"h_ns": H_NS, "nodes": NODES}
-    p = subprocess.run([sys.executable, "-c", script, json.dumps(events)], env=loopback_env(free_domain_id()),
+def run_script(script: str, *args: str) -> dict:
+    """``script`` in a Python process of its own on a domain of its own: the JSON of its ``RESULT`` line."""
+    p = subprocess.run([sys.executable, "-c", script, *args], env=loopback_env(free_domain_id()),
                        capture_output=True, text=True, timeout=120)
     lines = [line for line in p.stdout.splitlines() if line.startswith("RESULT ")]
     assert p.returncode == 0 and lines, (p.returncode, p.stdout[-2000:], p.stderr[-3000:])
     return json.loads(lines[-1][len("RESULT "):])
+
+
+def drive_actuator(events: list) -> dict:
+    """ha_plant's node fed ``events`` ([("traj", k[, last]) | ("cmd", k, current)], in that order)."""
+    return run_script(ACTUATOR % {"h_ns": H_NS, "nodes": NODES}, json.dumps(events))
 
 
 def test_the_next_steps_command_before_the_trajectory_is_kept_and_applied_there():
@@ -182,12 +186,7 @@ rclpy.try_shutdown()
 
 
 def test_the_surface_takes_an_actuator_for_lost_only_from_step_2_and_only_after_the_command():
-    timeout = 0.5
-    p = subprocess.run([sys.executable, "-c", SURFACE % {"timeout": timeout}], env=loopback_env(free_domain_id()),
-                       capture_output=True, text=True, timeout=120)
-    lines = [line for line in p.stdout.splitlines() if line.startswith("RESULT ")]
-    assert p.returncode == 0 and lines, (p.returncode, p.stdout[-2000:], p.stderr[-3000:])
-    out = json.loads(lines[-1][len("RESULT "):])
+    out = run_script(SURFACE % {"timeout": 0.5})
     assert out["seen"] == [["k=1, ha's map late past the timeout", 1, []],
                            ["k=2, ha's map and the command missing", 2, []],
                            ["k=2, the command just came", 2, []],

@@ -17,6 +17,7 @@ import threading
 
 __all__ = ["Flag", "STOP", "SIGNALS", "arm", "stopping"]
 
+
 class Flag:
     """A flag that a signal handler may set at any moment: ``set`` and ``is_set`` take no lock.
 
