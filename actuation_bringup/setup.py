@@ -23,7 +23,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'run = actuation_bringup.runner:main',
+            'run = actuation_core.entry:runner',
             'monolithic = actuation_bringup.monolithic:main',
             'closed_loop = actuation_bringup.closed_loop:main',
             'monitor_thresholds = actuation_bringup.monitor_study:main',
