@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -177,9 +178,10 @@ def test_recorder_paused_12_s_makes_the_run_invalid(tmp_path):
     LOST mid-record". Then the record is short, not gapped, for those topics, and the bag lacks the verdict: the runner
     says so (record_unconfirmed) and analyze still finds the bag invalid from its own checks."""
     bag = tmp_path / "bag"
-    p, log = _start_cli(tmp_path, "--scenario", "step", "--duration", "3", "--record", bag, "--out-dir", tmp_path)
+    p, log = _start_cli(tmp_path, "--scenario", "step", "--duration", "5", "--record", bag, "--out-dir", tmp_path)
     try:
         _wait_for(log, "started:", p)
+        _wait_for(log, "run: t = ", p)  # mid-run (first progress line, 2 s wall in): samples came in before
         rec = _find_pids(f"output:={bag}")
         assert len(rec) == 1, rec
         os.kill(rec[0], signal.SIGSTOP)
@@ -198,7 +200,9 @@ def test_recorder_paused_12_s_makes_the_run_invalid(tmp_path):
         assert "record_short" in err or "record_lost" in err, err
         assert {"record_short", "record_lost"} & kinds(doc) and "no_run_verdict" in kinds(doc), out
         return
-    assert "record_lost" in err and "missing by seq gaps" in err, err
+    # Gaps when samples came in before the pause. Main's CI of 0ba692b stopped the recorder right at "started:"
+    # (no progress line awaited then): nothing had arrived, the loss was all at the start, equally named and counted.
+    assert re.search(r"record_lost: /\S+: \d+ message\(s\) missing (by seq gaps|at the start)", err), err
     assert "record_lost" in kinds(doc), out
     v = bag_verdict(bag)
     assert v["verdict"] == "invalid" and "record_lost" in v["kinds"], v
