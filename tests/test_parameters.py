@@ -18,6 +18,7 @@ import yaml
 
 from actuation_core.params import default_params_file
 from actuation_core.ros import loopback_env, qos
+from actuation_bringup.monolithic import System
 from actuation_bringup.runner import free_domain_id, resolve_executable
 
 
@@ -293,3 +294,25 @@ def test_a_shared_name_no_node_declares_is_refused_by_the_runner_and_others_are_
     ok = run_cli("--scenario", "step", "--duration", "0.2", "--params", default_params_file(),
                  "--out-dir", tmp_path / "ok")
     assert ok.returncode == 0, ok.stderr
+
+
+@pytest.mark.parametrize("tool", ["run", "monolithic"])
+def test_a_section_for_no_node_is_refused_before_anything_runs(tmp_path, tool):
+    """A section under a name no node has (a misspelt ``ha_plantt`` asking for a valve jam) reaches no node, and
+    ROS says nothing: before, the run was nominal without the fault. ``run`` and ``monolithic`` refuse the file,
+    exit 2, naming the section and the closest node; '/ha_plant' (rcl's absolute form) is that node's."""
+    text = default_params_file().read_text()
+    bad = tmp_path / "typo.yaml"
+    bad.write_text(text + "ha_plantt:\n  ros__parameters:\n    fault.kind: valve_jam\n    fault.time: 0.1\n")
+    args = ["--scenario", "step", "--duration", "0.2", "--params", bad]
+    if tool == "run":
+        args += ["--out-dir", tmp_path / "runs"]
+    p = subprocess.run([str(resolve_executable("actuation_bringup", tool)), *map(str, args)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2, p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert "section 'ha_plantt' is for no node" in last and "did you mean 'ha_plant'?" in last, last
+    assert "Traceback" not in p.stderr and "started:" not in p.stderr
+    absolute = tmp_path / "absolute.yaml"
+    absolute.write_text(text + "/ha_plant:\n  ros__parameters:\n    fault.kind: valve_jam\n    fault.time: 0.1\n")
+    assert System.from_file(absolute).ha_fault.kind == "valve_jam"  # accepted, and it is ha_plant's

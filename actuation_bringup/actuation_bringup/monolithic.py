@@ -35,8 +35,10 @@ from actuation_core.coupling import ActuatorCoupling, SurfaceCoupling
 from actuation_core.cylinder import MODES, state_readout
 from actuation_core.lti import discretize
 from actuation_core.metrics import run_metrics
-from actuation_core.params import ParameterError, default_params_file, load_section, subtree, validate
+from actuation_core.params import (ParameterError, check_sections, default_params_file, load_section,
+                                   read_parameter_file, subtree, validate)
 from actuation_core.plant_fault import VALVE_JAM, PlantFault
+from actuation_core.topics import NODES
 from eha_plant.model import FAULTS as EHA_FAULTS
 from eha_plant.model import EHAParams, eha_model, motor_current, motor_readout
 from eha_plant.model import with_fault as eha_with_fault
@@ -105,6 +107,7 @@ class System:
         ``ha.*`` / ``eha.*`` entries are its nominal models).
         """
         path = Path(params_file) if params_file else default_params_file()
+        check_sections(read_parameter_file(path), NODES, path)
         over = scenario_overrides(scenario)
         for node, vals in (overrides or {}).items():
             over.setdefault(node, {}).update(vals)

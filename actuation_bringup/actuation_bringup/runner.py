@@ -39,9 +39,10 @@ from typing import Any, Callable, Iterable, Mapping
 
 from actuation_core.dds import ADDRESS_VAR, DDSConfigError, check_local, network_mode
 from actuation_core.integrity import MASTER_SPEC, new_master_id
-from actuation_core.params import ParameterError, default_params_file, flatten, read_parameter_file, yaml_value
+from actuation_core.params import (ParameterError, check_sections, default_params_file, flatten, read_parameter_file,
+                                   yaml_value)
 from actuation_core.ros import EXIT_HUNG, TEARDOWN_SIGNAL, loopback_env
-from actuation_core.topics import RECORDED, TOPICS, by_name
+from actuation_core.topics import NODES, RECORDED, TOPICS, by_name
 from actuation_core.verdict import (DEGRADED, EXIT_CODES, EXIT_USAGE, FAILED, INFO, INVALID, LEVELS, NOMINAL, Reason,
                                     Verdict, fault_reasons)
 from sync_controller.controllers import CONTROLLERS
@@ -50,9 +51,8 @@ from actuation_bringup.scenarios import SCENARIOS, scenario_overrides
 __all__ = ["RunConfig", "RunResult", "RunError", "run_scenario", "resolve_executable", "loopback_env",
            "free_domain_id", "claim_domain", "domain_participants", "check_config", "control_rate_problem", "main"]
 
-PLANT_NODES = (("surface_plant", "surface_plant"), ("ha_plant", "ha_plant"), ("eha_plant", "eha_plant"),
-               ("sync_controller", "sync_controller"))
-NODE_NAMES = tuple(n for n, _ in PLANT_NODES)
+PLANT_NODES = tuple((n, n) for n in NODES)  # (package, executable)
+NODE_NAMES = NODES
 
 #: processes that may end by themselves before the run does
 MAY_FINISH = ("fcc_emulator",)
@@ -238,6 +238,15 @@ def check_config(cfg: "RunConfig") -> None:
     for name in cfg.extra:
         if name not in known:
             raise RunError(f"--set {name}.*: unknown node '{name}'; expected one of {', '.join(sorted(known))}")
+    if cfg.params_file is not None:
+        try:
+            doc = read_parameter_file(cfg.params_file)
+        except ParameterError:
+            doc = {}  # the nodes refuse it, with rcl's reason
+        try:
+            check_sections(doc, NODE_NAMES, cfg.params_file)
+        except ParameterError as exc:
+            raise RunError(str(exc)) from None
     if cfg.record is not None and Path(cfg.record).exists():
         raise RunError(f"bag directory {cfg.record} already exists; choose a new one")
     if cfg.domain_id is not None and not 0 <= cfg.domain_id <= 232:

@@ -26,7 +26,7 @@ from typing import Any, Iterable, Mapping
 import yaml
 
 __all__ = ["Spec", "ParameterError", "validate", "load_section", "read_parameter_file", "flatten", "subtree",
-           "default_params_file", "yaml_value", "MAX_SIM_TIME"]
+           "default_params_file", "yaml_value", "MAX_SIM_TIME", "check_sections"]
 
 #: the longest simulated time a run may have [s] (sim.duration's upper limit): every simulated-time
 #: parameter (fault and load times) lies in [0, MAX_SIM_TIME]
@@ -185,6 +185,27 @@ def read_parameter_file(path: str | Path) -> dict[str, Any]:
     if not isinstance(doc, Mapping):
         raise ParameterError(f"parameter file {path}: expected a mapping of node names, got {type(doc).__name__}")
     return dict(doc)
+
+
+def check_sections(doc: Mapping[str, Any], nodes: Iterable[str], path: str | Path) -> None:
+    """Refuse a section of the parameter file ``doc`` (read from ``path``) that is for none of ``nodes``.
+
+    ROS gives a node its own sections (``name``, ``/name``) and the patterns (``/**``); a section under any
+    other name reaches no node, without a word, so a misspelt ``ha_plantt`` would run that plant with its
+    defaults (and without the fault it asked for). Patterns are left to the caller (their names may be any
+    node's). Raises :class:`ParameterError` naming the section and the closest node.
+    """
+    import difflib  # noqa: PLC0415
+
+    names = sorted(nodes)
+    for key in doc:
+        name = str(key).strip()
+        if "*" in name or name.removeprefix("/") in names:
+            continue
+        close = difflib.get_close_matches(name.removeprefix("/"), names, n=1, cutoff=0.6)
+        raise ParameterError(f"parameter file {path}: section '{key}' is for no node of the run ({', '.join(names)}; "
+                             f"'/**' for all): ROS would ignore it without a word"
+                             + (f"; did you mean '{close[0]}'?" if close else ""))
 
 
 def load_section(path: str | Path, node: str, shared: bool = True) -> dict[str, Any]:

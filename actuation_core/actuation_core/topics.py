@@ -7,8 +7,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["Topic", "TOPICS", "SERVICES", "LOCKSTEP_EDGES", "by_name", "owned_by", "LOCKSTEP_DEPTH", "FCC_DEPTH",
+__all__ = ["NODES", "Topic", "TOPICS", "SERVICES", "LOCKSTEP_EDGES", "by_name", "owned_by", "LOCKSTEP_DEPTH", "FCC_DEPTH",
            "RECORDED"]
+
+#: the system's nodes, by their ROS names (each also its package's and its executable's name)
+NODES = ("surface_plant", "ha_plant", "eha_plant", "sync_controller")
 
 #: history depth of the lock-step topics: one second at 1 kHz, so a briefly
 #: slow subscriber (the recorder) never loses a sample

@@ -54,7 +54,7 @@ FAULT_WINDOW = 0.1
 
 
 def _checked_topics() -> dict[str, list[str]]:
-    from actuation_core.topics import TOPICS
+    from actuation_core.topics import NODES, TOPICS
 
     out = {t.name: ["seq", "run_id"] for t in TOPICS if t.sequenced}
     for topic, extra in _CHECKED.items():
@@ -142,8 +142,7 @@ def bag_verdict(s: dict[str, Any]) -> Any:
 
     v = Verdict()
     src = "analyze"
-    node_topics = {t.name for t in TOPICS if t.publisher in ("surface_plant", "ha_plant", "eha_plant",
-                                                                "sync_controller")}
+    node_topics = {t.name for t in TOPICS if t.publisher in NODES}
     # -- the runner's verdict, if recorded
     rv = s.get("run_verdict")
     if rv is None:
