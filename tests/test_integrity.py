@@ -15,13 +15,14 @@ import sys
 import threading
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
 from actuation_core.ros import loopback_env
-from actuation_bringup.runner import (claim_domain, control_rate_problem, domain_participants, free_domain_id,
-                                    resolve_executable)
+from actuation_bringup.runner import (RunConfig, RunError, check_config, claim_domain, control_rate_problem,
+                                    domain_participants, free_domain_id, resolve_executable)
 
 HERE = Path(__file__).parent
 #: exit codes documented in README / docs/interface.md (actuation_core.verdict.EXIT_CODES)
@@ -72,6 +73,11 @@ def bag_verdict(bag) -> dict:
     (["--kill", "nobody@1"], ["nobody", "not a process of this run"]),
     (["--set", "nobody.fault.kind=valve_jam"], ["unknown node 'nobody'", "surface_plant"]),
     (["--nodes", "0"], ["--nodes 0", "[1, 100]"]),
+    # a fault that starts after the last step would never act, and the run would end nominal
+    (["--duration", "0.2", "--set", "ha_plant.fault.kind=valve_jam", "--set", "ha_plant.fault.time=0.2"],
+     ["ha_plant.fault.time = 0.2 s", "valve_jam", "last step", "0.199 s", "never act"]),
+    (["--duration", "1", "--set", "sync_controller.fault.input.topic=/ha/state",
+      "--set", "sync_controller.fault.input.start=5"], ["sync_controller.fault.input.start = 5 s", "never act"]),
 ])
 def test_bad_options_are_refused_in_one_line_naming_the_limit(tmp_path, args, words):
     p = run_cli("--scenario", "step", "--out-dir", tmp_path, *args, timeout=120)
@@ -81,6 +87,16 @@ def test_bad_options_are_refused_in_one_line_naming_the_limit(tmp_path, args, wo
     assert all(w in lines[0] for w in words), lines[0]
     assert "Traceback" not in p.stderr
     assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").iterdir()), "nothing was started"
+
+
+def test_a_fault_in_the_last_step_is_accepted():
+    """The bound of the refusal above is the last step's start, as the plant applies it (t_k >= fault.time)."""
+    last = RunConfig(scenario="step", duration=0.2, extra={"eha_plant": {"fault.kind": "torque_loss",
+                                                                          "fault.time": 0.199}})
+    check_config(last)
+    with pytest.raises(RunError, match="after the run's last step"):
+        check_config(replace(last, extra={"eha_plant": {"fault.kind": "torque_loss", "fault.time": 0.1995}}))
+    check_config(replace(last, extra={"eha_plant": {"fault.kind": "none", "fault.time": 7.0}}))  # no fault asked
 
 
 def test_a_parameter_the_node_does_not_declare_is_refused(tmp_path):

@@ -39,8 +39,8 @@ from typing import Any, Callable, Iterable, Mapping
 
 from actuation_core.dds import ADDRESS_VAR, DDSConfigError, check_local, network_mode
 from actuation_core.integrity import MASTER_SPEC, new_master_id
-from actuation_core.params import (ParameterError, check_sections, default_params_file, flatten, read_parameter_file,
-                                   yaml_value)
+from actuation_core.params import (ParameterError, check_sections, default_params_file, flatten, load_section,
+                                   read_parameter_file, yaml_value)
 from actuation_core.ros import EXIT_HUNG, TEARDOWN_SIGNAL, loopback_env
 from actuation_core.topics import NODES, RECORDED, TOPICS, by_name
 from actuation_core.verdict import (DEGRADED, EXIT_CODES, EXIT_USAGE, FAILED, INFO, INVALID, LEVELS, NOMINAL, Reason,
@@ -247,12 +247,43 @@ def check_config(cfg: "RunConfig") -> None:
             check_sections(doc, NODE_NAMES, cfg.params_file)
         except ParameterError as exc:
             raise RunError(str(exc)) from None
+    why = _fault_after_the_end(cfg)
+    if why:
+        raise RunError(why)
     if cfg.record is not None and Path(cfg.record).exists():
         raise RunError(f"bag directory {cfg.record} already exists; choose a new one")
     if cfg.domain_id is not None and not 0 <= cfg.domain_id <= 232:
         raise RunError(f"--domain-id {cfg.domain_id}: expected 0 .. 232 (DDS domain ids)")
     if not (cfg.start_timeout > 0 and math.isfinite(cfg.start_timeout)):
         raise RunError(f"--start-timeout {cfg.start_timeout!r}: expected a positive finite number of seconds")
+
+
+def _fault_after_the_end(cfg: "RunConfig") -> str | None:
+    """Why a fault asked for (parameter file or ``--set``) would never act: it starts after the run's last step
+    (a plant fault acts from the first step that begins at or after ``fault.time``; an input fault on the samples
+    from ``fault.input.start``). A run without it would end nominal, as if the fault had been survived."""
+    try:
+        over = _overrides(cfg)
+        values = {n: {**load_section(cfg.params_file or default_params_file(), n), **over.get(n, {})}
+                  for n in ("ha_plant", "eha_plant", "sync_controller")}
+    except ParameterError:
+        return None  # the nodes refuse the file, with rcl's reason
+    h_ns = round(1e9 / cfg.control_rate)
+    last = (max(1, round(cfg.duration * 1e9 / h_ns)) - 1) * h_ns  # the last step's start [ns] (as surface_plant)
+    asked = [(n, "fault.time", "fault.kind") for n in ("ha_plant", "eha_plant")
+             if values[n].get("fault.kind", "none") != "none"]
+    if values["sync_controller"].get("fault.input.topic", "none") != "none":
+        asked.append(("sync_controller", "fault.input.start", "fault.input.kind"))
+    for node, name, kind in asked:
+        try:
+            t = float(values[node][name])
+        except (KeyError, TypeError, ValueError):
+            continue  # the node refuses a missing or wrong value itself
+        if math.isfinite(t) and round(t * 1e9) > last:
+            return (f"{node}.{name} = {t:g} s ({kind} {values[node].get(kind)}) is after the run's last step, which "
+                    f"starts at {last * 1e-9:g} s (--duration {cfg.duration:g}): the fault would never act; give a time "
+                    f"inside the run")
+    return None
 
 
 @dataclass
