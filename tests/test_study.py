@@ -205,6 +205,21 @@ def test_bad_study_files_are_refused_naming_the_entry(tmp_path, text, message):
     assert not (tmp_path / "out" / "cases.csv").exists()
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--retries", "-1"], "--retries -1: expected 0 or more"),
+    (["--workers", "0"], "--workers 0: expected at least 1"),
+    (["--samples", "5"], "--samples 5: only a monte_carlo study draws plants"),  # before: ignored, 10 plants run
+    # before: an OSError traceback after the connect timeout, exit 1
+    (["--scheduler", "tcp://127.0.0.1:9"], "--scheduler tcp://127.0.0.1:9: no Dask scheduler reached there"),
+    (["--scheduler", "nonsense::"], "--scheduler nonsense::: no Dask scheduler reached there"),
+])
+def test_bad_options_are_refused_in_one_line(tmp_path, args, message):
+    res = study("run", str(SMALL), "-o", str(tmp_path / "out"), "--no-progress", *args, timeout=120)
+    assert res.returncode == 2, res.stderr
+    assert message in res.stderr.strip().splitlines()[-1] and "Traceback" not in res.stderr, res.stderr
+    assert not (tmp_path / "out").exists()
+
+
 def test_an_existing_output_is_not_overwritten(small_grid):
     out, _ = small_grid
     before = (out / "cases.jsonl").read_text()

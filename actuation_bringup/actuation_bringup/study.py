@@ -387,7 +387,10 @@ def dask_client(scheduler: str | None = None, workers: int = 2) -> Iterator[Any]
 
     cluster = None
     if scheduler:
-        client = Client(scheduler, timeout="30s")
+        try:
+            client = Client(scheduler, timeout="30s")
+        except (OSError, ValueError, TypeError) as exc:  # unreachable, timed out, or not an address
+            raise StudyError(f"--scheduler {scheduler}: no Dask scheduler reached there ({exc})") from None
     else:
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                dashboard_address="127.0.0.1:0", host="127.0.0.1")
@@ -412,22 +415,24 @@ def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None, wo
     from distributed import as_completed  # noqa: PLC0415
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    cases = make_cases(spec)
-    if only is not None:
-        keep = set(only)
-        unknown = keep - {c.id for c in cases}
-        if unknown:
-            raise StudyError(f"no such case: {', '.join(sorted(unknown))}")
-        cases = [c for c in cases if c.id in keep]
-    ckpt = _Checkpoint(out / "cases.jsonl", resume, spec.source)
-    todo = [(c, s) for c in cases for s in spec.scenarios if (c.id, s) not in ckpt.done]
-    say = (lambda msg: print(f"study: {msg}", file=sys.stderr, flush=True))
-    say(f"{spec.design}: {len(cases)} plants x {len(spec.scenarios)} scenarios x {len(spec.controllers)} "
-        f"controllers; {len(todo)} tasks to run ({len(ckpt.done)} done before)")
-    n_workers = 0
-    t0 = time.perf_counter()
     with ExitStack() as stack:
+        if client is None and scheduler:  # an address given: reach it before anything is written
+            client = stack.enter_context(dask_client(scheduler, workers))
+        out.mkdir(parents=True, exist_ok=True)
+        cases = make_cases(spec)
+        if only is not None:
+            keep = set(only)
+            unknown = keep - {c.id for c in cases}
+            if unknown:
+                raise StudyError(f"no such case: {', '.join(sorted(unknown))}")
+            cases = [c for c in cases if c.id in keep]
+        ckpt = _Checkpoint(out / "cases.jsonl", resume, spec.source)
+        todo = [(c, s) for c in cases for s in spec.scenarios if (c.id, s) not in ckpt.done]
+        say = (lambda msg: print(f"study: {msg}", file=sys.stderr, flush=True))
+        say(f"{spec.design}: {len(cases)} plants x {len(spec.scenarios)} scenarios x {len(spec.controllers)} "
+            f"controllers; {len(todo)} tasks to run ({len(ckpt.done)} done before)")
+        n_workers = 0
+        t0 = time.perf_counter()
         stack.callback(ckpt.close)
         if todo and client is None:
             client = stack.enter_context(dask_client(scheduler, workers))
@@ -711,7 +716,12 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if a.workers < 1:
             raise StudyError(f"--workers {a.workers}: expected at least 1")
+        if a.retries < 0:
+            raise StudyError(f"--retries {a.retries}: expected 0 or more resubmissions")
         spec = load_spec(a.spec, seed=a.seed, samples=a.samples)
+        if a.samples is not None and spec.design != "monte_carlo":
+            raise StudyError(f"--samples {a.samples}: only a monte_carlo study draws plants; {a.spec} is a "
+                             f"{spec.design} study (its plants are its levels)")
         ids = {c.id for c in make_cases(spec)}
         unknown = [c for c in a.rerun if c not in ids]
         if unknown:  # before hours of study, not after
