@@ -54,7 +54,7 @@ FAULT_WINDOW = 0.1
 
 
 def _checked_topics() -> dict[str, list[str]]:
-    from actuation_core.topics import NODES, TOPICS
+    from actuation_core.topics import TOPICS
 
     out = {t.name: ["seq", "run_id"] for t in TOPICS if t.sequenced}
     for topic, extra in _CHECKED.items():
@@ -137,7 +137,7 @@ def bag_verdict(s: dict[str, Any]) -> Any:
     forces and commands; the recorded duration against the run's (from /run/verdict, else /sim/status);
     the verdict the runner recorded (/run/verdict) with its reasons; every /faults event.
     """
-    from actuation_core.topics import TOPICS
+    from actuation_core.topics import NODES, TOPICS
     from actuation_core.verdict import DEGRADED, FAILED, INFO, INVALID, LEVELS, Reason, Verdict, fault_reasons
 
     v = Verdict()
