@@ -89,6 +89,23 @@ def test_bad_options_are_refused_in_one_line_naming_the_limit(tmp_path, args, wo
     assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").iterdir()), "nothing was started"
 
 
+@pytest.mark.parametrize("args, words", [
+    (["--duration", "nan"], ["--duration nan", "not finite", "(0, 100000] s"]),  # before: "cannot convert float NaN"
+    (["--duration", "-1"], ["--duration -1", "out of range"]),  # before: exit 0, a summary of nothing
+    (["--duration", "1e9"], ["--duration 1000000000", "(0, 100000] s"]),  # before: a MemoryError traceback
+    (["--control-rate", "0"], ["--control-rate 0", "positive"]),  # before: a ZeroDivisionError traceback
+    (["--control-rate", "3000"], ["--control-rate 3000", "whole number of nanoseconds"]),  # before: ran
+    (["--nodes", "0"], ["--nodes 0", "[1, 100]"]),
+])
+def test_bad_options_of_the_monolithic_reference_are_refused_as_runs_are(args, words):
+    p = subprocess.run([str(resolve_executable("actuation_bringup", "monolithic")), "--scenario", "step", *args],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == USAGE, p.stderr
+    lines = [line for line in p.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and all(w in lines[0] for w in words), p.stderr
+    assert p.stdout == ""
+
+
 def test_a_fault_in_the_last_step_is_accepted():
     """The bound of the refusal above is the last step's start, as the plant applies it (t_k >= fault.time)."""
     last = RunConfig(scenario="step", duration=0.2, extra={"eha_plant": {"fault.kind": "torque_loss",

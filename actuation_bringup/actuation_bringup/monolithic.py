@@ -50,6 +50,7 @@ from surface_plant.model import SurfaceParams, surface_model
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
 from sync_controller.controllers import CONTROLLERS, controller_specs
 from sync_controller.demand import FCC_SPECS, DemandProfile, FCCDemand
+from actuation_bringup.options import option_problem
 from actuation_bringup.scenarios import scenario_overrides
 from sync_controller.supervisor import Supervisor
 
@@ -302,6 +303,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--params", help="ROS 2 parameter file (default: the project's Table 5 file)")
     ap.add_argument("--json", help="write the summary to this JSON file")
     a = ap.parse_args(argv)
+    why = option_problem(a.duration, a.control_rate, a.nodes)
+    if why:
+        print(f"monolithic: {why}", file=sys.stderr)
+        return 2
     try:
         system = System.from_file(a.params, a.scenario)
         t0 = time.perf_counter()
@@ -309,6 +314,10 @@ def main(argv: list[str] | None = None) -> int:
         wall = time.perf_counter() - t0
     except (ParameterError, ValueError) as exc:
         print(f"monolithic: {exc}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"monolithic: --duration {a.duration:g}: the traces of {a.duration * a.control_rate:.3g} steps do not "
+              f"fit in this machine's memory", file=sys.stderr)
         return 2
     summary = trace_metrics(tr)
     summary["real_time_factor"] = a.duration / wall

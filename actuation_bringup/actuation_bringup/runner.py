@@ -43,6 +43,7 @@ from actuation_core.params import (ParameterError, check_sections, default_param
                                    read_parameter_file, yaml_value)
 from actuation_core.ros import EXIT_HUNG, TEARDOWN_SIGNAL, loopback_env
 from actuation_core.topics import NODES, RECORDED, TOPICS, by_name
+from actuation_bringup.options import control_rate_problem, option_problem
 from actuation_core.verdict import (DEGRADED, EXIT_CODES, EXIT_USAGE, FAILED, INFO, INVALID, LEVELS, NOMINAL, Reason,
                                     Verdict, fault_reasons)
 from sync_controller.controllers import CONTROLLERS
@@ -183,48 +184,13 @@ def _loopback_here() -> None:
 
 
 # ---------------------------------------------------------------------------------------- options
-def control_rate_problem(rate: float) -> str | None:
-    """Why ``rate`` [Hz] cannot be the control rate, or None.
-
-    The exchange step h = 1 / rate is counted in whole nanoseconds of simulated time by the master and
-    must match the controller's period to 1e-12 s; ``exchange.step`` is in (0, 0.1] s and
-    ``control_rate`` at most 100 kHz. So the valid rates are 1e9 / n Hz for a whole n in
-    [10 000, 100 000 000] ns (10 Hz .. 100 kHz): 1000, 2000, 2500, 4000, 5000, 500, ... but not 3000.
-    """
-    lo, hi = 10.0, 100000.0
-    if not math.isfinite(rate) or rate <= 0:
-        return f"must be a positive finite rate; valid rates are 1e9/n Hz for a whole n in [10000, 1e8] ns"
-    if not lo <= rate <= hi:
-        return (f"out of range: the exchange step 1/rate must be in [1e-5, 0.1] s, so the rate in "
-                f"[{lo:g}, {hi:g}] Hz (and 1e9/rate a whole number of ns)")
-    n = round(1e9 / rate)
-    if abs(1.0 / rate - n * 1e-9) > 1e-12:
-        near = sorted({1e9 / n, 1e9 / (n + 1), 1e9 / (n - 1)}, key=lambda r: abs(r - rate))[0]
-        return (f"the exchange step 1/{rate:g} s = {1e9 / rate:.3f} ns is not a whole number of nanoseconds "
-                f"(simulated time is counted in ns, and the controller's period must match the master's step "
-                f"to 1e-12 s): valid rates are 1e9/n Hz for a whole n in [10000, 1e8] ns, e.g. 1000, 2000, "
-                f"2500, 4000, 5000; nearest to {rate:g}: {near:.9g} Hz")
-    return None
-
-
 def check_config(cfg: "RunConfig") -> None:
     """Refuse, with one line naming the limit, what the nodes would refuse later or never act on."""
-    from surface_plant.node import SIM_SPECS  # noqa: PLC0415
-
-    specs = {s.name: s for s in SIM_SPECS}
     if cfg.scenario not in SCENARIOS:
         raise RunError(f"unknown scenario '{cfg.scenario}'; choose one of: {', '.join(SCENARIOS)}")
-    for option, spec, value in (("--duration", specs["sim.duration"], cfg.duration),
-                                ("--nodes", specs["exchange.nodes"], cfg.nodes),
-                                ("--speed", specs["sim.speed"], cfg.speed)):
-        try:
-            spec.check(value, "run")
-        except ParameterError as exc:
-            why = str(exc).split(f"'{spec.name}' = ", 1)[-1].replace(f" ({spec.description})", "")
-            raise RunError(f"{option} {value!r}: {why.split(' ', 1)[1].removeprefix('is ')} ({spec.name})") from None
-    why = control_rate_problem(float(cfg.control_rate))
+    why = option_problem(cfg.duration, cfg.control_rate, cfg.nodes, cfg.speed)
     if why:
-        raise RunError(f"--control-rate {cfg.control_rate:g}: {why}")
+        raise RunError(why)
     known = set(NODE_NAMES) | {"recorder"}
     procs = [n for n in (*NODE_NAMES, *(["recorder"] if cfg.record is not None else []),
                          *(["fcc_emulator"] if cfg.fcc_profile is not None else [])) if n not in cfg.omit]
