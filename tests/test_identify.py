@@ -256,6 +256,19 @@ def test_closed_loop_command(tmp_path):
     assert "| square | ef_peak_before_load |" in (session / "report.md").read_text()
 
 
+@pytest.mark.parametrize("args, words", [
+    (["--scenarios", "square", "nonsense"], "unknown scenario 'nonsense'"),  # before: after the nominal square run
+    (["--duration", "-1"], "--duration -1.0: out of range"),
+    (["--set", "ha_plant.fault.kind=valve_jam", "--set", "ha_plant.fault.time=9"], "the fault would never act"),
+    (["--controller", "lqr"], "invalid choice: 'lqr'"),
+])
+def test_closed_loop_refuses_bad_options_before_any_run(tmp_path, args, words):
+    r = subprocess.run([sys.executable, "-m", "actuation_bringup.closed_loop", *args, "--out", str(tmp_path / "cl")],
+                       capture_output=True, text=True, timeout=120, env=loopback_env(0))
+    assert r.returncode == 2 and words in r.stderr.strip().splitlines()[-1], r.stderr
+    assert "run " not in r.stderr and not (tmp_path / "cl").exists(), r.stderr
+
+
 def test_noisy_record_intervals_cover_the_truth():
     """The pure module on a monolithic record of a +-20 % HA with white noise at three times the resolution on
     every compared HA signal (the states each stretch starts from are noisy too): all identified within 2 %,

@@ -16,7 +16,8 @@ Every run is the distributed system (every node its own process), recorded:
 Writes ``report.md`` (and ``report.json``) with the force-fighting metrics of the three runs per
 scenario, the ratio after/nominal, and the identified quantities; plus the bags, ``identified/``
 and the analysis of each scenario. Exit status 0 when every run and the identification succeeded
-(the report gives the verdict against the 10 % target), 1 otherwise.
+(the report gives the verdict against the 10 % target), 1 otherwise; 2 for bad options (checked before the
+first run).
 """
 from __future__ import annotations
 
@@ -28,7 +29,8 @@ from pathlib import Path
 from typing import Any
 
 from actuation_core.params import yaml_value
-from actuation_bringup.runner import PLANT_NODES, RunConfig, RunError, run_scenario
+from actuation_bringup.runner import PLANT_NODES, RunConfig, RunError, check_config, run_scenario
+from sync_controller.controllers import CONTROLLERS
 
 DEFAULT_SET = ("ha_plant.ha.cylinder.leakage=2e-11",)
 #: metrics compared (keys of actuation_core.metrics.run_metrics)
@@ -66,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--set", action="append", default=None, metavar="NODE.PARAM=VALUE",
                     help=f"the off-nominal plant (repeatable; default {DEFAULT_SET[0]})")
-    ap.add_argument("--controller", default="integrated_fuzzy")
+    ap.add_argument("--controller", default="integrated_fuzzy", choices=CONTROLLERS)
     ap.add_argument("--scenarios", nargs="+", default=["square", "sine"])
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--out", type=Path, default=Path("bags_out"), help="parent of the session folder")
@@ -79,6 +81,12 @@ def main(argv: list[str] | None = None) -> int:
     if any(n == "sync_controller" for n in plant):
         print("closed_loop: --set changes the plant; the controller's model comes from the identification",
               file=sys.stderr)
+        return 2
+    try:  # every run's options, before the first of them starts
+        for s in a.scenarios:
+            check_config(RunConfig(scenario=s, controller=a.controller, duration=a.duration, extra=plant))
+    except RunError as exc:
+        print(f"closed_loop: {exc}", file=sys.stderr)
         return 2
     session = a.out / f"closed_loop-{datetime.now():%Y%m%d-%H%M%S}"
     session.mkdir(parents=True)
