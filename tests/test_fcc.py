@@ -199,6 +199,11 @@ def test_profile_file_errors_name_the_segment(tmp_path):
         load_profile(p)
     prof = load_profile(PROFILE)
     assert prof(0.1) == 0.0 and prof(0.5) == 0.02 and prof(2.0) == pytest.approx(0.005)
+    # numbers written as in parameter files: 1e3 is a number (PyYAML's YAML 1.1 read it as the string '1e3',
+    # refused as "not a finite number")
+    p.write_text("rate: 1e3\nsegments:\n  - {type: step, position: 2e-2, duration: 1}\n")
+    prof = load_profile(p)
+    assert prof.rate == 1000.0 and prof(0.5) == 0.02
 
 
 # -- processes ----------------------------------------------------------------------------------

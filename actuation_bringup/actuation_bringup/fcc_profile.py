@@ -21,6 +21,8 @@ from typing import Any
 
 import yaml
 
+from actuation_core.params import yaml_value
+
 __all__ = ["Segment", "Profile", "ProfileError", "load_profile", "config_file"]
 
 KINDS = ("hold", "step", "ramp", "sine_sweep")
@@ -104,7 +106,7 @@ def config_file(name: str) -> Path:
 def load_profile(path: str | Path) -> Profile:
     """Read and check a profile file."""
     try:
-        doc: Any = yaml.safe_load(Path(path).read_text())
+        doc: Any = yaml_value(Path(path).read_text())  # 1e3 a number, as in parameter files
     except (OSError, yaml.YAMLError) as exc:
         raise ProfileError(f"profile {path}: cannot be read: {exc}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("segments"), list) or not doc["segments"]:
