@@ -154,6 +154,34 @@ def test_badly_excited_bag_is_reported_as_not_identifying(tmp_path):
     assert subtree(ctrl, "ha.") == subtree(load_section(default_params_file(), "sync_controller"), "ha.")
 
 
+def test_a_record_that_cannot_be_trusted_is_refused(perturbed_bag, tmp_path):
+    """The bag of the fixture with one /ha/state message recorded twice (as a second publisher's sample with a stamp
+    of the run's own would be: the recorder records every publisher). The fit takes one sample per stamp, so it could
+    fit the stranger's. Before: identified without a word. Now: exit 2 with the verdict's reasons, nothing written."""
+    from rosbags.highlevel import AnyReader
+
+    from bags.bagio import BagWriter
+    from bags.msgdefs import full_definition, type_hash
+
+    copy = tmp_path / "tampered"
+    w = BagWriter(copy)
+    with AnyReader([perturbed_bag]) as r:
+        ids = {c.id: w.add_topic(c.topic, c.msgtype, definition=full_definition(c.msgtype),
+                                 type_hash=type_hash(c.msgtype)) for c in r.connections}
+        n = 0
+        for c, t, raw in r.messages():
+            w.write(ids[c.id], t, raw, t)
+            n += c.topic == "/ha/state"
+            if c.topic == "/ha/state" and n == 2000:
+                w.write(ids[c.id], t, raw, t)
+    w.close()
+    res = _identify(str(copy), "--groups", "ha", "--output-dir", str(tmp_path / "out"), timeout=300)
+    assert res.returncode == 2, res.stderr
+    last = res.stderr.strip().splitlines()[-1]
+    assert "cannot be trusted for identification (verdict invalid" in last and "record_duplicate_stamps" in last, last
+    assert not (tmp_path / "out").exists()
+
+
 def test_bag_without_a_needed_topic_gets_one_line(tmp_path):
     from bags.bagio import BagWriter
     from bags.msgdefs import full_definition, type_hash

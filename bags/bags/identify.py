@@ -36,7 +36,7 @@ import yaml
 from .bagio import bag_paths
 from .common import BagError, cli, emit, fail
 from .identification import (GROUPS, RESOLUTION, GroupResult, IdentificationError, Record, identify, sources)
-from .traces import _at, read_columns
+from .traces import TraceError, _at, read_columns
 
 PROG = "identify"
 FAULT_KINDS = {"ha": ("valve_jam", "supply_loss"), "eha": ("torque_loss",)}
@@ -96,6 +96,30 @@ def load_record(path: str | Path, groups: Sequence[str]) -> Record:
             if getattr(m, "source", "") == f"{w}_plant" and getattr(m, "kind", "") in kinds and w not in end:
                 end[w] = (int(t_ns) * 1e-9, f"plant fault {m.kind} injected")
     return Record(name=str(path), t=stamps * 1e-9, signals=sig, end=end)
+
+
+def untrusted(path: str | Path) -> str | None:
+    """Why the record of ``path`` cannot be trusted for identification, or None.
+
+    The bag's verdict as ``analyze`` gives it (its own checks and the runner's /run/verdict): an invalid or failed
+    one means samples lost, a second publisher's messages on a topic the fit reads (a sample per stamp is taken,
+    so another's with the same stamp could be fitted), non-finite values or a run that did not complete.
+    """
+    from actuation_core.verdict import FAILED, INVALID  # noqa: PLC0415
+
+    from .analyze import bag_verdict, load_series  # noqa: PLC0415
+
+    try:
+        v = bag_verdict(load_series(path, progress=False))
+    except TraceError as exc:  # a bag with only what the fit reads (not the runner's): say what was not checked
+        print(f"{PROG}: note: bag {str(path)!r}: its verdict was not checked ({exc})", file=sys.stderr)
+        return None
+    if v.verdict not in (INVALID, FAILED):
+        return None
+    bad = [f"{r.kind}: {r.detail}" for r in v.sorted_reasons() if r.level in (INVALID, FAILED)]
+    more = f"; and {len(bad) - 3} more" if len(bad) > 3 else ""
+    return (f"bag {str(path)!r}: its record cannot be trusted for identification (verdict {v.verdict}: "
+            f"{'; '.join(bad[:3])}{more}); `analyze {path}` gives the whole verdict")
 
 
 def priors(base: Path, group: str) -> dict[str, Any]:
@@ -343,6 +367,10 @@ def _run(argv: list[str] | None = None) -> int:
     if any(out.resolve() == d.resolve() for d in dirs):
         fail(f"output directory {str(out)!r} is one of the input bags")
     records = [load_record(d, a.groups) for d in dirs]
+    for d in dirs:
+        why = untrusted(d)
+        if why:
+            fail(why)
     results: dict[str, GroupResult] = {}
     wall: dict[str, float] = {}
     for g in a.groups:
