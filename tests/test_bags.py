@@ -332,9 +332,11 @@ def _run_arrays(kind: str):
     return dict(t=t, load=load, ef=ef, xd=xd, xh=xh, xe=xe, ph=ph, pe=pe, ref=ref, demand=np.full_like(t, 0.03))
 
 
-def _write_run_bag(path: Path, kind: str, nan_from: float | None = None, ends: dict[str, int] | None = None) -> dict:
+def _write_run_bag(path: Path, kind: str, nan_from: float | None = None, ends: dict[str, int] | None = None,
+                   load_factor: float = 1.0) -> dict:
     """A bag of a synthetic run (``_run_arrays``); ``nan_from``: every state NaN from that time on [s] (what
-    ha.transmission_stiffness 1e300 did before the node refused it); ``ends``: topic -> the last seq recorded."""
+    ha.transmission_stiffness 1e300 did before the node refused it); ``ends``: topic -> the last seq recorded;
+    ``load_factor``: the load scaled (another task)."""
     from rclpy.serialization import serialize_message
 
     from bags.bagio import BagWriter
@@ -344,6 +346,7 @@ def _write_run_bag(path: Path, kind: str, nan_from: float | None = None, ends: d
     from interfaces.msg import ActuatorState, ControllerState, SurfaceState
 
     a = _run_arrays(kind)
+    a["load"] = a["load"] * load_factor
     if nan_from is not None:
         for key in ("ef", "xd", "xh", "xe", "ph", "pe"):
             a[key] = np.where(a["t"] >= nan_from, np.nan, a[key])
@@ -405,6 +408,30 @@ def test_analyze_gives_the_metrics_of_metrics_py(tmp_path):
 
 
 # ------------------------------------------------------------------------------- bad inputs
+@pytest.mark.parametrize("change, words", [
+    ({"load_factor": 0.5}, "its load F_L differs from the baseline's by"),
+    ({"ends": {t: 2000 for t in ("/surface/state", "/ha/state", "/eha/state", "/controller/state")}},
+     "it lasts 2.000 s of simulated time, the baseline 3.000 s"),
+])
+def test_analyze_gives_no_reductions_between_two_tasks(tmp_path, change, words):
+    """Bags of two tasks (another load, another duration): before, the reductions were printed as if the runs
+    compared two controllers on one task. Now the report and stderr say the bag is not comparable and why, and give
+    no reductions; the metrics of each bag are still there."""
+    _write_run_bag(tmp_path / "pid", "pid")
+    _write_run_bag(tmp_path / "fuzzy", "fuzzy", **change)
+    out = tmp_path / "report"
+    res = subprocess.run([PY, "-m", "bags.analyze", str(tmp_path / "pid"), str(tmp_path / "fuzzy"), "--output-dir",
+                          str(out), "--no-plots"], capture_output=True, text=True, timeout=180,
+                         env=ros_env(new_domain()))
+    doc = json.loads((out / "comparison.json").read_text())
+    assert words in doc["not_comparable"]["integrated_fuzzy"], doc["not_comparable"]
+    assert set(doc["reductions_percent"]["integrated_fuzzy"].values()) == {None}
+    assert doc["bags"][1]["metrics"]["ef_peak_before_load"] is not None
+    md = (out / "comparison.md").read_text()
+    assert "**`integrated_fuzzy` is not comparable with `pid`**" in md and words in md
+    assert "integrated_fuzzy: not comparable with pid" in res.stderr and words in res.stderr, res.stderr
+
+
 def _one_line_error(res: subprocess.CompletedProcess, *words: str) -> None:
     assert res.returncode != 0, res
     lines = res.stderr.strip().splitlines()

@@ -314,6 +314,39 @@ def analyze_bag(path: str | os.PathLike[str], **kw: Any) -> tuple[dict[str, Any]
 
 
 # ----------------------------------------------------------------------------------- reporting
+#: how far another bag's demand (X_r) and load (F_L) may lie from the baseline's, RMS over the baseline's steps,
+#: as a fraction of the baseline's RMS, for its reductions to mean anything (the same task, flown again)
+COMPARABLE = 0.05
+
+
+def not_comparable(base: dict[str, Any], other: dict[str, Any]) -> str | None:
+    """Why the force fighting of ``other`` cannot be set against the baseline's, or None.
+
+    A reduction compares two controllers on one task: the same duration, demand X_r and load F_L (within
+    :data:`COMPARABLE`, which leaves room for an FCC's demands landing a step apart). Runs of two scenarios (a
+    step load against a square one) or durations would give numbers without meaning.
+    """
+    tb, to = base["surface"]["t"], other["surface"]["t"]
+    h = float(np.median(np.diff(tb))) if tb.size > 1 else 0.0
+    span_b, span_o = float(tb[-1] - tb[0]), float(to[-1] - to[0])
+    if abs(span_b - span_o) > 2.0 * h:
+        return f"it lasts {span_o:.3f} s of simulated time, the baseline {span_b:.3f} s"
+    for what, key, field_, unit, floor in (("demand X_r", "controller", "demand", "mm", 1e-4),
+                                          ("load F_L", "surface", "load", "N", 1.0)):
+        t0, v0 = base[key]["t"], np.asarray(base[key][field_], dtype=float)
+        t1, v1 = other[key]["t"], np.asarray(other[key][field_], dtype=float)
+        ok0, ok1 = np.isfinite(v0), np.isfinite(v1)
+        if not (ok0.any() and ok1.any()):
+            continue
+        d = np.interp(t0[ok0], t1[ok1], v1[ok1]) - v0[ok0]
+        rms_diff, rms_base = float(np.sqrt(np.mean(d * d))), float(np.sqrt(np.mean(v0[ok0] ** 2)))
+        scale = 1e3 if unit == "mm" else 1.0
+        if rms_diff > max(COMPARABLE * rms_base, floor):
+            return (f"its {what} differs from the baseline's by {rms_diff * scale:.3g} {unit} RMS (the baseline's "
+                    f"RMS is {rms_base * scale:.3g} {unit}; at most {100 * COMPARABLE:g} % for the same task)")
+    return None
+
+
 def _fmt(v: Any, scale: float = 1.0, digits: int = 4) -> str:
     if v is None:
         return "-"
@@ -347,7 +380,7 @@ _WARNING = {
 
 def markdown(labels: list[str], metrics: list[dict[str, Any]], reds: dict[str, dict[str, Any]],
              paths: list[str], timelines: list[list[dict[str, Any]]] | None = None,
-             verdicts: list[Any] | None = None) -> str:
+             verdicts: list[Any] | None = None, apart: dict[str, str] | None = None) -> str:
     from actuation_core.metrics import LABELS, METRIC_KEYS
     from actuation_core.verdict import NOMINAL, combine
 
@@ -392,7 +425,11 @@ def markdown(labels: list[str], metrics: list[dict[str, Any]], reds: dict[str, d
         lines.append("|---|" + "---:|" * (len(labels) - 1))
         for k in METRIC_KEYS:
             title = LABELS[k][0].replace("|", "\\|")
-            lines.append(f"| {title} | " + " | ".join(_fmt(reds[lab].get(k), 1.0, 3) for lab in labels[1:]) + " |")
+            lines.append(f"| {title} | " + " | ".join("not comparable" if lab in (apart or {})
+                                                      else _fmt(reds[lab].get(k), 1.0, 3) for lab in labels[1:]) + " |")
+        for lab, why in (apart or {}).items():
+            lines.append("")
+            lines.append(f"**`{lab}` is not comparable with `{labels[0]}`**: {why}. No reductions are given.")
     for lab, events in zip(labels, timelines or []):
         if not events:
             continue
@@ -518,7 +555,9 @@ def _run(argv: list[str] | None = None) -> int:
     metrics = [series_metrics(s, load_threshold=args.load_threshold, band=args.band) for s in series]
     timelines = [fault_timeline(s, s["faults"]) for s in series]
     labels = _labels(series)
-    reds = {lab: reductions(metrics[0], m) for lab, m in zip(labels, metrics)}
+    apart = {lab: why for lab, s in zip(labels[1:], series[1:]) if (why := not_comparable(series[0], s))}
+    reds = {lab: ({k: None for k in reductions(metrics[0], m)} if lab in apart else reductions(metrics[0], m))
+            for lab, m in zip(labels, metrics)}
     overall = combine(v.verdict for v in verdicts)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -533,9 +572,10 @@ def _run(argv: list[str] | None = None) -> int:
                   "messages": s["messages"], "metrics": _json_safe(m), "faults": _json_safe(tl)}
                  for lab, v, d, s, m, tl in zip(labels, verdicts, dirs, series, metrics, timelines)],
         "reductions_percent": {lab: _json_safe(reds[lab]) for lab in labels[1:]},
+        "not_comparable": apart,
     }
     (out_dir / "comparison.json").write_text(json.dumps(doc, indent=2))
-    md = markdown(labels, metrics, reds, [str(d) for d in dirs], timelines, verdicts)
+    md = markdown(labels, metrics, reds, [str(d) for d in dirs], timelines, verdicts, apart)
     (out_dir / "comparison.md").write_text(md)
     if not args.no_plots:
         for s, lab, tl in zip(series, labels, timelines):
@@ -550,6 +590,8 @@ def _run(argv: list[str] | None = None) -> int:
             print(f"{PROG}: {lab}: {v.verdict}: {worst_reason.kind}: {worst_reason.detail.splitlines()[0]}"
                   + (f" (and {len(v.reasons) - 1} more reasons in the report)" if len(v.reasons) > 1 else ""),
                   file=sys.stderr)
+    for lab, why in apart.items():
+        print(f"{PROG}: {lab}: not comparable with {labels[0]} ({why}): no reductions given", file=sys.stderr)
     print(f"{PROG}: verdict {overall} (exit code {EXIT_CODES[overall]})", file=sys.stderr)
     return EXIT_CODES[overall]
 
