@@ -116,6 +116,20 @@ def test_a_fault_in_the_last_step_is_accepted():
     check_config(replace(last, extra={"eha_plant": {"fault.kind": "none", "fault.time": 7.0}}))  # no fault asked
 
 
+@pytest.mark.parametrize("args, words", [
+    (["--set", "recorder.compression=gzip"], "parameter 'compression' = 'gzip'; expected one of none, zstd, lz4"),
+    ([], "cannot create bag directory"),  # --record under /proc
+])
+def test_the_recorder_s_refusal_is_repeated_by_the_runner(tmp_path, args, words):
+    """Before: "recorder refused its parameters: exit code 2; see .../recorder.log"; the nodes' refusals were
+    repeated, the recorder's (printed as "recorder: error: ...") were not."""
+    bag = tmp_path / "bag" if args else Path("/proc/no/such/bag")
+    p = run_cli("--scenario", "step", "--duration", "0.2", "--record", bag, "--out-dir", tmp_path, *args)
+    assert p.returncode == USAGE, p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("run: recorder refused its parameters: ") and words in last, last
+
+
 def test_a_parameter_the_node_does_not_declare_is_refused(tmp_path):
     """--set ha_plant.fault.kindd=valve_jam (a typo): ROS ignores an override a node does not declare, so the
     run would have been nominal without the fault asked for. The node refuses it at start (exit 2) naming the

@@ -812,8 +812,11 @@ class _Run:
             if not self.started and p.p.returncode == EXIT_USAGE:
                 # the node refused its parameters (a value outside its range: e.g. --set of 1e300): bad input,
                 # refused before anything ran, like the runner's own checks
-                why = next((ln.split("[FATAL]", 1)[1].strip() for ln in reversed(p.tail(40).splitlines())
-                            if "[FATAL]" in ln), f"exit code {EXIT_USAGE}; see {p.log}")
+                # the nodes log it as [FATAL]; the bag commands print "PROG: error: ..." (bags.common.cli)
+                why = next((ln.split("[FATAL]", 1)[1].strip() if "[FATAL]" in ln else ln.split(": error: ", 1)[1]
+                            for ln in reversed(p.tail(40).splitlines())
+                            if "[FATAL]" in ln or ln.strip().startswith(f"{p.name}: error: ")),
+                           f"exit code {EXIT_USAGE}; see {p.log}")
                 raise RunError(f"{p.name} refused its parameters: {why}")
             self.verdict.add(FAILED, "node_failed",
                              f"node '{p.name}' {how} before the run finished (exit code {p.p.returncode}); last lines "
