@@ -143,6 +143,7 @@ class ActuatorCoupling:
         self._x0_to_force = forces[1:, :n]             # (M, n)
         self._xd0_to_force = forces[1:, xd.start]      # (M,)
         self.surface_gain = forces[1:, xd.start + 1:xd.stop].copy()   # (M, M)
+        self.surface_gain.setflags(write=False)  # SurfaceCoupling.solve keeps its matrix of it
         self.command_gain = forces[1:, layout[0].start].copy()        # (M,)
         end = P[nodes]
         self._x_end = end[:, :n]
@@ -152,6 +153,9 @@ class ActuatorCoupling:
         self._c_f, self._d_f = c_f, d_f
         c_y, d_y = (model.C, model.D) if readout is None else (np.asarray(readout[0]), np.asarray(readout[1]))
         self._c_y, self._d_y = c_y, d_y
+        # the feed-through columns as arrays of their own: outputs() multiplies them every step (the same values
+        # and products as the column views, without a view made per call)
+        self._d_y_u, self._d_y_xd = d_y[:, 0].copy(), d_y[:, 1].copy()
         self._y_x0 = c_y @ self._x_end                 # (K, n)
         self._y_xd0 = c_y @ self._x_end_xd0            # (K,)
         y_xd = c_y @ self._x_end_xd                    # (K, M): the feed-through acts at the last node
@@ -171,7 +175,7 @@ class ActuatorCoupling:
 
     def outputs(self, x: np.ndarray, xd: float, u: float) -> np.ndarray:
         """The readout's outputs for state ``x``, surface position ``xd`` and command ``u`` (held up to now)."""
-        return self._c_y @ x + self._d_y[:, 0] * u + self._d_y[:, 1] * xd
+        return self._c_y @ x + self._d_y_u * u + self._d_y_xd * xd
 
     def output_map(self, x0: np.ndarray, xd0: float) -> OutputMap:
         """The affine map of the outputs at the end of the step starting from ``x0`` with surface at ``xd0``."""
@@ -196,7 +200,9 @@ class SurfaceSolution:
 class SurfaceCoupling:
     """Surface side of the interface for a model with inputs ``(ha_force, eha_force, load)``.
 
-    The load is held over the step; the forces are linear between nodes.
+    The load is held over the step; the forces are linear between nodes. The matrix of the interface equations
+    depends on the actuators' surface gains alone: :meth:`solve` keeps it while it is given the same two gain
+    array objects (never changed in place) as in the step before.
     """
 
     def __init__(self, model: LinearModel, dt: float, nodes: int):
@@ -218,6 +224,8 @@ class SurfaceCoupling:
         self._end_fh, self._end_fe = end[:, fh.start + 1:fh.stop], end[:, fe.start + 1:fe.stop]
         self._end_fl = end[:, fl.start]
         self._eye = np.eye(nodes)
+        self._lhs_of: tuple[np.ndarray, np.ndarray] | None = None   # the surface gains self._lhs was built from
+        self._lhs: np.ndarray | None = None
 
     def solve(self, xs0: np.ndarray, ha: InterfaceMap, eha: InterfaceMap,
               ha_command: float, eha_command: float, load: float) -> SurfaceSolution:
@@ -226,8 +234,10 @@ class SurfaceCoupling:
         fe_free = eha.offset + eha.command_gain * eha_command
         rhs = (self._pos_x0 @ xs0 + self._pos_fh0 * ha.force_start + self._pos_fe0 * eha.force_start
                + self._pos_fl * load + self._pos_fh @ fh_free + self._pos_fe @ fe_free)
-        lhs = self._eye - self._pos_fh @ ha.surface_gain - self._pos_fe @ eha.surface_gain
-        xd = np.linalg.solve(lhs, rhs)
+        if self._lhs_of is None or self._lhs_of[0] is not ha.surface_gain or self._lhs_of[1] is not eha.surface_gain:
+            self._lhs = self._eye - self._pos_fh @ ha.surface_gain - self._pos_fe @ eha.surface_gain
+            self._lhs_of = (ha.surface_gain, eha.surface_gain)
+        xd = np.linalg.solve(self._lhs, rhs)
         fh = fh_free + ha.surface_gain @ xd
         fe = fe_free + eha.surface_gain @ xd
         state = (self._end_x0 @ xs0 + self._end_fh0 * ha.force_start + self._end_fe0 * eha.force_start

@@ -142,6 +142,10 @@ class SurfaceNode(Node):
                      "ha": ActuatorState(), "eha": ActuatorState()}
         for w in ("ha", "eha"):
             self._out[w].header.frame_id = w
+        # per actuator, the gains of the last map used (they change only with the actuator's mode, step or fault):
+        # their bytes, and as read-only arrays, the same objects while the gains stay (SurfaceCoupling.solve then
+        # reuses its matrix of them)
+        self._gains: dict[str, tuple[tuple[bytes, ...], tuple[np.ndarray, ...]]] = {}
         self._map_subs = {
             "ha": self.create_subscription(MapMsg, "/ha/interface_map", lambda m: self._on_map("ha", m),
                                            qos("/ha/interface_map")),
@@ -334,9 +338,12 @@ class SurfaceNode(Node):
         if who in self.substitutes:  # its node came back after the stand-in took over: told to stop
             self.guard.ignore(topic, f"{who}_plant's late maps after surface_plant stood in for it")
             return
-        if not math.isfinite(msg.force_start + sum(msg.offset) + sum(msg.command_gain) + sum(msg.surface_gain)
-                             + sum(msg.state) + sum(msg.output_start) + sum(msg.output_offset)
-                             + sum(msg.output_surface_gain) + sum(msg.output_command_gain)):
+        gain_bytes = _gain_bytes(msg)
+        known = gain_bytes == self._gains.get(who, (None,))[0]  # the gains of a map used before: finite
+        gains = 0.0 if known else (sum(msg.command_gain) + sum(msg.surface_gain) + sum(msg.output_surface_gain)
+                                   + sum(msg.output_command_gain))
+        if not math.isfinite(msg.force_start + sum(msg.offset) + sum(msg.state) + sum(msg.output_start)
+                             + sum(msg.output_offset) + gains):
             what = non_finite({"force_start": msg.force_start, "offset": msg.offset,
                                "command_gain": msg.command_gain, "surface_gain": msg.surface_gain,
                                "state": msg.state, "output_start": msg.output_start, "output_offset": msg.output_offset,
@@ -367,6 +374,11 @@ class SurfaceNode(Node):
             self.guard.reject(topic, "duplicate", f"a second map for the step starting at {t_ns * 1e-9:.6f} s")
             return
         self.maps[who] = msg
+        if not known:
+            self._gains[who] = (gain_bytes, (
+                _read_only(msg.surface_gain, (self.nodes, self.nodes)), _read_only(msg.command_gain, (self.nodes,)),
+                _read_only(msg.output_surface_gain, (len(STATE_OUTPUTS), self.nodes)),
+                _read_only(msg.output_command_gain, (len(STATE_OUTPUTS),))))
         if self.k == 0:  # the run's first state of this actuator (later ones: from the solved step's output map)
             self._publish_actuator_state(who, msg.output_start, msg.mode)
         self._try_step()
@@ -518,7 +530,7 @@ class SurfaceNode(Node):
         st.run_id = self.run_id
         w = np.array([self.force_h, self.force_e, load])
         y = self.model.output(self.xs, w)
-        st.position, st.velocity, st.acceleration = (float(v) for v in y)
+        st.position, st.velocity, st.acceleration = y.tolist()
         st.load = load
         st.ha_force, st.eha_force = self.force_h, self.force_e
         st.force_fighting = self.force_h - self.force_e
@@ -542,21 +554,19 @@ class SurfaceNode(Node):
         st.seq = self.k
         st.run_id = self.run_id
         st.mode = st.MODE_FAILED if mode is None else mode
-        st.force, st.position, st.velocity, st.load_pressure, st.command, st.motor_speed, st.motor_current = \
-            (float(v) for v in y)
+        st.force, st.position, st.velocity, st.load_pressure, st.command, st.motor_speed, st.motor_current = y.tolist()
         self.pub_astate[w].publish(st)
 
     def _as_output_map(self, who: str, msg) -> OutputMap:
-        """The output map of a message."""
-        return OutputMap(offset=np.asarray(msg.output_offset),
-                         surface_gain=np.asarray(msg.output_surface_gain).reshape(len(STATE_OUTPUTS), self.nodes),
-                         command_gain=np.asarray(msg.output_command_gain))
+        """The output map of ``who``'s map message of this step."""
+        _, _, gains, command_gains = self._gains[who][1]
+        return OutputMap(offset=np.asarray(msg.output_offset), surface_gain=gains, command_gain=command_gains)
 
     def _as_map(self, who: str, msg) -> InterfaceMap:
-        """The coupling map of a message."""
-        return InterfaceMap(force_start=msg.force_start, offset=np.asarray(msg.offset),
-                            surface_gain=np.asarray(msg.surface_gain).reshape(self.nodes, self.nodes),
-                            command_gain=np.asarray(msg.command_gain))
+        """The coupling map of ``who``'s map message of this step."""
+        gains, command_gains, _, _ = self._gains[who][1]
+        return InterfaceMap(force_start=msg.force_start, offset=np.asarray(msg.offset), surface_gain=gains,
+                            command_gain=command_gains)
 
     # -- lost actuators ---------------------------------------------------------------------------
     def _watch_peers(self) -> None:
@@ -662,6 +672,19 @@ class SurfaceNode(Node):
         self.message = why
         self._publish_status()
         self.exit_code = 1
+
+
+def _gain_bytes(msg) -> tuple[bytes, ...]:
+    """The bytes of the four gain arrays of an ``InterfaceMap`` message."""
+    return (msg.surface_gain.tobytes(), msg.command_gain.tobytes(), msg.output_surface_gain.tobytes(),
+            msg.output_command_gain.tobytes())
+
+
+def _read_only(values, shape: tuple[int, ...]) -> np.ndarray:
+    """A read-only copy of a message's ``float64[]`` of that shape."""
+    a = np.array(values, dtype=np.float64).reshape(shape)
+    a.setflags(write=False)
+    return a
 
 
 def main(args=None) -> None:
