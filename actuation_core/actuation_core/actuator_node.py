@@ -87,8 +87,9 @@ class ActuatorNode(Node):
         self._jammed: float | None = None
         self.mode = "active"             # mode of the current step
         self._next_mode = "active"       # mode asked for by the last command: from the next step on
-        # per (mode, step, nodes): the coupling and its two gain matrices as message arrays (built once)
-        self._couplings: dict[tuple[str, float, int], tuple[ActuatorCoupling, object, object]] = {}
+        # per (mode, step, nodes): the coupling and its gains as message arrays (built once: surface_gain,
+        # output_surface_gain, command_gain, output_command_gain)
+        self._couplings: dict[tuple[str, float, int], tuple[ActuatorCoupling, tuple]] = {}
         self.done = False
         self.exit_code = 0
         self._coupling: ActuatorCoupling | None = None
@@ -294,7 +295,7 @@ class ActuatorNode(Node):
                                    f"t = {self._t_ns * 1e-9:.3f} s")
             self.mode = self._next_mode
         key = (self.mode, next_step, int(next_nodes))
-        c, gains, output_gains = self._couplings.get(key, (None, None, None))
+        c, gains = self._couplings.get(key, (None, None))
         if c is None:
             try:
                 model = self.models[self.mode]
@@ -309,8 +310,9 @@ class ActuatorNode(Node):
             if why is not None:  # checked once per model and step: the per-step check then covers the state
                 self._non_finite({}, f"the {self.mode} model discretised over {next_step:g} s ({why})")
                 return
-            gains, output_gains = float_array(c.surface_gain), float_array(c.output_surface_gain)
-            self._couplings[key] = c, gains, output_gains
+            gains = tuple(float_array(g) for g in (c.surface_gain, c.output_surface_gain, c.command_gain,
+                                                   c.output_command_gain))
+            self._couplings[key] = c, gains
         self._coupling = c
         imap, omap = c.interface_map(self._x, self._xd), c.output_map(self._x, self._xd)
         if self._jammed is not None:  # the surface solves with the command sent: fold the held one in
@@ -333,12 +335,14 @@ class ActuatorNode(Node):
         # in every map, never left empty: a map then stands alone (a bag cut anywhere, a late subscriber), and
         # Fast CDR sizes an empty float64[] with its alignment but writes it without: the payload then ends in
         # junk bytes that rosbags refuses ("CDR message size mismatch")
-        m.surface_gain, m.output_surface_gain = gains, output_gains
-        m.command_gain = float_array(imap.command_gain)
+        m.surface_gain, m.output_surface_gain = gains[0], gains[1]
+        if self._jammed is None:  # the coupling's own command gains
+            m.command_gain, m.output_command_gain = gains[2], gains[3]
+        else:
+            m.command_gain, m.output_command_gain = float_array(imap.command_gain), float_array(omap.command_gain)
         m.mode = self._State.MODE_DAMPING if self.mode == "damping" else self._State.MODE_ACTIVE
         m.output_start = float_array(start)
         m.output_offset = float_array(omap.offset)
-        m.output_command_gain = float_array(omap.command_gain)
         m.state = float_array(self._x)
         self._pub_map.publish(m)
         self._seq_map += 1
