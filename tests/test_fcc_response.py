@@ -24,7 +24,9 @@ def test_fcc_response_doc_is_fresh(tmp_path):
     fresh = out.read_text()
     assert DOC.read_text() == fresh, "docs/fcc_response.md is out of date: run `fcc_response -o docs/fcc_response.md`"
     data = json.loads(out.with_suffix(".json").read_text())
-    assert json.loads(DOC.with_suffix(".json").read_text()) == data
+    # the numbers to 1e-7: another CPU's floating-point kernels (this machine's AMD EPYC against the one that wrote
+    # the file) move them by up to 3e-9 relative, and failed main's fresh-clone CI of f0dddfd on exact equality
+    _assert_close(json.loads(DOC.with_suffix(".json").read_text()), data)
     at1 = {c: next(r for r in rows if r["frequency_Hz"] == 1.0) for c, rows in data["response"].items()}
     assert at1["pid"]["gain"] == pytest.approx(0.62, abs=0.01)
     assert at1["integrated_fuzzy"]["gain"] == pytest.approx(0.71, abs=0.01)
@@ -42,3 +44,20 @@ def test_bandwidth_is_the_first_minus_3_db_crossing():
     rows = [{"frequency_Hz": f, "gain_dB": g} for f, g in ((0.1, 0.0), (1.0, -1.0), (10.0, -5.0), (100.0, -2.0))]
     assert bandwidth(rows) == pytest.approx(10 ** 0.5)    # -3 dB halfway (in dB) from 1 to 10 Hz
     assert bandwidth(rows[:2]) is None
+
+
+def _assert_close(committed, fresh, where: str = "") -> None:
+    """The same structure, the same strings, and every number within 1e-7 relative."""
+    assert type(committed) is type(fresh) or {type(committed), type(fresh)} <= {int, float}, where
+    if isinstance(committed, dict):
+        assert committed.keys() == fresh.keys(), where
+        for k in committed:
+            _assert_close(committed[k], fresh[k], f"{where}/{k}")
+    elif isinstance(committed, list):
+        assert len(committed) == len(fresh), where
+        for i, (a, b) in enumerate(zip(committed, fresh)):
+            _assert_close(a, b, f"{where}[{i}]")
+    elif isinstance(committed, (int, float)) and not isinstance(committed, bool):
+        assert fresh == pytest.approx(committed, rel=1e-7, abs=1e-12), where
+    else:
+        assert committed == fresh, where
