@@ -131,13 +131,16 @@ def test_recorded_inputs_drive_a_fresh_run(distributed, tmp_path):
     assert np.max(np.abs(fresh["surface_position"] - orig["surface_position"])) < 1e-12
 
 
-def test_distributed_equals_reference_under_controller_plant_mismatch(run_dir):
-    """The controller's nominal model is off (its ha.cylinder.leakage twice the plant's): the reference
-    represents that mismatch as the nodes do, and the distributed run equals it to the usual bounds."""
+@pytest.mark.parametrize("leakage_pressure", ["own", "common"])
+def test_distributed_equals_reference_under_controller_plant_mismatch(run_dir, leakage_pressure):
+    """The controller's nominal model is off (its ha.cylinder.leakage twice the plant's, so its leakage split and
+    the HA's period-mean extra leakage act; and with the leakage terms on the common-mode pressure, which takes
+    the EHA's pressure into the HA's law and back): the reference represents that mismatch as the nodes do, and
+    the distributed run equals it to the usual bounds."""
     from actuation_bringup.runner import RunConfig, run_scenario
 
-    mismatch = {"sync_controller": {"ha.cylinder.leakage": 2e-11}}
-    bag = run_dir / "square-integrated_fuzzy-mismatch"
+    mismatch = {"sync_controller": {"ha.cylinder.leakage": 2e-11, "feedforward.leakage_pressure": leakage_pressure}}
+    bag = run_dir / f"square-integrated_fuzzy-mismatch-{leakage_pressure}"
     res = run_scenario(RunConfig(scenario="square", controller="integrated_fuzzy", duration=5.0, record=bag,
                                  out_dir=run_dir, quiet=True, extra=mismatch))
     assert res.ok, res.message

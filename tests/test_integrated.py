@@ -18,8 +18,8 @@ from ha_plant.model import ha_model
 from surface_plant.loads import LoadProfile
 from surface_plant.model import SurfaceParams, surface_model
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Command, Limits, Measurement, PIDBaseline, saturate
-from sync_controller.feedforward import (EHAFeedforward, HAFeedforward, eha_feedforward_voltage,
-                                         ha_feedforward_current)
+from sync_controller.feedforward import (EHAFeedforward, HAFeedforward, common_mode_pressures,
+                                         eha_feedforward_voltage, ha_feedforward_current)
 from sync_controller.filters import SecondOrderFilter, StateVariableFilter
 from sync_controller.integrated import INTEGRATED_SPECS, IntegratedFuzzy, nominal_models
 from sync_controller.trajectory import TrajectoryGenerator, eha_reference_frequency, trajectory_parameters
@@ -373,6 +373,7 @@ def test_specs_have_defaults_units_and_reasons():
     ({"fuzzy.inference": "sugeno"}, "fuzzy.inference"),
     ({"trajectory.damping": 0.0}, "trajectory.damping"),
     ({"feedforward.pressure_filter.frequency": "fast"}, "pressure_filter"),
+    ({"feedforward.leakage_pressure": "mean"}, "feedforward.leakage_pressure"),
 ])
 def test_bad_parameters_are_rejected(values, match):
     with pytest.raises(ParameterError, match=match):
@@ -417,7 +418,8 @@ def test_reset_forgets_everything(models):
     np.testing.assert_array_equal(a["eha_voltage"], b["eha_voltage"])
 
 
-def test_align_is_bumpless(models):
+@pytest.mark.parametrize("values", [{}, {"feedforward.leakage_pressure": "common"}])
+def test_align_is_bumpless(models, values):
     """Run the PID for 0.5 s, then hand over: the integrated controller's first command equals the PID's
     last one, and the run continues without a jump."""
     ha, eha, surface = models
@@ -426,7 +428,7 @@ def test_align_is_bumpless(models):
         name = "switch"
 
         def __init__(self):
-            self.pid, self.fuzzy, self.k, self.last = PIDBaseline(DT), IntegratedFuzzy(DT), 0, None
+            self.pid, self.fuzzy, self.k, self.last = PIDBaseline(DT), IntegratedFuzzy(DT, values), 0, None
             self.handover = None
 
         def step(self, m):
@@ -503,3 +505,85 @@ def test_feedforward_classes_match_the_laws(models):
     fe.reset(4e6)
     assert fh.step(0.1, 4e6) == pytest.approx(ha_feedforward_current(ha, 0.1, 0.0, 4e6))
     assert fe.step(0.1, 2.0, 4e6) == pytest.approx(eha_feedforward_voltage(eha, 0.1, 2.0, 0.0, 0.0, 4e6, 0.0))
+
+
+def test_common_mode_pressures_share_the_load():
+    """Each actuator's pressure with the load the two carry shared equally: equal forces, the same load."""
+    ah, ae = 1.5e-3, 1.0e-3
+    ph, pe = common_mode_pressures(ah, ae, 6e6, 2e6)
+    assert ah * ph == pytest.approx(ae * pe)
+    assert ah * ph + ae * pe == pytest.approx(ah * 6e6 + ae * 2e6)
+    assert common_mode_pressures(1.47e-3, 1.47e-3, 4e6, 4e6) == (4e6, 4e6)   # no force fighting: unchanged
+
+
+def test_leakage_terms_on_their_own_pressure(models):
+    """Built with ``separate_leakage``, the leakage terms compensate the pressure given for them and the other
+    terms the actuator's own: with the two equal it is the own-pressure law, at rest the static laws."""
+    ha, eha, _ = models
+    own_h, own_e = HAFeedforward(ha, DT), EHAFeedforward(eha, DT)
+    sep_h, sep_e = HAFeedforward(ha, DT, separate_leakage=True), EHAFeedforward(eha, DT, separate_leakage=True)
+    for ff in (own_h, own_e, sep_h, sep_e):
+        ff.reset(4e6)
+    for p in (4e6, 5e6, 3e6, 3e6):
+        assert sep_h.step(0.1, p, p) == own_h.step(0.1, p)
+        assert sep_e.step(0.1, 2.0, p, p) == own_e.step(0.1, 2.0, p)
+    sep_h.reset(6e6, 4e6)
+    sep_e.reset(6e6, 4e6)
+    assert sep_h.step(0.0, 6e6, 4e6) == pytest.approx((ha.K_c * 6e6 + ha.cyl.C_l * 4e6) / (ha.K_i * ha.K_q))
+    assert sep_e.step(0.0, 0.0, 6e6, 4e6) == pytest.approx(
+        eha.R_e / eha.K_m * (eha.B_me * eha.cyl.C_l * 4e6 / eha.V_p + eha.V_p * 6e6))
+
+
+def test_split_step_mean_extrapolates_the_ha_extra_leakage(models):
+    """With the HA's modelled leakage above the EHA's, its extra part is compensated with the period mean
+    P_k + (P_k - P_(k-1))/2 of the pressure; with equal leakages the option changes nothing."""
+    ha, eha, _ = models
+    leaky = dataclasses.replace(ha, cyl=dataclasses.replace(ha.cyl, C_l=2.0 * eha.cyl.C_l))
+    plain = HAFeedforward(leaky, DT, other_leakage=eha.cyl.C_l)
+    mean = HAFeedforward(leaky, DT, other_leakage=eha.cyl.C_l, split_step_mean=True)
+    equal = [HAFeedforward(ha, DT, other_leakage=eha.cyl.C_l, split_step_mean=s) for s in (False, True)]
+    for ff in (plain, mean, *equal):
+        ff.reset(4e6)
+    assert mean.step(0.1, 4e6) == pytest.approx(plain.step(0.1, 4e6), rel=1e-12)   # no change yet
+    extra = (leaky.cyl.C_l - eha.cyl.C_l) / (ha.K_i * ha.K_q)
+    assert mean.step(0.1, 5e6) - plain.step(0.1, 5e6) == pytest.approx(extra * 0.5e6, rel=1e-6)
+    for p in (4e6, 5e6, 3e6):
+        assert equal[0].step(0.1, p) == equal[1].step(0.1, p)
+
+
+def _square(over):
+    from actuation_bringup.monolithic import System, simulate, trace_metrics
+
+    return trace_metrics(simulate(System.from_file(None, "square", overrides=over), "integrated_fuzzy",
+                                  duration=5.0))
+
+
+LEAK_X2_KNOWN = {"ha_plant": {"ha.cylinder.leakage": 2e-11}, "sync_controller": {"ha.cylinder.leakage": 2e-11}}
+EF_METRICS = ("ef_peak_before_load", "ef_extremum_under_load", "ef_rms_under_load", "ef_rms")
+
+
+def test_ha_leakage_x2_known_to_the_controller_within_10_percent_of_the_nominal_plant():
+    """Issue 14 item 3 without identification error: the HA's leakage doubled in plant and model, square load.
+    With ``feedforward.leakage_split_step_mean`` (default) every force-fighting metric is within 10 % of the
+    nominal plant's (measured 223 / -1077 / 142 / 138 N against 215 / -981 / 133 / 130 N); without it the
+    extra leakage's half sample of lag leaves 1.30-1.49 x (280 / -1464 / 184 / 175 N)."""
+    nominal, after = _square({}), _square(LEAK_X2_KNOWN)
+    sampled = _square({node: {**v, "feedforward.leakage_split_step_mean": False} if node == "sync_controller" else v
+                       for node, v in LEAK_X2_KNOWN.items()})
+    assert nominal["ef_peak_before_load"] == pytest.approx(215.0, abs=1.0)   # the paper's reading, unchanged
+    for k in EF_METRICS:
+        assert abs(after[k] / nominal[k] - 1.0) <= 0.10, (k, after[k], nominal[k])
+        assert abs(sampled[k] / nominal[k]) > 1.25, (k, sampled[k], nominal[k])
+
+
+def test_common_mode_leakage_pressure_leaves_the_force_fighting_to_the_leakage():
+    """``feedforward.leakage_pressure: common``: the differential (force-fighting) part of the pressures is not
+    compensated, so the leakage damps it: square-load force fighting on the nominal plant 215 -> 121 N before
+    the load, -981 -> -824 N under it, and with the HA's leakage doubled and known not above that."""
+    common = {"feedforward.leakage_pressure": "common"}
+    nominal = _square({"sync_controller": common})
+    leak = _square({**LEAK_X2_KNOWN, "sync_controller": {**LEAK_X2_KNOWN["sync_controller"], **common}})
+    assert nominal["ef_peak_before_load"] == pytest.approx(121.0, rel=0.02)
+    assert nominal["ef_extremum_under_load"] == pytest.approx(-824.0, rel=0.02)
+    for k in EF_METRICS:
+        assert abs(leak[k]) <= abs(nominal[k]), (k, leak[k], nominal[k])

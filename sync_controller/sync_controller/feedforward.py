@@ -35,6 +35,24 @@ Realisation (each choice a parameter of :data:`FEEDFORWARD_SPECS`):
   and nothing changes. Measured with the HA's leakage doubled and known to the controller
   (square load): peak force fighting before the load 877 -> 280 N, under the load -4226 -> -1464 N
   (nominal plant: 215 N, -981 N).
+* That raw part is sampled at ``t_k`` and held over ``[t_k, t_k + dt)`` while the cylinder leaks
+  with the pressure of each instant: after a load step the leakier cylinder droops by
+  ``C_extra dP/dt dt/2`` more than the other: most of the remainder above comes from that half
+  sample (it halves with the control period). ``feedforward.leakage_split_step_mean``
+  compensates the HA's extra leakage with the pressure's mean over the period, extrapolated
+  from the last two samples, ``P_k + (P_k - P_(k-1))/2`` (the pressure analogue of
+  ``feedforward.step_mean``; the valve's flow follows the current within the period). Measured
+  as above: 280 -> 223 N, -1464 -> -1077 N (1.04 and 1.10 of the nominal plant's). Not on the
+  EHA's raw part: its motor speed lags the voltage (with the EHA's leakage doubled the same
+  extrapolation was better in 5 and worse in 3 of 8 square/sine metrics).
+* ``feedforward.leakage_pressure = common`` compensates the leakage terms (filtered and raw) on
+  the load pressure each actuator would carry with the load shared and no force fighting,
+  ``(A_h P_h + A_e P_e) / (2 A)`` (:func:`common_mode_pressures`), instead of its own: the
+  differential part of the pressures (the force fighting itself) is left to the cylinders'
+  leakage, which then damps the fighting mode, and both droop alike under a load (condition 2 of
+  Eq. 9). The compressibility and valve/torque terms keep the own pressure. Default ``own``
+  (Eq. 10 as printed): ``common`` changes the nominal plant's results (square load 215 -> 121 N,
+  -981 -> -824 N; sine -153 -> -34 N).
 * Terms that act instantly, not through an integration - the valve's
   flow/pressure gain ``K_c P_h`` and the load torque ``V_p P_e`` on the motor -
   use the raw measurement.
@@ -51,8 +69,11 @@ from eha_plant.model import EHAParams
 from ha_plant.model import HAParams
 from sync_controller.filters import StateVariableFilter
 
-__all__ = ["FEEDFORWARD_SPECS", "ha_feedforward_current", "eha_feedforward_voltage", "HAFeedforward",
-           "EHAFeedforward"]
+__all__ = ["FEEDFORWARD_SPECS", "LEAKAGE_PRESSURES", "ha_feedforward_current", "eha_feedforward_voltage",
+           "common_mode_pressures", "HAFeedforward", "EHAFeedforward"]
+
+#: what ``feedforward.leakage_pressure`` can choose
+LEAKAGE_PRESSURES = ("own", "common")
 
 FEEDFORWARD_SPECS: tuple[Spec, ...] = (
     Spec("feedforward.pressure_compensation", "-",
@@ -71,6 +92,14 @@ FEEDFORWARD_SPECS: tuple[Spec, ...] = (
          "the part of each cylinder's leakage above the smaller of the two uses the raw measured pressure, so "
          "that both actuators droop alike through the filter (no effect with equal leakages)", kind=bool,
          default=True),
+    Spec("feedforward.leakage_split_step_mean", "-",
+         "the HA's raw part uses the pressure's mean over the control period, P_k + (P_k - P_k-1)/2: the current "
+         "is held over the period while the extra leakage flows with the pressure of each instant (no effect "
+         "unless the HA's modelled leakage is the larger)", kind=bool, default=True),
+    Spec("feedforward.leakage_pressure", "-",
+         "pressure the leakage terms compensate: 'own' the actuator's measured load pressure (Eq. 10), 'common' "
+         "the one it would carry with no force fighting, (A_h P_h + A_e P_e) / (2 A), leaving the force "
+         "fighting's part to the leakage, which damps it", kind=str, choices=LEAKAGE_PRESSURES, default="own"),
     Spec("feedforward.step_mean", "-",
          "use the trajectory's mean velocity/acceleration over the control period (exact for a command "
          "held over the period) instead of its value at the sample", kind=bool, default=True),
@@ -110,32 +139,87 @@ def eha_feedforward_voltage(p: EHAParams, velocity: float, acceleration: float =
     return p.R_e / p.K_m * (p.J_m * dw + p.B_me * w + p.V_p * pt)
 
 
+def common_mode_pressures(ha_area: float, eha_area: float, ha_pressure: float,
+                          eha_pressure: float) -> tuple[float, float]:
+    """Load pressures of the HA and the EHA with their load shared equally (no force fighting).
+
+    Parameters
+    ----------
+    ha_area, eha_area : float
+        Piston areas A_h, A_e [m^2].
+    ha_pressure, eha_pressure : float
+        Measured load pressures P_h, P_e [Pa].
+
+    Returns
+    -------
+    tuple of float
+        ``(F / (2 A_h), F / (2 A_e))`` [Pa] with ``F = A_h P_h + A_e P_e`` the load the two carry.
+    """
+    half = 0.5 * (ha_area * ha_pressure + eha_area * eha_pressure)
+    return half / ha_area, half / eha_area
+
+
 class _PressureFeedforward:
-    """Common part: the state-variable filter on the measured pressure and the leakage lead."""
+    """Common part: the state-variable filters on the measured pressures and the leakage lead.
+
+    ``separate_leakage``: the leakage terms get a pressure of their own (``leakage_pressure`` of
+    ``step``, e.g. :func:`common_mode_pressures`) through a second filter; else they use the
+    actuator's pressure. ``split_step_mean``: the raw (split) leakage pressure is the mean over the
+    coming period extrapolated from the last two samples (the HA only, see
+    ``feedforward.leakage_split_step_mean``).
+    """
 
     def __init__(self, dt: float, filter_hz: float, filter_zeta: float, leakage_lead: bool,
-                 pressure_compensation: bool):
+                 pressure_compensation: bool, separate_leakage: bool = False, split_step_mean: bool = False):
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"feed-forward: dt = {dt!r} must be a positive finite number of seconds")
         self.dt = dt
         self.compensate = bool(pressure_compensation)
         self.filter = StateVariableFilter(2.0 * math.pi * filter_hz, filter_zeta, dt)
+        self.leak_filter = StateVariableFilter(2.0 * math.pi * filter_hz, filter_zeta, dt) if separate_leakage \
+            else None
         self.lead = self.filter.lag if leakage_lead else 0.0
+        self.split_step_mean = bool(split_step_mean)
         self._primed = False
+        self._last_leak = 0.0
 
-    def reset(self, pressure: float | None = None) -> None:
-        """Forget the filter state; it restarts at rest at ``pressure`` (None: at the next sample)."""
+    def reset(self, pressure: float | None = None, leakage_pressure: float | None = None) -> None:
+        """Forget the filter state; it restarts at rest at ``pressure`` (None: at the next sample).
+
+        ``leakage_pressure`` (default ``pressure``): where the leakage terms' filter restarts.
+        """
         if pressure is None:
             self._primed = False
-        else:
-            self.filter.reset(pressure)
-            self._primed = True
+            return
+        lp = pressure if leakage_pressure is None else leakage_pressure
+        self.filter.reset(pressure)
+        if self.leak_filter is not None:
+            self.leak_filter.reset(lp)
+        self._last_leak = lp
+        self._primed = True
 
-    def _pressure(self, pressure: float) -> tuple[float, float, float]:
+    def snapshot(self) -> tuple:
+        """The state :meth:`restore` puts back (to undo a step)."""
+        filters = (self.filter,) if self.leak_filter is None else (self.filter, self.leak_filter)
+        return self._primed, self._last_leak, tuple((f.y, f.dy) for f in filters)
+
+    def restore(self, state: tuple) -> None:
+        """Put back a :meth:`snapshot`."""
+        self._primed, self._last_leak, ys = state
+        for f, (y, dy) in zip((self.filter, self.leak_filter), ys):
+            f.y, f.dy = y, dy
+
+    def _pressures(self, pressure: float, leakage_pressure: float | None
+                   ) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
+        """Filtered pressure, filtered leakage pressure (each with two derivatives) and the raw leakage pressure."""
+        lp = pressure if leakage_pressure is None or self.leak_filter is None else leakage_pressure
         if not self._primed:
-            self.filter.reset(pressure)
-            self._primed = True
-        return self.filter.step(pressure)
+            self.reset(pressure, lp)
+        f = self.filter.step(pressure)
+        fl = f if self.leak_filter is None else self.leak_filter.step(lp)
+        raw = lp + 0.5 * (lp - self._last_leak) if self.split_step_mean else lp
+        self._last_leak = lp
+        return f, fl, raw
 
 
 def _split(own: float, other: float | None) -> tuple[float, float]:
@@ -148,39 +232,52 @@ def _split(own: float, other: float | None) -> tuple[float, float]:
 class HAFeedforward(_PressureFeedforward):
     """Eq. (10) on the measured HA load pressure (see the module docstring for the realisation).
 
-    ``other_leakage``: the EHA cylinder's leakage, for ``feedforward.leakage_split`` (None: no split).
+    ``other_leakage``: the EHA cylinder's leakage, for ``feedforward.leakage_split`` (None: no split);
+    ``separate_leakage``, ``split_step_mean``: see :class:`_PressureFeedforward`.
     """
 
     def __init__(self, p: HAParams, dt: float, filter_hz: float = 8.0, filter_zeta: float = 0.70710678,
-                 leakage_lead: bool = True, pressure_compensation: bool = True, other_leakage: float | None = None):
-        super().__init__(dt, filter_hz, filter_zeta, leakage_lead, pressure_compensation)
+                 leakage_lead: bool = True, pressure_compensation: bool = True, other_leakage: float | None = None,
+                 separate_leakage: bool = False, split_step_mean: bool = False):
+        super().__init__(dt, filter_hz, filter_zeta, leakage_lead, pressure_compensation, separate_leakage,
+                         split_step_mean)
         c = p.cyl
         k = 1.0 / (p.K_i * p.K_q)
         leak, extra = _split(c.C_l, other_leakage)
         self._kv = k * c.A
         self._kdp = k * c.V / (4.0 * c.E)
         self._kleak = k * leak
-        self._kvalve = k * (p.K_c + extra)    # the extra leakage acts instantly, like the valve's K_c
+        self._kvalve = k * p.K_c
+        self._kextra = k * extra              # the extra leakage acts instantly, like the valve's K_c
         self.params = p
 
-    def step(self, velocity: float, pressure: float) -> float:
-        """Servo current [A] for reference velocity ``velocity`` and measured pressure ``pressure``."""
+    def step(self, velocity: float, pressure: float, leakage_pressure: float | None = None) -> float:
+        """Servo current [A] for reference velocity ``velocity`` and measured pressure ``pressure``.
+
+        ``leakage_pressure`` [Pa]: what the leakage terms compensate when built with ``separate_leakage``
+        (default ``pressure``).
+        """
         if not self.compensate:
             return self._kv * velocity
-        pf, dpf, _ = self._pressure(pressure)
-        return (self._kv * velocity + self._kdp * dpf + self._kleak * (pf + self.lead * dpf)
-                + self._kvalve * pressure)
+        (_, dpf, _), (lf, dlf, _), raw = self._pressures(pressure, leakage_pressure)
+        return (self._kv * velocity + self._kdp * dpf + self._kleak * (lf + self.lead * dlf)
+                + self._kvalve * pressure + self._kextra * raw)
 
 
 class EHAFeedforward(_PressureFeedforward):
     """EHA analogue of Eq. (10) on the measured EHA load pressure.
 
-    ``other_leakage``: the HA cylinder's leakage, for ``feedforward.leakage_split`` (None: no split).
+    ``other_leakage``: the HA cylinder's leakage, for ``feedforward.leakage_split`` (None: no split);
+    ``separate_leakage``: see :class:`_PressureFeedforward`. The raw (split) part uses the sampled
+    pressure: the motor's speed lags the voltage by its mechanical time constant, so the
+    period-mean argument of the HA's valve does not apply (measured: mixed, worse in 3 of 8
+    metrics with the EHA's leakage doubled).
     """
 
     def __init__(self, p: EHAParams, dt: float, filter_hz: float = 8.0, filter_zeta: float = 0.70710678,
-                 leakage_lead: bool = True, pressure_compensation: bool = True, other_leakage: float | None = None):
-        super().__init__(dt, filter_hz, filter_zeta, leakage_lead, pressure_compensation)
+                 leakage_lead: bool = True, pressure_compensation: bool = True, other_leakage: float | None = None,
+                 separate_leakage: bool = False):
+        super().__init__(dt, filter_hz, filter_zeta, leakage_lead, pressure_compensation, separate_leakage)
         c = p.cyl
         leak, extra = _split(c.C_l, other_leakage)
         g = p.R_e / (p.K_m * p.V_p)
@@ -195,12 +292,17 @@ class EHAFeedforward(_PressureFeedforward):
         self._ktorque = p.R_e / p.K_m * p.V_p  # load torque
         self.params = p
 
-    def step(self, velocity: float, acceleration: float, pressure: float) -> float:
-        """Motor voltage [V] for reference velocity/acceleration and measured pressure ``pressure``."""
+    def step(self, velocity: float, acceleration: float, pressure: float,
+             leakage_pressure: float | None = None) -> float:
+        """Motor voltage [V] for reference velocity/acceleration and measured pressure ``pressure``.
+
+        ``leakage_pressure`` [Pa]: what the leakage terms compensate when built with ``separate_leakage``
+        (default ``pressure``).
+        """
         u = self._kv * velocity + self._ka * acceleration
         if not self.compensate:
             return u
-        pf, dpf, ddpf = self._pressure(pressure)
+        (_, dpf, ddpf), (lf, dlf, ddlf), raw = self._pressures(pressure, leakage_pressure)
         lead = self.lead
-        return (u + self._kb_dp * dpf + self._kb_leak * (pf + lead * dpf) + self._kj_ddp * ddpf
-                + self._kj_leak * (dpf + lead * ddpf) + (self._ktorque + self._kb_raw) * pressure)
+        return (u + self._kb_dp * dpf + self._kb_leak * (lf + lead * dlf) + self._kj_ddp * ddpf
+                + self._kj_leak * (dlf + lead * ddlf) + self._ktorque * pressure + self._kb_raw * raw)

@@ -4,7 +4,8 @@ Per control period, from the measurement at ``t_k``:
 
 1. trajectory generator (Sec. 3.1): ``X_tr, dX_tr, ddX_tr`` from the demand ``X_r``;
 2. feed-forward (Sec. 3.2.1): ``I_s1`` (Eq. 10) and ``U_e1`` (its EHA analogue) on
-   the measured load pressures;
+   the measured load pressures (the leakage terms on their common mode with
+   ``feedforward.leakage_pressure = common``);
 3. FPTC (Sec. 3.2.2): fuzzy PI per actuator on ``e_p = X_tr - x`` -> ``I_s2, U_e2``;
 4. FFTC (Sec. 3.3): fuzzy PID on ``e_f = F_h - F_e`` with opposite signs and the
    Eq. (13) output filters -> ``I_s3, U_e3``;
@@ -26,7 +27,7 @@ from actuation_core.params import ParameterError, Spec, default_params_file, loa
 from eha_plant.model import EHAParams
 from ha_plant.model import HAParams
 from sync_controller.control import Command, Limits, Measurement, compose
-from sync_controller.feedforward import FEEDFORWARD_SPECS, EHAFeedforward, HAFeedforward
+from sync_controller.feedforward import FEEDFORWARD_SPECS, EHAFeedforward, HAFeedforward, common_mode_pressures
 from sync_controller.fuzzy import (FFTC_SPECS, FPTC_SPECS, FUZZY_SPECS, build_fftc, build_fptc, fftc_inference,
                                    fptc_inference)
 from sync_controller.trajectory import TRAJECTORY_SPECS, TrajectoryGenerator, trajectory_parameters
@@ -113,9 +114,12 @@ class IntegratedFuzzy:
         ff = dict(filter_hz=p["feedforward.pressure_filter.frequency"],
                   filter_zeta=p["feedforward.pressure_filter.damping"],
                   leakage_lead=p["feedforward.leakage_lead"],
-                  pressure_compensation=p["feedforward.pressure_compensation"])
+                  pressure_compensation=p["feedforward.pressure_compensation"],
+                  separate_leakage=p["feedforward.leakage_pressure"] == "common")
+        self.common_mode = ff["separate_leakage"]
         split = p["feedforward.leakage_split"]
-        self.ha_ff = HAFeedforward(ha, dt, **ff, other_leakage=eha.cyl.C_l if split else None)
+        self.ha_ff = HAFeedforward(ha, dt, **ff, other_leakage=eha.cyl.C_l if split else None,
+                                   split_step_mean=p["feedforward.leakage_split_step_mean"])
         self.eha_ff = EHAFeedforward(eha, dt, **ff, other_leakage=ha.cyl.C_l if split else None)
         self.step_mean = p["feedforward.step_mean"]
         method, res = p["fuzzy.inference"], p["fuzzy.resolution"]
@@ -143,11 +147,25 @@ class IntegratedFuzzy:
         self._transfer_h = self._transfer_e = 0.0
         self._fresh = True
 
+    def _leakage_pressures(self, m: Measurement) -> tuple[float | None, float | None]:
+        """What each feed-forward's leakage terms compensate (None: its own measured pressure)."""
+        if not self.common_mode:
+            return None, None
+        return common_mode_pressures(self.ha_model.cyl.A, self.eha_model.cyl.A, m.ha_pressure, m.eha_pressure)
+
+    def _feedforward(self, tr: Any, m: Measurement) -> tuple[float, float]:
+        """Feed-forward current and voltage of the trajectory sample ``tr`` on the measured pressures."""
+        v = tr.mean_velocity if self.step_mean else tr.velocity
+        a = tr.mean_acceleration if self.step_mean else tr.acceleration
+        lh, le = self._leakage_pressures(m)
+        return self.ha_ff.step(v, m.ha_pressure, lh), self.eha_ff.step(v, a, m.eha_pressure, le)
+
     def _start(self, m: Measurement) -> None:
         """Trajectory from the mean rod position/velocity, pressure filters at rest at the measurement."""
         self.trajectory.reset(0.5 * (m.ha_position + m.eha_position), 0.5 * (m.ha_velocity + m.eha_velocity))
-        self.ha_ff.reset(m.ha_pressure)
-        self.eha_ff.reset(m.eha_pressure)
+        lh, le = self._leakage_pressures(m)
+        self.ha_ff.reset(m.ha_pressure, lh)
+        self.eha_ff.reset(m.eha_pressure, le)
         self.fftc.reset(m.force_fighting)
         self._fresh = False
 
@@ -155,11 +173,7 @@ class IntegratedFuzzy:
         if self._fresh:
             self._start(m)
         tr = self.trajectory.step(m.demand)
-        v = tr.mean_velocity if self.step_mean else tr.velocity
-        a = tr.mean_acceleration if self.step_mean else tr.acceleration
-        # 1. feed-forward
-        i1 = self.ha_ff.step(v, m.ha_pressure)
-        u1 = self.eha_ff.step(v, a, m.eha_pressure)
+        i1, u1 = self._feedforward(tr, m)  # 1. feed-forward
         # 2. FPTC on the trajectory
         eh, deh = tr.position - m.ha_position, tr.velocity - m.ha_velocity
         ee, dee = tr.position - m.eha_position, tr.velocity - m.eha_velocity
@@ -207,16 +221,13 @@ class IntegratedFuzzy:
         self.reset()
         self._start(m)
         tr0 = (self.trajectory.position, self.trajectory.velocity)
-        filt = [(ff.filter.y, ff.filter.dy) for ff in (self.ha_ff, self.eha_ff)]
+        filt = [ff.snapshot() for ff in (self.ha_ff, self.eha_ff)]
         tr = self.trajectory.step(m.demand)
-        v = tr.mean_velocity if self.step_mean else tr.velocity
-        a = tr.mean_acceleration if self.step_mean else tr.acceleration
-        i1 = self.ha_ff.step(v, m.ha_pressure)
-        u1 = self.eha_ff.step(v, a, m.eha_pressure)
+        i1, u1 = self._feedforward(tr, m)
         # undo the advance: the next step() recomputes this sample
         self.trajectory.reset(*tr0)
-        for ff, (y, dy) in zip((self.ha_ff, self.eha_ff), filt):
-            ff.filter.y, ff.filter.dy = y, dy
+        for ff, state in zip((self.ha_ff, self.eha_ff), filt):
+            ff.restore(state)
         eh, deh = tr.position - m.ha_position, tr.velocity - m.ha_velocity
         ee, dee = tr.position - m.eha_position, tr.velocity - m.eha_velocity
         i2 = self.ha_fptc.output(eh, deh)[0] if self.fptc_enabled else 0.0
