@@ -186,12 +186,13 @@ class _PressureFeedforward:
     def reset(self, pressure: float | None = None, leakage_pressure: float | None = None) -> None:
         """Forget the filter state; it restarts at rest at ``pressure`` (None: at the next sample).
 
-        ``leakage_pressure`` (default ``pressure``): where the leakage terms' filter restarts.
+        ``leakage_pressure`` (default ``pressure``): where the leakage terms' filter restarts (built with
+        ``separate_leakage``; else ignored, as in :meth:`step`).
         """
         if pressure is None:
             self._primed = False
             return
-        lp = pressure if leakage_pressure is None else leakage_pressure
+        lp = pressure if leakage_pressure is None or self.leak_filter is None else leakage_pressure
         self.filter.reset(pressure)
         if self.leak_filter is not None:
             self.leak_filter.reset(lp)
