@@ -238,7 +238,8 @@ def _stamp(m) -> float:
 
 def test_closed_loop_command(tmp_path):
     """`closed_loop --scenarios square`: the integrated fuzzy controller on the HA-leakage-x2 plant, before and
-    after it is given the identified model (distributed runs)."""
+    after it is given the identified model (distributed runs): back within 10 % of the nominal plant's force
+    fighting (issue 14, item 3; measured 1.039, 1.097 and 1.071 of it, 0.05-0.39 % of the excess left)."""
     r = subprocess.run([sys.executable, "-m", "actuation_bringup.closed_loop", "--scenarios", "square", "--duration",
                         "3", "--out", str(tmp_path)], capture_output=True, text=True, timeout=3600,
                        env=loopback_env(0))
@@ -250,7 +251,9 @@ def test_closed_loop_command(tmp_path):
         nominal, before, after = (abs(m[x][k]) for x in ("nominal", "before", "after"))
         print(f"{k}: nominal {nominal:.0f} N, before {before:.0f} N, after {after:.0f} N")
         assert before > 10 * nominal                     # the unknown leakage is a large mismatch
-        assert after - nominal < 0.05 * (before - nominal)   # the identified model removes 95 % of it
+        assert after - nominal < 0.005 * (before - nominal)  # the identified model removes 99.5 % of it
+        assert abs(after / nominal - 1.0) <= 0.10             # and the controller is back within 10 %
+    assert all(doc["within_target"].values()), doc["within_target"]
     ctrl = load_section(session / "identified" / "identified.yaml", "sync_controller")
     assert ctrl["ha.servo_valve.pressure_gain"] + ctrl["ha.cylinder.leakage"] == pytest.approx(3.75e-11, rel=0.02)
     assert "| square | ef_peak_before_load |" in (session / "report.md").read_text()
