@@ -1,6 +1,8 @@
 """Faults on the distributed system: a lost actuator node, mode changes (every node its own process)."""
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
@@ -272,8 +274,12 @@ def test_stop_and_reset_services(tmp_path):
     res, bag, calls = _operated_run(tmp_path, ["1.0:/sim/stop:", "1.0:/sim/stop:"], scenario="step")
     assert res.verdict == "degraded", res.text()
     assert "stopped_early" in res.kinds("degraded") and not res.kinds("invalid")
-    assert 1.0 <= res.reached < 1.3 and res.duration == 5.0
     assert calls[0]["success"] and "stopped by request" in calls[0]["message"]
     assert not calls[1]["success"] and calls[1]["message"] == "not running"
+    # where the stop took effect, as surface_plant answered it: after the request (how long after is the loaded
+    # machine's: main's fresh-clone CI of bcfd1c6 stopped at 1.307 s, and a bound of 1.3 s failed it)
+    t_stop = float(re.search(r"stopped by request at t = ([0-9.]+) s", calls[0]["message"]).group(1))
+    assert 1.0 <= t_stop < 5.0 and res.duration == 5.0
+    assert res.reached == pytest.approx(t_stop, abs=2e-3)
     tr = load_trace(bag)
-    assert 1.0 <= tr["t"][-1] < 1.3   # the run ended where it was stopped
+    assert tr["t"][-1] == pytest.approx(t_stop, abs=2e-3)   # the run ended where it was stopped

@@ -270,11 +270,15 @@ def test_outside_stop_at_1_s_of_3_s_is_degraded(tmp_path):
     finally:
         if op.poll() is None:
             op.kill()
-    assert json.loads(answers.read_text())[0]["success"]
+    answer = json.loads(answers.read_text())[0]
+    assert answer["success"]
     assert p.returncode == DEGRADED, p.stderr
     assert "verdict: degraded" in p.stderr and "stopped_early" in p.stderr
     v = bag_verdict(bag)
-    assert v["verdict"] == "degraded" and "stopped_early" in v["kinds"] and 1.0 <= v["reached"] < 1.5
+    # where surface_plant says the stop took effect: after the request, by as much as the machine's load makes it
+    t_stop = float(re.search(r"stopped by request at t = ([0-9.]+) s", answer["message"]).group(1))
+    assert v["verdict"] == "degraded" and "stopped_early" in v["kinds"] and 1.0 <= t_stop < 3.0
+    assert v["reached"] == pytest.approx(t_stop, abs=2e-3)
     code, doc, out = analyze(bag, tmp_path / "report")
     assert code == DEGRADED, out
     assert "stopped_early" in kinds(doc) and "record_short" not in kinds(doc)
