@@ -184,7 +184,9 @@ def test_commanded_mode_changes_are_bumpless(tmp_path):
     modes = [(stamp(m), m.mode) for m in states]
     t_ap = next(t for t, m in modes if m == "ha_active")
     t_aa = next(t for t, m in modes if m == "active_active" and t > t_ap)
-    assert 2.5 <= t_ap < 2.7 and 3.5 <= t_aa < 3.7
+    # each after its request; how long after is the loaded machine's (a stop requested at 1.0 s took effect at
+    # 1.307 s in main's fresh-clone CI of bcfd1c6)
+    assert 2.5 <= t_ap < 3.5 <= t_aa < 4.5
     tr = load_trace(bag)
     ref = simulate(System.from_file(None, "step"), "integrated_fuzzy", duration=5.0)
     assert np.max(np.abs(tr["surface_position"] - ref["surface_position"])) < 2e-3
@@ -255,7 +257,9 @@ def test_controller_switch_through_the_service_is_bumpless(tmp_path):
     assert "expected one of pid, integrated_fuzzy" in calls[1]["message"]
     names = [(stamp(m), m.controller) for m in read(bag, "/controller/state")]
     t_sw = next(t for t, c in names if c == "integrated_fuzzy")
-    assert 1.5 <= t_sw < 1.7
+    # after the request; how long after is the loaded machine's (a stop requested at 1.0 s took effect at 1.307 s
+    # in main's fresh-clone CI of bcfd1c6); the checks below need a second of the run after the switch
+    assert 1.5 <= t_sw < 3.5
     tr = load_trace(bag)
     same = simulate(System.from_file(None, "step"), "pid", duration=5.0, events=[(t_sw, "controller",
                                                                                    "integrated_fuzzy")])
