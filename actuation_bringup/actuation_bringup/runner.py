@@ -44,6 +44,7 @@ from actuation_core.params import (ParameterError, check_sections, default_param
 from actuation_core.ros import EXIT_HUNG, TEARDOWN_SIGNAL, loopback_env
 from actuation_core.topics import NODES, RECORDED, TOPICS, by_name
 from actuation_bringup.options import control_rate_problem, option_problem
+from surface_plant.sim import run_steps
 from actuation_core.verdict import (DEGRADED, EXIT_CODES, EXIT_USAGE, FAILED, INFO, INVALID, LEVELS, NOMINAL, Reason,
                                     Verdict, fault_reasons)
 from sync_controller.controllers import CONTROLLERS
@@ -235,7 +236,7 @@ def _fault_after_the_end(cfg: "RunConfig") -> str | None:
     except ParameterError:
         return None  # the nodes refuse the file, with rcl's reason
     h_ns = round(1e9 / cfg.control_rate)
-    last = (max(1, round(cfg.duration * 1e9 / h_ns)) - 1) * h_ns  # the last step's start [ns] (as surface_plant)
+    last = (run_steps(cfg.duration, h_ns * 1e-9) - 1) * h_ns  # the last step's start [ns], as the master counts
     asked = [(n, "fault.time", "fault.kind") for n in ("ha_plant", "eha_plant")
              if values[n].get("fault.kind", "none") != "none"]
     if values["sync_controller"].get("fault.input.topic", "none") != "none":

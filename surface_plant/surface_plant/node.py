@@ -41,7 +41,7 @@ from surface_plant.loads import LOAD_SPECS, LoadProfile
 from eha_plant.model import SPECS as EHA_SPECS, EHAParams, eha_model, motor_readout
 from ha_plant.model import SPECS as HA_SPECS, HAParams, ha_model
 from surface_plant.model import SPECS, SurfaceParams, surface_model
-from surface_plant.sim import SIM_SPECS
+from surface_plant.sim import SIM_SPECS, run_steps
 from surface_plant.substitute import Substitute
 
 
@@ -166,7 +166,7 @@ class SurfaceNode(Node):
     def _set_duration(self, name: str, value: float) -> None:
         S = self._msgs["status"]
         if self.state_code == S.STATE_RUNNING:
-            steps = max(1, round(value / self.h))
+            steps = run_steps(value, self.h)
             if steps <= self.k:
                 raise ValueError(f"{value:g} s is not after the current time {self.k * self.h:.3f} s of the running run")
             self.steps = steps
@@ -266,7 +266,7 @@ class SurfaceNode(Node):
         self._reset()
         self.previous_run, self.run_id = self.run_id, new_run_id(self.master_id, self.run_id)
         self.guard.new_run(self.run_id)
-        self.steps = max(1, round(self.duration / self.h))
+        self.steps = run_steps(self.duration, self.h)
         self.state_code = self._msgs["status"].STATE_RUNNING
         self.message = "running"
         self.pacer.start(self.speed)  # realtime pacing: step 0 at this wall time (re-anchored by a live sim.speed)

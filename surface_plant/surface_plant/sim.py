@@ -8,7 +8,7 @@ from actuation_core.integrity import MAX_NODES, MAX_STEP
 from actuation_core.pacing import LAG_POLICIES
 from actuation_core.params import MAX_SIM_TIME, Spec, positive
 
-__all__ = ["SIM_SPECS"]
+__all__ = ["SIM_SPECS", "run_steps"]
 
 SIM_SPECS = (
     positive("exchange.step", "s", "exchange step h = control period; the controller's rate must match", default=1e-3,
@@ -34,3 +34,8 @@ SIM_SPECS = (
              "(lost node); long enough that a loaded machine's scheduling pause is never taken for a lost node",
              default=1.5, high=3600.0),
 )
+
+
+def run_steps(duration: float, step: float) -> int:
+    """The exchange steps of a run of ``duration`` [s] at ``step`` [s]: at least one (the master's count)."""
+    return max(1, round(duration / step))
