@@ -8,13 +8,16 @@ Configurations, run in turn ``--repeats`` times (interleaved, so that a change o
   EventsExecutor + Fast DDS over UDP loopback on this machine, for two sequential hops per step (surface ->
   controller -> surface, with surface -> actuators -> surface beside them);
 - **distributed**: the real run (``run_scenario``: square load, PID, no recorder);
+- **floor + recorder**: the floor with the project's bag recorder on every topic: what a recorder costs this
+  transport, whatever the nodes compute (the floor of the recorder's cost and of realtime with the recorder);
 - **distributed + recorder**: the same with the bag recorder.
 
 Every process marks its steps (actuation_core.steptrace); the table gives, per configuration, the median of each
 part of a step (hop1: the three states to the controller, its work, hop2: the command to the surface, its solve
 and publication; beside them the trajectory to the actuators, their work, and how much later than the command
 their maps went out), the mean step and the real-time factor it gives (h / mean step), each process's CPU per
-step (all its threads) and the time it waits, and the ratios to the floor.
+step (all its threads; the recorder's too, marked per /surface/state it records) and the time it waits, their sum,
+and the ratios to the floor.
 Not a test: the numbers depend on the machine and its load (printed with them).
 """
 from __future__ import annotations
@@ -25,12 +28,15 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import signal
 import time
 from pathlib import Path
 
+import yaml
+
 from actuation_core.ros import loopback_env
 from actuation_core.steptrace import ENV, PARTS, breakdown, load_traces
-from actuation_bringup.runner import RunConfig, free_domain_id, run_scenario
+from actuation_bringup.runner import RunConfig, free_domain_id, resolve_executable, run_scenario
 
 HERE = Path(__file__).resolve().parent
 ROLES = ("surface_plant", "ha_plant", "eha_plant", "sync_controller")
@@ -41,24 +47,43 @@ def load() -> str:
     return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def floor_run(steps: int, trace: Path) -> dict[str, float]:
+def floor_run(steps: int, trace: Path, record: bool) -> dict[str, float]:
     env = loopback_env(free_domain_id())
     env[ENV] = str(trace)
-    procs = [subprocess.Popen([sys.executable, str(HERE / "floor_node.py"), role, str(steps)], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE) for role in ROLES]
-    deadline = time.monotonic() + 120 + steps * 0.05
-    try:
-        for p in procs:
-            p.wait(timeout=max(1.0, deadline - time.monotonic()))
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait()
-    bad = [(r, p.returncode, p.stderr.read()[-500:]) for r, p in zip(ROLES, procs) if p.returncode != 0]
-    if bad:
-        raise SystemExit(f"bench_floor: floor processes failed: {bad}")
-    return breakdown(load_traces(trace))
+    recorder = None
+    with tempfile.TemporaryDirectory() as bag_dir:
+        if record:  # the project's recorder, as the runner starts it, on every topic of the floor
+            recorder = subprocess.Popen([str(resolve_executable("bags", "recorder")), "--ros-args", "-p",
+                                         f"output:={Path(bag_dir) / 'bag'}", "-p", "summary:=false"], env=env,
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        procs = [subprocess.Popen([sys.executable, str(HERE / "floor_node.py"), role, str(steps), str(int(record))],
+                                  env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE) for role in ROLES]
+        deadline = time.monotonic() + 120 + steps * 0.05
+        try:
+            for p in procs:
+                p.wait(timeout=max(1.0, deadline - time.monotonic()))
+        finally:
+            for p in procs + ([recorder] if recorder else []):
+                if p is recorder and p.poll() is None:
+                    p.send_signal(signal.SIGINT)  # finalise the bag
+                    try:
+                        p.wait(timeout=60)
+                    except subprocess.TimeoutExpired:
+                        pass
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+        bad = [(r, p.returncode, p.stderr.read()[-500:]) for r, p in zip(ROLES, procs) if p.returncode != 0]
+        if recorder is not None and recorder.returncode != 0:
+            bad.append(("recorder", recorder.returncode, recorder.stderr.read()[-500:]))
+        if bad:
+            raise SystemExit(f"bench_floor: floor processes failed: {bad}")
+        out = breakdown(load_traces(trace))
+        if record:
+            summary = yaml.safe_load((Path(bag_dir) / "bag" / "recording_summary.yaml").read_text())
+            out["recorded"] = float(summary["messages"])
+            out["recorder lost"] = float(summary.get("messages_lost", 0))
+    return out
 
 
 def distributed_run(duration: float, trace: Path, record: bool) -> dict[str, float]:
@@ -82,7 +107,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-record", action="store_true", help="skip the run with the recorder")
     a = ap.parse_args(argv)
-    configs = ["floor", "distributed"] + ([] if a.no_record else ["distributed + recorder"])
+    configs = ["floor", "distributed"] + ([] if a.no_record else ["floor + recorder", "distributed + recorder"])
     got: dict[str, list[dict[str, float]]] = {c: [] for c in configs}
     loads = [load()]
     steps = round(a.duration / H)
@@ -90,8 +115,9 @@ def main(argv=None) -> int:
         for i in range(a.repeats):
             for c in configs:
                 trace = Path(tmp) / f"{c.replace(' ', '_')}-{i}"
-                got[c].append(floor_run(steps, trace) if c == "floor" else
-                              distributed_run(a.duration, trace, c.endswith("recorder")))
+                rec = c.endswith("recorder")
+                got[c].append(floor_run(steps, trace, rec) if c.startswith("floor") else
+                              distributed_run(a.duration, trace, rec))
                 loads.append(load())
                 print(f"bench_floor: {c} #{i + 1}: mean step {got[c][-1]['step mean'] * 1e3:.3f} ms ({loads[-1]})",
                       file=sys.stderr, flush=True)
@@ -99,11 +125,13 @@ def main(argv=None) -> int:
     print(f"\nlock-step exchange per step, median of {a.repeats} interleaved runs of {steps} steps (square load, PID; "
           f"the first 100 steps left out); {loads[0]} before, {loads[-1]} after")
     print(f"{'part [ms]':28s}" + "".join(f"{c:>24s}" for c in configs) + f"{'distributed / floor':>22s}")
-    keys = list(PARTS) + sorted(k for k in med["distributed"] if k.startswith(("cpu ", "wait ")))
-    for k in keys:
+    cpu_keys = sorted({k for m in med.values() for k in m if k.startswith(("cpu ", "wait "))})
+    for m in med.values():
+        m["cpu sum"] = sum(v for k, v in m.items() if k.startswith("cpu "))
+    for k in [*PARTS, *cpu_keys, "cpu sum"]:
         row = f"{k:28s}" + "".join(f"{med[c].get(k, float('nan')) * 1e3:24.3f}" for c in configs)
         f = med["floor"].get(k)
-        row += f"{med['distributed'][k] / f:22.2f}" if f else ""
+        row += f"{med['distributed'][k] / f:22.2f}" if f and k in med["distributed"] else ""
         print(row)
     rtf = {c: H / med[c]["step mean"] for c in configs}
     print(f"{'real-time factor (h / mean step)':28s}" + "".join(f"{rtf[c]:24.3f}" for c in configs))
@@ -111,7 +139,19 @@ def main(argv=None) -> int:
           f"(issue 13 target >= 0.85)")
     if "distributed + recorder" in rtf:
         cost = 1 - rtf["distributed + recorder"] / rtf["distributed"]
-        print(f"recorder's cost on the exchange: {cost * 100:.1f} % of the distributed RTF (target <= 20 %)")
+        floor_cost = 1 - rtf["floor + recorder"] / rtf["floor"]
+        print(f"recorder's cost on the exchange: {cost * 100:.1f} % of the distributed RTF (target <= 20 %); on the "
+              f"floor (the same recorder, topics and message sizes, no physics): {floor_cost * 100:.1f} %")
+        fr, dr = med["floor + recorder"], med["distributed + recorder"]
+        print(f"CPU per step the recorder adds, all processes: floor {(fr['cpu sum'] - med['floor']['cpu sum']) * 1e3:.3f}"
+              f" ms (the recorder itself {fr.get('cpu recorder', float('nan')) * 1e3:.3f}), distributed "
+              f"{(dr['cpu sum'] - med['distributed']['cpu sum']) * 1e3:.3f} ms (itself "
+              f"{dr.get('cpu recorder', float('nan')) * 1e3:.3f})")
+        print(f"realtime at speed 1 with the recorder needs RTF >= 1: the floor with the recorder gives "
+              f"{rtf['floor + recorder']:.3f}, the distributed run {rtf['distributed + recorder']:.3f}")
+        lost = [r["recorder lost"] for r in got["floor + recorder"]]
+        if any(lost):
+            print(f"warning: the floor's recorder lost {lost} message(s) by seq gaps: its runs were not lossless")
     print(f"the floor's hops (hop1 + hop2, medians): {(med['floor']['hop1'] + med['floor']['hop2']) * 1e3:.3f} ms; "
           f"the distributed run's: {(med['distributed']['hop1'] + med['distributed']['hop2']) * 1e3:.3f} ms")
     return 0

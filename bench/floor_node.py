@@ -1,7 +1,11 @@
 """The transport floor of the lock-step: the same processes, hops, topics, QoS, executor and message sizes as the
 distributed run, without any physics (bench only; run by bench/bench_floor.py).
 
-    python bench/floor_node.py ROLE STEPS        # ROLE: surface_plant, ha_plant, eha_plant, sync_controller
+    python bench/floor_node.py ROLE STEPS [READERS]   # ROLE: surface_plant, ha_plant, eha_plant, sync_controller
+
+READERS (default 0): readers of every topic beside the lock-step's own, e.g. 1 with the bag recorder running:
+surface_plant starts the chain only when it sees them on every topic (and 1 s later, for the other writers to
+match them).
 
 Per exchange step, as the real nodes do: surface_plant publishes the trajectory (M = 10 positions), both
 actuators' states, its own state, ``/clock`` and the load; each actuator, holding the trajectory and the command
@@ -28,13 +32,14 @@ M, K, H_NS = 10, 7, 1_000_000
 
 
 class Floor(Node):
-    def __init__(self, role: str, steps: int) -> None:
+    def __init__(self, role: str, steps: int, readers: int = 0) -> None:
         super().__init__(role)  # no use_sim_time, as the runner starts the nodes
         from interfaces.msg import (ActuatorCommand, ActuatorState, ControllerState, InterfaceMap,  # noqa: PLC0415
                                     InterfaceTrajectory, Load, SurfaceState)
         from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: PLC0415
 
         self.role, self.steps, self.k, self.done, self.final = role, steps, 0, False, False
+        self.readers = readers  # readers of every topic beside the lock-step's own (1: a recorder)
         self.trace = StepTrace.from_env(role)
         self.last = 0.0  # time.monotonic() of the last message (0: none yet)
         self.wall = Clock(clock_type=ClockType.STEADY_TIME)  # timers on wall time: /clock stops with the run
@@ -58,7 +63,7 @@ class Floor(Node):
             sub(InterfaceMap, "/ha/interface_map", "ha")
             sub(InterfaceMap, "/eha/interface_map", "eha")
             sub(ActuatorCommand, "/actuators/command", "cmd")
-            self.started = False
+            self.started, self.settle = False, None
             self.create_timer(0.05, self._try_start, clock=self.wall)
         elif role in ("ha_plant", "eha_plant"):
             w = role.split("_")[0]
@@ -85,12 +90,19 @@ class Floor(Node):
     def _try_start(self) -> None:
         if self.started:
             return
-        p = self.p
-        if p[0].get_subscription_count() >= 2 and p[1].get_subscription_count() >= 1 and \
+        if self.settle is not None:  # every reader is there: give the other writers time to match the recorder
+            if time.monotonic() >= self.settle:
+                self.started = True
+                self._publish_surface(start=True)
+            return
+        p, r = self.p, self.readers
+        if all(pub.get_subscription_count() >= n + r for pub, n in zip(p, (2, 1, 0, 0, 1, 1))) and \
                 all(self.count_publishers(t) >= 1 for t in ("/ha/interface_map", "/eha/interface_map",
-                                                            "/actuators/command")):
-            self.started = True
-            self._publish_surface(start=True)
+                                                            "/actuators/command")) and \
+                all(self.count_subscribers(t) >= n + r for t, n in (("/ha/interface_map", 1), ("/eha/interface_map", 1),
+                                                                    ("/actuators/command", 3),
+                                                                    ("/controller/state", 0))):
+            self.settle = time.monotonic() + (1.0 if r else 0.0)
 
     def _publish_surface(self, start: bool = False) -> None:
         stamp = to_stamp(self.k * H_NS)
@@ -187,7 +199,8 @@ class Floor(Node):
 
 def main() -> int:
     role, steps = sys.argv[1], int(sys.argv[2])
-    return run(lambda: Floor(role, steps), args=[])
+    readers = int(sys.argv[3]) if len(sys.argv) > 3 else 0
+    return run(lambda: Floor(role, steps, readers), args=[])
 
 
 if __name__ == "__main__":

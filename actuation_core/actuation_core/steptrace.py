@@ -26,8 +26,6 @@ import os
 import time
 from pathlib import Path
 
-import numpy as np
-
 __all__ = ["ENV", "PARTS", "StepTrace", "load_traces", "breakdown"]
 
 #: the environment variable that turns tracing on (a directory to write the traces into)
@@ -54,6 +52,8 @@ class StepTrace:
         self.marks[event].append((j, time.monotonic_ns(), time.process_time_ns()))
 
     def write(self) -> Path:
+        import numpy as np  # noqa: PLC0415 - here, not at import: the recorder imports this module and no numpy
+
         self.directory.mkdir(parents=True, exist_ok=True)
         path = self.directory / f"{self.name}.npz"
         np.savez(path, **{e: np.array(v, dtype=np.int64).reshape(-1, 3) for e, v in self.marks.items()})
@@ -63,6 +63,8 @@ class StepTrace:
 def load_traces(directory: Path) -> dict[str, dict[str, np.ndarray]]:
     """``{node: {"in": (n, 3), "out": (n, 3)}}`` of every trace in ``directory`` (columns: step, wall ns, CPU ns).
     A step marked twice (a new run on the same node) keeps its last mark."""
+    import numpy as np  # noqa: PLC0415
+
     out = {}
     for f in sorted(Path(directory).glob("*.npz")):
         with np.load(f) as z:
@@ -87,6 +89,8 @@ def breakdown(traces: dict[str, dict[str, np.ndarray]], skip: int = 100) -> dict
     command had gone out: the actuators' path was the longer one). Per node ``cpu <node>`` (mean CPU time per
     step, all its threads) and ``wait <node>`` (mean step minus that: the time it waited).
     """
+    import numpy as np  # noqa: PLC0415
+
     s_in, s_out = _by_step(traces["surface_plant"]["in"], 1), _by_step(traces["surface_plant"]["out"], 1)
     acts = [n for n in ("ha_plant", "eha_plant") if n in traces]
     a_in = [_by_step(traces[n]["in"], 1) for n in acts]

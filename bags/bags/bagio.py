@@ -34,6 +34,8 @@ __all__ = ["BagWriter", "TopicInfo", "open_reader", "bag_paths", "COMPRESSIONS",
 COMPRESSIONS = ("none", "zstd", "lz4")
 #: the reorder window writes held messages out every this many messages (and at every flush)
 _RELEASE_BATCH = 512
+#: a late message is looked for among the last this many held ones first (then in all of them)
+_LATE_TAIL = 64
 _monotonic = time.monotonic
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
@@ -159,12 +161,20 @@ class BagWriter:
         if not self.reorder_window:
             self._emit(log_time, channel_id, data, pub, sequence)
             return
-        # appended as they come (cheap), sorted and written in batches: most arrive in order, and
-        # timsort of a nearly sorted list is linear (a heap cost 17 us more per message here)
+        # the held list stays sorted by (log time, arrival): most messages arrive in order and are appended
+        # (O(1)); a late one is inserted where it belongs (bisect; a memmove in C). Written in batches.
+        # (A heap cost 17 us more per message here; sorting the held list at every batch, 4 us.)
         self._n_in += 1
         self._last_in_wall = _monotonic()
-        self._held.append((log_time, self._n_in, channel_id, data, pub, sequence))
-        if len(self._held) >= self._next_release:
+        held = self._held
+        item = (log_time, self._n_in, channel_id, data, pub, sequence)
+        if not held or log_time >= held[-1][0]:
+            held.append(item)
+        else:  # late by a few messages, as a rule: search the tail first
+            n = len(held)
+            lo = n - _LATE_TAIL if n > _LATE_TAIL and held[n - _LATE_TAIL][0] <= log_time else 0
+            bisect.insort(held, item, lo)
+        if len(held) >= self._next_release:
             self._release(self._latest_in - self.reorder_window)
 
     def _emit(self, log_time: int, channel_id: int, data: bytes, pub: int, sequence: int) -> None:
@@ -176,8 +186,7 @@ class BagWriter:
 
     def _release(self, upto: int) -> None:
         """Write every held message with a log time <= ``upto``, in log-time order."""
-        held = self._held
-        held.sort()
+        held = self._held  # sorted (see write)
         cut = bisect.bisect_right(held, (upto, float("inf")))
         emit = self._emit
         for t, _, cid, data, pub, seq in held[:cut]:

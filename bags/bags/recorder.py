@@ -48,6 +48,7 @@ wait until its publishers see the recorder, e.g. ``Publisher.get_subscription_co
 from __future__ import annotations
 
 import faulthandler
+import gc
 import json
 import signal
 import sys
@@ -57,6 +58,8 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+
+from actuation_core.steptrace import StepTrace
 
 from .bagio import COMPRESSIONS, BagWriter
 from .common import BagError, check_env, fail, import_msg_type, peek_seq, peek_stamp_ns, qos_to_dict, stop_flag, table_qos
@@ -77,6 +80,8 @@ REORDER_WINDOW = 1.0
 STATUS_TOPIC = "/recorder/status"
 #: while messages arrive, the status (with the per-topic counts) goes out at most this often [s]
 STATUS_PERIOD = 0.2
+#: the topic whose messages mark the recorder's steps for the benchmarks' CPU per step (actuation_core.steptrace)
+STEP_TOPIC = "/surface/state"
 
 
 @dataclass
@@ -138,6 +143,8 @@ class Recorder:
         self.unmatched: list[dict[str, Any]] = []
         self._last_count = 0
         self._last_status = 0.0
+        #: the benchmarks' per-step CPU mark (off unless ACTUATION_STEP_TRACE is set): one per STEP_TOPIC message
+        self.trace = StepTrace.from_env(PROG)
 
     def channel(self, name: str) -> int:
         cid = self.channels.get(name)
@@ -207,6 +214,7 @@ class Recorder:
         channel = self.channel
         cid_box: list[int] = []
         self_ = self
+        mark = self.trace.mark if self.trace is not None and name == STEP_TOPIC else None
 
         def handle(data: bytes, info: dict | None) -> None:
             rx = (info.get("received_timestamp") if info else 0) or time.time_ns()
@@ -221,6 +229,8 @@ class Recorder:
                 try:
                     seq = peek_seq(data)
                     st.see(seq)
+                    if mark is not None:
+                        mark("out", seq)
                 except Exception:  # short/odd message: record it anyway
                     pass
             if sim:
@@ -457,6 +467,9 @@ def run(argv: list[str] | None = None) -> int:
               f"(time_base={time_base}, compression={compression}, executor={executor})",
               file=sys.stderr, flush=True)
 
+        # what exists now lives as long as the process: keep it out of the collector's full passes, which then
+        # scan only what recording makes (measured: the collector was 6 % of the recorder's CPU)
+        gc.freeze()
         try:
             if executor == "drain":
                 _spin_drain(node, subs, rec, chunk_interval, stop)
@@ -495,6 +508,8 @@ def _noop(msg: Any, info: Any = None) -> None:  # pragma: no cover - drain mode 
 
 def _finish(writer: BagWriter, rec: Recorder | None, show: bool) -> None:
     summary = rec.summary() if rec else {}
+    if rec is not None and rec.trace is not None:
+        rec.trace.write()
     custom = {"bags.recording_summary": json.dumps(summary, separators=(",", ":"))} if summary else {}
     writer.close(custom)
     if summary:
