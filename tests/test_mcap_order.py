@@ -70,6 +70,28 @@ def test_writer_puts_late_messages_in_order_and_counts_what_the_window_cannot(tm
     assert w.order_violations == 1 and out_of_order(times) == [(9, 10, 300)]
 
 
+def test_writer_places_a_late_message_among_many_held_and_keeps_arrival_order_on_ties(tmp_path):
+    """The held list is kept sorted on insertion, searched from its tail first (bagio._LATE_TAIL): a message
+    later than the tail, one within it, and messages with equal log times all come out in (log time, arrival)
+    order."""
+    from mcap.reader import make_reader
+
+    from bags import bagio
+
+    w = BagWriter(tmp_path / "b", reorder_window=10**9)
+    cid = w.add_topic("/x", "std_msgs/msg/String", definition="string data", type_hash="RIHS01_" + "0" * 64)
+    n = 3 * bagio._LATE_TAIL
+    arrivals = [10 * i for i in range(n)] + [5, 10 * (n - 3) + 1, 10 * (n - 1), 0]  # far, near, two ties
+    for i, t in enumerate(arrivals):
+        w.write(cid, t, b"\x00\x01\x00\x00" + i.to_bytes(2, "little"), t, i)
+    w.close()
+    with open(w.mcap_path, "rb") as f:
+        got = [(m.log_time, int.from_bytes(m.data[4:6], "little"))
+               for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert got == sorted((t, i) for i, t in enumerate(arrivals))
+    assert w.order_violations == 0 and w.max_lateness_ns == 10 * (n - 1) - 0
+
+
 def test_writer_without_window_writes_as_they_come(tmp_path):
     w = BagWriter(tmp_path / "b")
     cid = w.add_topic("/x", "std_msgs/msg/String", definition="string data", type_hash="RIHS01_" + "0" * 64)
