@@ -38,6 +38,8 @@ from actuation_core.ros import loopback_env
 from actuation_core.steptrace import ENV, PARTS, breakdown, load_traces
 from actuation_bringup.runner import RunConfig, free_domain_id, resolve_executable, run_scenario
 
+from benchargs import count, number
+
 HERE = Path(__file__).resolve().parent
 ROLES = ("surface_plant", "ha_plant", "eha_plant", "sync_controller")
 H = 1e-3
@@ -103,8 +105,8 @@ def distributed_run(duration: float, trace: Path, record: bool) -> dict[str, flo
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run (steps of 1 ms)")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--duration", type=number(0.2, 3600, " s (the first 100 steps are left out)"), default=3.0, help="simulated seconds per run (steps of 1 ms)")
+    ap.add_argument("--repeats", type=count(1), default=3)
     ap.add_argument("--no-record", action="store_true", help="skip the run with the recorder")
     a = ap.parse_args(argv)
     configs = ["floor", "distributed"] + ([] if a.no_record else ["floor + recorder", "distributed + recorder"])

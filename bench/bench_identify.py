@@ -18,6 +18,8 @@ from actuation_core.params import default_params_file
 from bags.identification import GROUPS, equation_error, identify, windows
 from bags.identify import load_record, priors
 
+from benchargs import count
+
 PERTURBED = {"ha_plant": {"ha.servo_valve.flow_gain": 3.24, "ha.cylinder.leakage": 1.2e-11},
              "eha_plant": {"eha.motor.resistance": 0.294, "eha.cylinder.bulk_modulus": 9.6e8},
              "surface_plant": {"surface.mass": 720.0}}
@@ -35,7 +37,7 @@ def _time(fn, repeats: int) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--bag", type=Path, help="an identification bag to use instead of recording one")
-    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--repeats", type=count(1), default=1)
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         bag = a.bag

@@ -18,6 +18,8 @@ from pathlib import Path
 from actuation_bringup.monolithic import System, simulate
 from actuation_bringup.runner import RunConfig, run_scenario
 
+from benchargs import count, number
+
 
 def monolithic_rtf(coupling: str, duration: float, repeats: int) -> float:
     system = System.from_file(None, "square")
@@ -47,8 +49,8 @@ def distributed_rtf(duration: float, repeats: int, record: bool, executor: str =
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--duration", type=number(0.01, 3600, " s"), default=5.0, help="simulated seconds per run")
+    ap.add_argument("--repeats", type=count(1), default=3)
     ap.add_argument("--no-record", action="store_true", help="skip the run with the recorder")
     a = ap.parse_args(argv)
     rows = []

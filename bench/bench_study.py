@@ -19,6 +19,8 @@ from pathlib import Path
 
 from actuation_bringup.study import dask_client, make_cases, parse_spec, run_case, run_study
 
+from benchargs import count, number
+
 
 def spec(samples: int, duration: float):
     return parse_spec({"design": "monte_carlo", "scenarios": ["square"], "controllers": ["pid", "robust"],
@@ -30,8 +32,8 @@ def spec(samples: int, duration: float):
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--samples", type=int, default=15, help="Monte Carlo plants (plus the nominal one)")
-    ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds per run")
+    ap.add_argument("--samples", type=count(1), default=15, help="Monte Carlo plants (plus the nominal one)")
+    ap.add_argument("--duration", type=number(0.01, 3600, " s"), default=2.0, help="simulated seconds per run")
     a = ap.parse_args()
     sp = spec(a.samples, a.duration)
     cases = make_cases(sp)
