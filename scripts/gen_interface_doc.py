@@ -327,10 +327,27 @@ def _declared_groups(modname: str) -> list[Group]:
                     raise GenError(f"{modname}:{call.lineno}: declare_and_validate(live=...) but the module has no "
                                    f"LIVE table (parameter name -> method) to document")
                 live = frozenset(mod.LIVE)
-        for op in _operands(call.args[1]):
-            specs = eval(compile(ast.Expression(op), str(path), "eval"), vars(mod))  # noqa: S307 - project code
-            groups.append(Group(_label(op, imports, modname), prefix, tuple(specs), live))
+        for op, where, names, label in _spec_operands(call.args[1], mod, imports, modname):
+            specs = eval(compile(ast.Expression(op), where, "eval"), names)  # noqa: S307 - project code
+            groups.append(Group(label, prefix, tuple(specs), live))
     return groups
+
+
+def _spec_operands(expr: ast.expr, mod, imports: dict[str, str], modname: str):
+    """``(operand, file, namespace, label)`` of each spec group summed in ``expr``; a name imported from a module
+    where it is itself a sum (``sync_controller.specs.PARAMETER_SPECS``) is expanded into that sum's groups."""
+    for op in _operands(expr):
+        label = _label(op, imports, modname)
+        if isinstance(op, ast.Name) and "." in label:
+            src_mod, _, name = label.rpartition(".")
+            inner = importlib.import_module(src_mod)
+            tree = ast.parse(Path(inspect.getsourcefile(inner)).read_text())
+            value = next((st.value for st in tree.body if isinstance(st, ast.Assign)
+                          and any(isinstance(t, ast.Name) and t.id == name for t in st.targets)), None)
+            if value is not None and len(_operands(value)) > 1:
+                yield from _spec_operands(value, inner, _import_map(tree, src_mod), src_mod)
+                continue
+        yield op, str(Path(inspect.getsourcefile(mod))), vars(mod), label
 
 
 def _actuator_groups(modname: str) -> list[Group]:

@@ -90,10 +90,7 @@ def _expected_parameters() -> dict[str, list[str]]:
     from surface_plant.loads import LOAD_SPECS
     from surface_plant.model import SPECS as SURFACE
     from surface_plant.node import SIM_SPECS
-    from sync_controller.control import LIMIT_SPECS, PID_SPECS
-    from sync_controller.controllers import controller_specs
-    from sync_controller.demand import DEMAND_SPECS, FCC_SPECS
-    from sync_controller.node import NODE_SPECS
+    from sync_controller.specs import PARAMETER_SPECS
 
     ha = ["ha." + s.name for s in HA]
     eha = ["eha." + s.name for s in EHA]
@@ -101,8 +98,7 @@ def _expected_parameters() -> dict[str, list[str]]:
         "ha_plant": ha,
         "eha_plant": eha,
         "surface_plant": [s.name for s in SURFACE + LOAD_SPECS + SIM_SPECS],
-        "sync_controller": [s.name for s in NODE_SPECS + DEMAND_SPECS + FCC_SPECS + LIMIT_SPECS + PID_SPECS
-                            + tuple(controller_specs())] + ha + eha,
+        "sync_controller": [s.name for s in PARAMETER_SPECS] + ha + eha,
         "recorder": ["output", "topics", "compression", "time_base", "chunk_size", "chunk_interval", "executor",
                      "summary"],
         "fcc_emulator": ["profile", "summary", "start_delay", "wait_for_controller", "lockstep", "source"],

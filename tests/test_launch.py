@@ -40,7 +40,6 @@ def share(pkg: str) -> Path:
 def declared_parameters(node: str) -> set[str]:
     """The parameter names node ``node`` declares (from its specs, the same ones the node declares)."""
     from actuation_core.params import Spec  # noqa: F401
-    from sync_controller.controllers import controller_specs
 
     if node == "surface_plant":
         from ha_plant.model import SPECS as HA
@@ -52,13 +51,9 @@ def declared_parameters(node: str) -> set[str]:
         return {s.name for s in SPECS + LOAD_SPECS + SIM_SPECS} | {"ha." + s.name for s in HA} | \
             {"eha." + s.name for s in EHA} | {"use_sim_time"}
     if node == "sync_controller":
-        from sync_controller.control import LIMIT_SPECS, PID_SPECS
-        from sync_controller.demand import DEMAND_SPECS, FCC_SPECS
-        from sync_controller.faults import INPUT_FAULT_SPECS, WATCHDOG_SPECS
-        from sync_controller.node import NODE_SPECS
+        from sync_controller.specs import PARAMETER_SPECS
 
-        return {s.name for s in NODE_SPECS + DEMAND_SPECS + FCC_SPECS + LIMIT_SPECS + PID_SPECS + controller_specs()
-                + WATCHDOG_SPECS + INPUT_FAULT_SPECS} | {"use_sim_time", "ha.*", "eha.*"}
+        return {s.name for s in PARAMETER_SPECS} | {"use_sim_time", "ha.*", "eha.*"}
     if node == "recorder":
         return {"output", "topics", "compression", "time_base", "chunk_size", "chunk_interval", "executor",
                 "summary", "reorder_window", "use_sim_time"}

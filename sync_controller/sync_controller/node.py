@@ -39,26 +39,18 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 
-from actuation_core.integrity import RUN_SPECS, non_finite, refuse_start, run_text
-from actuation_core.params import Spec, positive
+from actuation_core.integrity import non_finite, refuse_start, run_text
 from actuation_core.topics import FCC_DEPTH, by_name
 from actuation_core.steptrace import StepTrace
 from actuation_core.ros import Guard, declare_and_validate, from_stamp, qos, run, set_stamp, to_stamp
-from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
+from sync_controller.control import PID_SPECS, Limits, Measurement
 from eha_plant.model import SPECS as EHA_SPECS, EHAParams
 from ha_plant.model import SPECS as HA_SPECS, HAParams
-from sync_controller.controllers import CONTROLLERS, controller_specs
-from sync_controller.demand import DEMAND_SPECS, FCC_SPECS, DemandProfile, FCCDemand
-from sync_controller.faults import INPUT_FAULT_SPECS, WATCHDOG_SPECS, InputFault, Sample, Watchdog
-from sync_controller.monitor import MONITOR_SPECS
-from sync_controller.supervisor import MODES, Supervisor
-
-NODE_SPECS = (
-    positive("control_rate", "Hz", "sampling rate of the controller = 1 / exchange step", default=1000.0,
-             high=100000.0),
-    Spec("controller", "-", "control strategy at start", kind=str, choices=CONTROLLERS, default="pid"),
-    Spec("mode", "-", "operating mode at start", kind=str, choices=MODES, default="active_active"),
-)
+from sync_controller.controllers import controller_specs
+from sync_controller.demand import DemandProfile, FCCDemand
+from sync_controller.faults import InputFault, Sample, Watchdog
+from sync_controller.specs import PARAMETER_SPECS
+from sync_controller.supervisor import Supervisor
 
 FCC_STATE = {"internal": 0, "waiting": 1, "ok": 2, "hold": 3, "safe": 4}
 #: shortest wall-clock time between two status messages triggered by rejected demands (a flood of bad
@@ -95,9 +87,7 @@ class ControllerNode(Node):
         live = {name: getattr(self, method) for name, method in LIVE.items()}
         self._Demand = Demand
         self.trace = StepTrace.from_env(self.get_name())
-        v = declare_and_validate(self, NODE_SPECS + DEMAND_SPECS + FCC_SPECS + LIMIT_SPECS + PID_SPECS
-                                 + controller_specs() + WATCHDOG_SPECS + INPUT_FAULT_SPECS + RUN_SPECS
-                                 + MONITOR_SPECS, live=live)
+        v = declare_and_validate(self, PARAMETER_SPECS, live=live)
         self.input_fault = InputFault(v)
         self.watchdog = Watchdog(v)
         self.used: dict[str, Sample] = {}
