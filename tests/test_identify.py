@@ -268,9 +268,11 @@ def test_closed_loop_command(tmp_path):
     """`closed_loop --scenarios square`: the integrated fuzzy controller on the HA-leakage-x2 plant, before and
     after it is given the identified model (distributed runs): back within 10 % of the nominal plant's force
     fighting (issue 14, item 3; measured 1.039, 1.097 and 1.071 of it, 0.05-0.39 % of the excess left)."""
+    # a controller setting (the default one: the numbers stay those of the docstring) goes to the nominal, before
+    # and after runs, on the default off-nominal plant
     r = subprocess.run([sys.executable, "-m", "actuation_bringup.closed_loop", "--scenarios", "square", "--duration",
-                        "3", "--out", str(tmp_path)], capture_output=True, text=True, timeout=3600,
-                       env=loopback_env(0))
+                        "3", "--out", str(tmp_path), "--set", "sync_controller.feedforward.leakage_pressure=own"],
+                       capture_output=True, text=True, timeout=3600, env=loopback_env(0))
     assert r.returncode == 0, r.stderr[-3000:]
     session = next(tmp_path.glob("closed_loop-*"))
     doc = json.loads((session / "report.json").read_text())
@@ -285,6 +287,9 @@ def test_closed_loop_command(tmp_path):
     ctrl = load_section(session / "identified" / "identified.yaml", "sync_controller")
     assert ctrl["ha.servo_valve.pressure_gain"] + ctrl["ha.cylinder.leakage"] == pytest.approx(3.75e-11, rel=0.02)
     assert "| square | ef_peak_before_load |" in (session / "report.md").read_text()
+    assert doc["plant"] == {"ha_plant": {"ha.cylinder.leakage": 2e-11}}
+    assert doc["controller_settings"] == {"feedforward.leakage_pressure": "own"}
+    assert "`sync_controller.feedforward.leakage_pressure = own`" in (session / "report.md").read_text()
 
 
 @pytest.mark.parametrize("args, words", [
@@ -292,6 +297,10 @@ def test_closed_loop_command(tmp_path):
     (["--duration", "-1"], "--duration -1.0: out of range"),
     (["--set", "ha_plant.fault.kind=valve_jam", "--set", "ha_plant.fault.time=9"], "the fault would never act"),
     (["--controller", "lqr"], "invalid choice: 'lqr'"),
+    (["--set", "sync_controller.feedforward.leakage_pressure=both"],
+     "parameter 'feedforward.leakage_pressure' = 'both' is not accepted; expected one of 'own', 'common'"),
+    (["--set", "sync_controller.feedforward.leakage_presure=common"], "did you mean 'feedforward.leakage_pressure'?"),
+    (["--set", "sync_controller.ha.cylinder.leakage=2e-11"], "the controller's model is nominal, then identified"),
 ])
 def test_closed_loop_refuses_bad_options_before_any_run(tmp_path, args, words):
     r = subprocess.run([sys.executable, "-m", "actuation_bringup.closed_loop", *args, "--out", str(tmp_path / "cl")],

@@ -13,6 +13,10 @@ Every run is the distributed system (every node its own process), recorded:
 4. the same with ``--params identified.yaml`` (**after**): the plants still read the base values
    plus ``--set``, the controller its identified ``sync_controller`` section.
 
+``--set sync_controller.PARAM=VALUE`` sets the controller of the runs 1, 3 and 4 (not the identification's
+PID), e.g. ``feedforward.leakage_pressure=common``, on the default off-nominal plant unless a plant parameter is
+set too; its model (``ha.*``, ``eha.*``) is refused: it is nominal, then identified.
+
 Writes ``report.md`` (and ``report.json``) with the force-fighting metrics of the three runs per
 scenario, the ratio after/nominal, and the identified quantities; plus the bags, ``identified/``
 and the analysis of each scenario. Exit status 0 when every run and the identification succeeded
@@ -28,11 +32,15 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from actuation_core.params import yaml_value
+import difflib
+
+from actuation_core.params import ParameterError, validate, yaml_value
 from actuation_bringup.runner import PLANT_NODES, RunConfig, RunError, check_config, run_scenario
 from sync_controller.controllers import CONTROLLERS
+from sync_controller.specs import MODEL_PREFIXES, PARAMETER_SPECS
 
 DEFAULT_SET = ("ha_plant.ha.cylinder.leakage=2e-11",)
+CONTROLLER_NODE = "sync_controller"
 #: metrics compared (keys of actuation_core.metrics.run_metrics)
 METRICS = ("ef_peak_before_load", "ef_extremum_under_load", "ef_rms_under_load", "ef_rms")
 TARGET = 0.10
@@ -40,7 +48,7 @@ TARGET = 0.10
 
 def _parse_set(items: list[str]) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
-    nodes = {n for n, _ in PLANT_NODES}
+    nodes = {n for n, _ in PLANT_NODES} | {CONTROLLER_NODE}
     for item in items:
         target, eq, value = item.partition("=")
         node, dot, param = target.partition(".")
@@ -48,6 +56,21 @@ def _parse_set(items: list[str]) -> dict[str, dict[str, Any]]:
             raise ValueError(f"--set {item!r}: expected NODE.PARAM=VALUE with NODE one of {', '.join(sorted(nodes))}")
         out.setdefault(node, {})[param] = yaml_value(value)
     return out
+
+
+def _controller_problem(control: dict[str, Any]) -> str | None:
+    """What sync_controller would refuse in ``control`` (its settings of --set), found before any run starts."""
+    specs = {s.name: s for s in PARAMETER_SPECS}
+    for name in control:
+        if name not in specs:
+            close = difflib.get_close_matches(name, specs, n=1)
+            return (f"--set {CONTROLLER_NODE}.{name}: {CONTROLLER_NODE} declares no parameter of that name"
+                    + (f"; did you mean '{close[0]}'?" if close else " (docs/interface.md lists them)"))
+    try:
+        validate([specs[n] for n in control], control, CONTROLLER_NODE)
+    except ParameterError as exc:
+        return f"--set: {exc}"
+    return None
 
 
 def _run(session: Path, name: str, say, **kw) -> Path:
@@ -67,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="closed_loop", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--set", action="append", default=None, metavar="NODE.PARAM=VALUE",
-                    help=f"the off-nominal plant (repeatable; default {DEFAULT_SET[0]})")
+                    help=f"the off-nominal plant (repeatable; default {DEFAULT_SET[0]}); sync_controller.PARAM: "
+                         "the controller of every run but the identification's (not its model: ha.*, eha.*)")
     ap.add_argument("--controller", default="integrated_fuzzy", choices=CONTROLLERS)
     ap.add_argument("--scenarios", nargs="+", default=["square", "sine"])
     ap.add_argument("--duration", type=float, default=5.0)
@@ -78,13 +102,22 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"closed_loop: {exc}", file=sys.stderr)
         return 2
-    if any(n == "sync_controller" for n in plant):
-        print("closed_loop: --set changes the plant; the controller's model comes from the identification",
-              file=sys.stderr)
+    control = plant.pop(CONTROLLER_NODE, {})
+    model = sorted(k for k in control if k.startswith(MODEL_PREFIXES))
+    if model:
+        print(f"closed_loop: --set {CONTROLLER_NODE}.{model[0]}: the controller's model is nominal, then identified; "
+              f"--set gives it other settings only (not {', '.join(p + '*' for p in MODEL_PREFIXES)})", file=sys.stderr)
         return 2
+    why = _controller_problem(control)
+    if why:
+        print(f"closed_loop: {why}", file=sys.stderr)
+        return 2
+    if not plant:  # controller settings only: the default off-nominal plant
+        plant = _parse_set(list(DEFAULT_SET))
+    ctrl = {CONTROLLER_NODE: control} if control else {}
     try:  # every run's options, before the first of them starts
         for s in a.scenarios:
-            check_config(RunConfig(scenario=s, controller=a.controller, duration=a.duration, extra=plant))
+            check_config(RunConfig(scenario=s, controller=a.controller, duration=a.duration, extra={**plant, **ctrl}))
     except RunError as exc:
         print(f"closed_loop: {exc}", file=sys.stderr)
         return 2
@@ -94,10 +127,10 @@ def main(argv: list[str] | None = None) -> int:
     def say(msg: str) -> None:
         print(f"closed_loop: {msg}", file=sys.stderr, flush=True)
 
-    say(f"results in {session}; off-nominal plant: {plant}")
+    say(f"results in {session}; off-nominal plant: {plant}" + (f"; controller: {control}" if control else ""))
     common = dict(controller=a.controller, duration=a.duration)
     try:
-        nominal = {s: _run(session, f"nominal-{s}", say, scenario=s, **common) for s in a.scenarios}
+        nominal = {s: _run(session, f"nominal-{s}", say, scenario=s, extra=ctrl, **common) for s in a.scenarios}
         ident = _run(session, "identification", say, scenario="identification", controller="pid", duration=5.0,
                      extra=plant)
         ident_dir = session / "identified"
@@ -107,9 +140,10 @@ def main(argv: list[str] | None = None) -> int:
             say(f"identify ended with status {rc}: see {ident_dir}/identification.md")
             return 1
         params = ident_dir / "identified.yaml"
-        before = {s: _run(session, f"before-{s}", say, scenario=s, extra=plant, **common) for s in a.scenarios}
-        after = {s: _run(session, f"after-{s}", say, scenario=s, extra=plant, params_file=params, **common)
-                 for s in a.scenarios}
+        before = {s: _run(session, f"before-{s}", say, scenario=s, extra={**plant, **ctrl}, **common)
+                  for s in a.scenarios}
+        after = {s: _run(session, f"after-{s}", say, scenario=s, extra={**plant, **ctrl}, params_file=params,
+                         **common) for s in a.scenarios}
     except RunError as exc:
         say(str(exc))
         return 1
@@ -121,7 +155,9 @@ def main(argv: list[str] | None = None) -> int:
     lines = [f"# Closing the loop: {a.controller} on an off-nominal plant", "",
              "Off-nominal plant: " + ", ".join(f"`{n}.{k} = {v}`" for n, kv in plant.items() for k, v in kv.items())
              + f". Identified from `{ident}` (identification scenario, PID); the controller's `sync_controller` "
-             f"section of `{params}` holds the identified models. Distributed runs of {a.duration:g} s.", "",
+             f"section of `{params}` holds the identified models. Distributed runs of {a.duration:g} s."
+             + ("" if not control else " Controller settings of the nominal, before and after runs: "
+                + ", ".join(f"`{CONTROLLER_NODE}.{k} = {v}`" for k, v in control.items()) + "."), "",
              "| scenario | metric | nominal plant (N) | before: nominal model (N) | after: identified model (N) | "
              f"after / nominal | within {100 * TARGET:g} % |", "|---|---|---:|---:|---:|---:|---|"]
     verdict = {}
@@ -140,8 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     lines.append("")
     md = "\n".join(lines)
     (session / "report.md").write_text(md)
-    (session / "report.json").write_text(json.dumps({"plant": plant, "metrics": rows, "within_target": verdict,
-                                                     "identified": str(params)}, indent=2))
+    (session / "report.json").write_text(json.dumps({"plant": plant, "controller_settings": control, "metrics": rows,
+                                                     "within_target": verdict, "identified": str(params)}, indent=2))
     print(md)
     say(f"report {session / 'report.md'}: within {100 * TARGET:g} % of the nominal plant's force fighting in "
         f"{sum(verdict.values())} of {len(verdict)} metrics")
