@@ -209,13 +209,16 @@ def replay_timing(tmp: Path, passes: int) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seconds", type=number(0.1, 3600, " s"), default=4.0, help="seconds of publishing per rate (default 4)")
+    ap.add_argument("--seconds", type=number(0.1, 3600, " s"), default=4.0,
+                    help="seconds of publishing per rate (default 4)")
     ap.add_argument("--rates", default="1000,2000,3000,4000,5000,6000",
                     help="steps per second to try, comma-separated (x ~11 messages per step)")
-    ap.add_argument("--load", type=count(0, 64), default=4, help="background busy processes in the loaded ramp (default 4)")
+    ap.add_argument("--load", type=count(0, 64), default=4,
+                    help="background busy processes in the loaded ramp (default 4)")
     ap.add_argument("--duty", type=number(0.0, 1.0), default=0.4, help="fraction of time each background process spins")
     ap.add_argument("--no-idle", action="store_true", help="skip the ramp without background load")
-    ap.add_argument("--replay-passes", type=count(0, 1000), default=5, help="replays per rate for the timing (default 5; 0: skip)")
+    ap.add_argument("--replay-passes", type=count(0, 1000), default=5,
+                    help="replays per rate for the timing (default 5; 0: skip)")
     a = ap.parse_args(argv)
     try:
         rates = [number(1.0, 1e5, " steps per second")(x) for x in a.rates.split(",") if x.strip()]

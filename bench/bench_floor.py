@@ -24,11 +24,11 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import statistics
 import subprocess
 import sys
 import tempfile
-import signal
 import time
 from pathlib import Path
 
@@ -105,7 +105,8 @@ def distributed_run(duration: float, trace: Path, record: bool) -> dict[str, flo
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--duration", type=number(0.2, 3600, " s (the first 100 steps are left out)"), default=3.0, help="simulated seconds per run (steps of 1 ms)")
+    ap.add_argument("--duration", type=number(0.2, 3600, " s (the first 100 steps are left out)"), default=3.0,
+                    help="simulated seconds per run (steps of 1 ms)")
     ap.add_argument("--repeats", type=count(1), default=3)
     ap.add_argument("--no-record", action="store_true", help="skip the run with the recorder")
     a = ap.parse_args(argv)
@@ -145,9 +146,9 @@ def main(argv=None) -> int:
         print(f"recorder's cost on the exchange: {cost * 100:.1f} % of the distributed RTF (target <= 20 %); on the "
               f"floor (the same recorder, topics and message sizes, no physics): {floor_cost * 100:.1f} %")
         fr, dr = med["floor + recorder"], med["distributed + recorder"]
-        print(f"CPU per step the recorder adds, all processes: floor {(fr['cpu sum'] - med['floor']['cpu sum']) * 1e3:.3f}"
-              f" ms (the recorder itself {fr.get('cpu recorder', float('nan')) * 1e3:.3f}), distributed "
-              f"{(dr['cpu sum'] - med['distributed']['cpu sum']) * 1e3:.3f} ms (itself "
+        added_f, added_d = fr["cpu sum"] - med["floor"]["cpu sum"], dr["cpu sum"] - med["distributed"]["cpu sum"]
+        print(f"CPU per step the recorder adds, all processes: floor {added_f * 1e3:.3f} ms (the recorder itself "
+              f"{fr.get('cpu recorder', float('nan')) * 1e3:.3f}), distributed {added_d * 1e3:.3f} ms (itself "
               f"{dr.get('cpu recorder', float('nan')) * 1e3:.3f})")
         print(f"realtime at speed 1 with the recorder needs RTF >= 1: the floor with the recorder gives "
               f"{rtf['floor + recorder']:.3f}, the distributed run {rtf['distributed + recorder']:.3f}")
