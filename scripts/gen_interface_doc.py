@@ -51,6 +51,8 @@ NODE_MODULES = {
     "surface_plant": "surface_plant.node",
     "sync_controller": "sync_controller.node",
 }
+#: processes that create services but declare no parameters through declare_and_validate (their services only)
+SERVICE_ONLY_MODULES = {"recorder": "bags.recorder"}
 NODE_PURPOSE = {
     "ha_plant": "the HA servo-valve loop, Eqs. (1)-(2)",
     "eha_plant": "the EHA motor-pump loop, Eqs. (3)-(4)",
@@ -227,18 +229,24 @@ def render_definition(d: Definition, used_by: list[str]) -> list[str]:
 
 # --------------------------------------------------------------------------------------- services
 def service_sources() -> dict[str, tuple[str, str]]:
-    """``create_service`` calls in the node sources: service name -> (type class name, node)."""
+    """``create_service`` calls in the node sources: service name -> (type class name, node). The name is a
+    literal or a module-level string constant of the same module."""
     found: dict[str, tuple[str, str]] = {}
-    for node, modname in NODE_MODULES.items():
+    for node, modname in {**NODE_MODULES, **SERVICE_ONLY_MODULES}.items():
         mod = importlib.import_module(modname)
         tree = ast.parse(Path(inspect.getsourcefile(mod)).read_text())
         calls = sorted((c for c in ast.walk(tree) if isinstance(c, ast.Call)), key=lambda c: (c.lineno, c.col_offset))
         for call in calls:
             if (isinstance(call.func, ast.Attribute)
                     and call.func.attr == "create_service"):
-                if len(call.args) < 2 or not isinstance(call.args[1], ast.Constant):
+                arg = call.args[1] if len(call.args) >= 2 else None
+                if isinstance(arg, ast.Constant):
+                    name = arg.value
+                elif isinstance(arg, ast.Name) and isinstance(getattr(mod, arg.id, None), str):
+                    name = getattr(mod, arg.id)
+                else:
                     raise GenError(f"{modname}: create_service with a non-literal name: {ast.unparse(call)}")
-                found[call.args[1].value] = (ast.unparse(call.args[0]), node)
+                found[name] = (ast.unparse(call.args[0]), node)
     return found
 
 

@@ -192,6 +192,11 @@ def check_config(cfg: "RunConfig") -> None:
     why = option_problem(cfg.duration, cfg.control_rate, cfg.nodes, cfg.speed)
     if why:
         raise RunError(why)
+    if cfg.record_external and cfg.record is not None:
+        raise RunError("--record-external and --record: the run has one recorder, yours or the runner's; give one")
+    if cfg.record_external and cfg.domain_id is None:
+        raise RunError("--record-external needs --domain-id: the recorder you started (on this or another host) "
+                       "must be on the run's ROS_DOMAIN_ID")
     known = set(NODE_NAMES) | {"recorder"}
     procs = [n for n in (*NODE_NAMES, *(["recorder"] if cfg.record is not None else []),
                          *(["fcc_emulator"] if cfg.fcc_profile is not None else [])) if n not in cfg.omit]
@@ -266,6 +271,7 @@ class RunConfig:
     speed: float = 1.0
     params_file: Path | None = None
     record: Path | None = None            # bag directory to write, or None
+    record_external: bool = False         # a recorder started by the user (any host of the domain) records the run
     out_dir: Path = Path("runs")
     domain_id: int | None = None          # None: a domain nobody uses (checked)
     start_timeout: float = 60.0
@@ -640,7 +646,7 @@ class _Run:
         self.pub_verdict = node.create_publisher(RunVerdict, VERDICT_TOPIC, qos(VERDICT_TOPIC))
         client = node.create_client(Start, "/sim/start")
         self.watcher = None
-        if cfg.record is not None:
+        if cfg.record is not None or cfg.record_external:
             from bags.readiness import RecorderWatcher  # noqa: PLC0415
 
             self.watcher = RecorderWatcher(node)
@@ -667,8 +673,10 @@ class _Run:
                     last_reason += "; not seen in the ROS graph: " + ", ".join(missing)
                 self.verdict.add(FAILED, "not_started", f"not ready after {cfg.start_timeout:g} s: {last_reason}")
                 return
-            if cfg.record is not None:
+            if cfg.record is not None or cfg.record_external:
                 ready, why = _recorder_ready(node, self.watcher)
+                if ready and cfg.record_external:
+                    ready, why = _fresh_recorder(self.watcher)
                 if not ready:
                     last_reason = why
                     ex.spin_once(timeout_sec=0.1)
@@ -905,8 +913,7 @@ class _Run:
             short = self._short(st.get("topics") or {})
             if not short and time.monotonic() - since >= 0.5:
                 return
-            rec = next((p for p in self.procs if p.name == "recorder"), None)
-            if rec is None or not rec.alive() or self._interrupted():
+            if not self._recorder_alive() or self._interrupted():
                 return
             if not warned and time.monotonic() - since > 3.0:
                 warned = True
@@ -1039,9 +1046,8 @@ class _Run:
         self.pub_verdict.publish(m)
         if self.watcher is None:
             return
-        rec = next((p for p in self.procs if p.name == "recorder"), None)
         deadline = time.monotonic() + 5.0
-        while rec is not None and rec.alive() and time.monotonic() < deadline:
+        while self._recorder_alive() and time.monotonic() < deadline:
             self.ex.spin_once(timeout_sec=0.05)
             if (((self.watcher.status or {}).get("topics") or {}).get(VERDICT_TOPIC) or {}).get("count"):
                 return
@@ -1064,11 +1070,53 @@ class _Run:
             rec_notes = _stop(recorder, grace=60.0)
             if judge:
                 self._judge_exits(recorder, rec_notes)
+            if self.cfg.record_external and hasattr(self, "ex") and self.started:  # (not started: left for a retry)
+                self._finish_external(judge)
         finally:
             if hasattr(self, "ex"):
                 self.ex.shutdown()
             node.destroy_node()
             rclpy.try_shutdown(context=context)
+
+    def _recorder_alive(self) -> bool:
+        """The run's recorder is still there: the runner's process, or (--record-external) a node named recorder in
+        the graph."""
+        rec = next((p for p in self.procs if p.name == "recorder"), None)
+        if rec is not None:
+            return rec.alive()
+        return self.cfg.record_external and "recorder" in self.node.get_node_names()
+
+    def _finish_external(self, judge: bool) -> None:
+        """Ask the recorder the runner did not start to finish (``/recorder/finish``) and wait for its last status,
+        which says the bag is finalised; the bag is on the recorder's host, the runner never reads it."""
+        from std_srvs.srv import Trigger  # noqa: PLC0415
+
+        from bags.recorder import FINISH_SERVICE  # noqa: PLC0415
+
+        client = self.node.create_client(Trigger, FINISH_SERVICE)
+        deadline = time.monotonic() + max(10.0, self.cfg.record_timeout)
+        answer = None
+        while answer is None and time.monotonic() < deadline and client.wait_for_service(timeout_sec=1.0):
+            future = client.call_async(Trigger.Request())
+            self.ex.spin_until_future_complete(future, timeout_sec=5.0)
+            answer = future.result() if future.done() else None
+        st: dict = {}
+        while answer is not None and time.monotonic() < deadline:
+            st = self.watcher.status or {}
+            if "finalised" in st:
+                break
+            self.ex.spin_once(timeout_sec=0.1)
+        if not judge:
+            return
+        if answer is None:
+            self.verdict.add(INVALID, "record_not_finalised", f"the external recorder did not answer {FINISH_SERVICE} "
+                             "(gone, or cut off): its bag may not be finalised", "recorder")
+        elif not st.get("finalised"):
+            why = st.get("finalise_error") or f"no final status within {max(10.0, self.cfg.record_timeout):g} s"
+            self.verdict.add(INVALID, "record_not_finalised", f"the external recorder's bag {st.get('bag', '?')} "
+                             f"may not be finalised: {why}", "recorder")
+        else:
+            self.say(f"external recorder: bag {st.get('bag')} finalised, {st.get('messages')} message(s) (on its host)")
 
     def _judge_exits(self, procs: list[_Proc], notes: list[str]) -> None:
         for p in procs:
@@ -1157,6 +1205,17 @@ def _recorder_ready(node, watcher) -> tuple[bool, str]:
     return watcher.matched(node, own + [VERDICT_TOPIC])
 
 
+def _fresh_recorder(watcher) -> tuple[bool, str]:
+    """An external recorder must be a fresh one (one bag per run): no lock-step message recorded yet."""
+    st = watcher.status or {}
+    held = sum(int(d.get("count") or 0) for name, d in (st.get("topics") or {}).items()
+               if any(t.name == name and t.sequenced for t in RECORDED))
+    if held:
+        raise RunError(f"the external recorder (bag {st.get('bag', '?')}) already holds {held} lock-step message(s) "
+                       f"of an earlier run: start a fresh recorder for this run (one bag per run)")
+    return True, ""
+
+
 # ------------------------------------------------------------------------------------------- main
 def _fail_usage(msg: str) -> int:
     print(f"run: {msg}", file=sys.stderr)
@@ -1179,6 +1238,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speed", type=float, default=1.0, help="realtime pacing: simulated s per wall s ((0, 100])")
     ap.add_argument("--params", type=Path, help="ROS 2 parameter file (default: Table 5)")
     ap.add_argument("--record", type=Path, help="write a bag to this new directory")
+    ap.add_argument("--record-external", action="store_true",
+                    help="a recorder you started (on this or another host; needs --domain-id) records the run: the "
+                         "runner waits for it, judges the record by its counts and ends it through /recorder/finish")
     ap.add_argument("--out-dir", type=Path, default=Path("runs"), help="where logs go (default ./runs)")
     ap.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID (default: one with no DDS participant on this host)")
     ap.add_argument("--start-timeout", type=float, default=60.0, help="seconds to wait for every node")
@@ -1223,7 +1285,7 @@ def main(argv: list[str] | None = None) -> int:
             return _fail_usage(f"--kill {item!r}: expected NODE@SECONDS, e.g. eha_plant@2.5")
     cfg = RunConfig(scenario=a.scenario, controller=a.controller, duration=a.duration, control_rate=a.control_rate,
                     nodes=a.nodes, pacing=a.pacing, speed=a.speed, params_file=a.params, record=a.record,
-                    out_dir=a.out_dir, domain_id=a.domain_id, start_timeout=a.start_timeout, kill=kills,
+                    record_external=a.record_external, out_dir=a.out_dir, domain_id=a.domain_id, start_timeout=a.start_timeout, kill=kills,
                     fcc_profile=a.fcc_profile, extra=extra, record_timeout=a.record_timeout)
     try:
         res = run_scenario(cfg)

@@ -124,6 +124,10 @@ SERVICES = {
                            "select the control strategy; the switch is bumpless"),
     "/controller/set_mode": ("interfaces/srv/SetMode", "sync_controller",
                              "set the operating mode (active/active, or one actuator passive)"),
+    "/recorder/finish": ("std_srvs/srv/Trigger", "recorder",
+                         "finish the recording as SIGINT does (answered before the bag is closed; the last "
+                         "/recorder/status says when it is, `finalised`): how a runner ends a recorder it did not "
+                         "start (run --record-external)"),
 }
 
 

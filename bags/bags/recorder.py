@@ -39,9 +39,12 @@ run only when, for every topic, the matched count equals ``Node.count_publishers
 (see :class:`bags.readiness.RecorderWatcher`), and judge the record by the per-topic counts: they
 reach the runner over DDS, so the recorder need not share its host.
 
-On SIGINT or SIGTERM the bag is finalised (summary, indexes, metadata.yaml) and the per-topic
-counts and sequence gaps are printed to stderr and written to ``recording_summary.yaml`` in the
-bag directory (and to the bag's ``custom_data``). A line ``recorder: ready`` on stderr tells that
+On SIGINT or SIGTERM, or when the service ``/recorder/finish`` (std_srvs/Trigger) is called, the bag is
+finalised (summary, indexes, metadata.yaml) and the per-topic counts and sequence gaps are printed to stderr
+and written to ``recording_summary.yaml`` in the bag directory (and to the bag's ``custom_data``). The service
+is how a runner on another host ends a recorder it did not start (``run --record-external``): it answers
+before the bag is finalised, and the last status the recorder publishes, once the bag is closed, has
+``"finalised": true`` (and ``"finalise_error"`` if closing it failed). A line ``recorder: ready`` on stderr tells that
 all subscriptions exist (DDS matching with the publishers still takes a moment; a runner should
 wait until its publishers see the recorder, e.g. ``Publisher.get_subscription_count()``).
 """
@@ -80,6 +83,8 @@ REORDER_WINDOW = 1.0
 STATUS_TOPIC = "/recorder/status"
 #: while messages arrive, the status (with the per-topic counts) goes out at most this often [s]
 STATUS_PERIOD = 0.2
+#: std_srvs/Trigger: finish the recording (what SIGINT does), for a client that cannot signal the process
+FINISH_SERVICE = "/recorder/finish"
 #: the topic whose messages mark the recorder's steps for the benchmarks' CPU per step (actuation_core.steptrace)
 STEP_TOPIC = "/surface/state"
 
@@ -143,6 +148,7 @@ class Recorder:
         self.unmatched: list[dict[str, Any]] = []
         self._last_count = 0
         self._last_status = 0.0
+        self.subs: list[Any] = []  # the subscriptions, for the last status
         #: the benchmarks' per-step CPU mark (off unless ACTUATION_STEP_TRACE is set): one per STEP_TOPIC message
         self.trace = StepTrace.from_env(PROG)
 
@@ -161,7 +167,7 @@ class Recorder:
             self.channels[name] = cid
         return cid
 
-    def publish_status(self, subs: list[Any], force: bool = False) -> None:
+    def publish_status(self, subs: list[Any], force: bool = False, **final: Any) -> None:
         """Publish on STATUS_TOPIC how many publishers each subscription has matched, when it changed.
 
         A runner compares these counts with the publishers it sees in the graph
@@ -191,7 +197,7 @@ class Recorder:
                                                         "matched_publishers": matched,
                                                         "messages": self.writer.count,
                                                         "messages_lost": sum(st.missing for st in self.stats.values()),
-                                                        "topics": topics}, separators=(",", ":"))))
+                                                        "topics": topics, **final}, separators=(",", ":"))))
 
     def discover(self, pending: list[Any]) -> None:
         """Create the bag channel of every topic that has a publisher now, before its first
@@ -348,14 +354,14 @@ def _drain_all(subs: list[tuple[Any, Any]]) -> int:
 
 
 def _spin_drain(node: Any, subs: list[tuple[Any, Any]], rec: Recorder, chunk_interval: float,
-                stop: Any) -> None:
-    """Wait on the subscriptions directly; take everything queued of each ready one."""
+                stop: Any, finish: Any) -> None:
+    """Wait on the subscriptions (and the finish service) directly; take everything queued of each ready one."""
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
     ctx = node.context
     handles = [s.handle for s, _ in subs]
     by_ptr = {s.handle.pointer: (s, h) for s, h in subs}
-    ws = _rclpy.WaitSet(len(handles), 0, 0, 0, 0, 0, ctx.handle)
+    ws = _rclpy.WaitSet(len(handles), 0, 0, 0, 1, 0, ctx.handle)
     last_flush = time.monotonic()
     timeout = int(min(0.05, chunk_interval) * 1e9)
     pending = [s for s, _ in subs]  # subscriptions whose topic has no channel in the bag yet
@@ -365,9 +371,14 @@ def _spin_drain(node: Any, subs: list[tuple[Any, Any]], rec: Recorder, chunk_int
         ws.clear_entities()
         for h in handles:
             ws.add_subscription(h)
+        ws.add_service(finish.handle)
         ws.wait(timeout)
         for ptr in ws.get_ready_entities("subscription"):
             _take_all(*by_ptr[ptr])
+        if ws.get_ready_entities("service"):
+            got = finish.handle.service_take_request(finish.srv_type.Request)
+            if got is not None and got[0] is not None:
+                finish.send_response(_on_finish(rec, stop), got[1])
         now = time.monotonic()
         if now - last_flush >= chunk_interval:
             rec.writer.flush()
@@ -377,6 +388,19 @@ def _spin_drain(node: Any, subs: list[tuple[Any, Any]], rec: Recorder, chunk_int
                 rec.discover(pending)
             rec.publish_status(all_subs)
             next_discover = now + 0.05
+
+
+def _on_finish(rec: Recorder, stop: Any, request: Any = None, response: Any = None) -> Any:
+    """/recorder/finish: stop recording as SIGINT does; the answer comes before the bag is finalised (the last
+    status says when it is)."""
+    from std_srvs.srv import Trigger
+
+    response = response if response is not None else Trigger.Response()
+    stop.set()
+    response.success = True
+    response.message = f"finishing {rec.writer.path}: {rec.writer.count} message(s) so far"
+    print(f"{PROG}: {FINISH_SERVICE} called: {response.message}", file=sys.stderr, flush=True)
+    return response
 
 
 def run(argv: list[str] | None = None) -> int:
@@ -399,6 +423,7 @@ def run(argv: list[str] | None = None) -> int:
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     writer: BagWriter | None = None
     rec: Recorder | None = None
+    failure: str | None = None
     stop = stop_flag()
     try:
         node = rclpy.create_node("recorder")
@@ -455,6 +480,7 @@ def run(argv: list[str] | None = None) -> int:
             qos.depth = max(qos.depth, RECORDER_DEPTH)
             sub = node.create_subscription(classes[t.name], t.name, cb, qos, raw=True)
             subs.append((sub, handler))
+        rec.subs = [s for s, _ in subs]
         if STATUS_TOPIC:
             from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
             from std_msgs.msg import String
@@ -463,6 +489,9 @@ def run(argv: list[str] | None = None) -> int:
                 String, STATUS_TOPIC, QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                                  durability=DurabilityPolicy.TRANSIENT_LOCAL))
             rec.publish_status([s for s, _ in subs], force=True)
+        from std_srvs.srv import Trigger
+
+        finish = node.create_service(Trigger, FINISH_SERVICE, lambda req, resp: _on_finish(rec, stop, req, resp))
         print(f"{PROG}: ready: recording {len(topics)} topics to {output} "
               f"(time_base={time_base}, compression={compression}, executor={executor})",
               file=sys.stderr, flush=True)
@@ -472,7 +501,7 @@ def run(argv: list[str] | None = None) -> int:
         gc.freeze()
         try:
             if executor == "drain":
-                _spin_drain(node, subs, rec, chunk_interval, stop)
+                _spin_drain(node, subs, rec, chunk_interval, stop, finish)
             else:
                 from rclpy.executors import SingleThreadedExecutor
 
@@ -489,17 +518,36 @@ def run(argv: list[str] | None = None) -> int:
             _drain_all(subs)
         except Exception:  # context already shut down
             pass
-    except BagError:
-        if writer is not None:
-            _finish(writer, rec, show)
+    except BagError as exc:
+        failure = str(exc)
         raise
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        if writer is not None and not writer.closed:
-            _finish(writer, rec, show)
-        rclpy.try_shutdown()
+        try:
+            if writer is not None and not writer.closed:
+                _finish(writer, rec, show)
+        except OSError as exc:
+            failure = f"writing the bag failed: {exc}"
+            raise
+        finally:
+            if rec is not None:  # a client on another host learns here that the bag is closed (or why not)
+                _announce_finalised(rec, failure)
+            rclpy.try_shutdown()
     return 0
+
+
+def _announce_finalised(rec: Recorder, failure: str | None) -> None:
+    """The last status: the bag is finalised (``finalise_error``: what went wrong); waits up to 2 s for every
+    reader to acknowledge it, so it is not lost with the process."""
+    try:
+        rec.publish_status(rec.subs, force=True, finalised=failure is None,
+                           **({"finalise_error": failure} if failure else {}))
+        from rclpy.duration import Duration
+
+        rec.status_pub.wait_for_all_acked(Duration(seconds=2))
+    except Exception:  # the context is gone (a signal during start-up): nobody to tell
+        pass
 
 
 def _noop(msg: Any, info: Any = None) -> None:  # pragma: no cover - drain mode takes messages itself
