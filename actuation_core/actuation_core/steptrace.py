@@ -25,6 +25,10 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ["ENV", "PARTS", "StepTrace", "load_traces", "breakdown"]
 
