@@ -108,7 +108,8 @@ REASONS: dict[str, tuple[str, str, str]] = {
                          "seen after a 12 s SIGSTOP of the recorder): why a topic's record ends short; the loss "
                          "itself is judged by record_short / record_lost"),
     "record_not_finalised": (INVALID, "runner",
-                             "the recorder exited with an error or was killed: the bag is not finalised (recover "
+                             "the recorder exited with an error or was killed, or (run --record-external) did not "
+                             "answer /recorder/finish or confirm its bag closed: the bag is not finalised (recover "
                              "it with `recover`)"),
     "record_external": (INFO, "runner, analyze",
                         "seq irregularities on a topic of an outside publisher (/fcc/demand): an FCC need not "
