@@ -130,6 +130,16 @@ def test_the_recorder_s_refusal_is_repeated_by_the_runner(tmp_path, args, words)
     assert last.startswith("run: recorder refused its parameters: ") and words in last, last
 
 
+def test_a_recorder_setting_without_a_recorder_is_refused(tmp_path):
+    """--set recorder.compression=zstd without --record: before, the run went on without a word (no recorder took
+    the setting); now exit 2 before anything starts."""
+    p = run_cli("--scenario", "step", "--duration", "0.2", "--set", "recorder.compression=zstd", "--out-dir", tmp_path)
+    assert p.returncode == USAGE, p.stderr
+    assert p.stderr.strip().splitlines()[-1] == ("run: --set recorder.compression: this run starts no recorder "
+                                                 "(give --record DIR)"), p.stderr
+    assert not (tmp_path / "logs").exists(), "refused before anything started"
+
+
 def test_a_parameter_the_node_does_not_declare_is_refused(tmp_path):
     """--set ha_plant.fault.kindd=valve_jam (a typo): ROS ignores an override a node does not declare, so the
     run would have been nominal without the fault asked for. The node refuses it at start (exit 2) naming the

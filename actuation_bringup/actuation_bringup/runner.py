@@ -210,6 +210,10 @@ def check_config(cfg: "RunConfig") -> None:
     for name in cfg.extra:
         if name not in known:
             raise RunError(f"--set {name}.*: unknown node '{name}'; expected one of {', '.join(sorted(known))}")
+        if name == "recorder" and cfg.record is None and cfg.extra[name]:
+            where = "; an external recorder takes its parameters where you start it" if cfg.record_external else ""
+            raise RunError(f"--set recorder.{next(iter(cfg.extra[name]))}: this run starts no recorder (give --record "
+                           f"DIR{where})")
     if cfg.params_file is not None:
         try:
             doc = read_parameter_file(cfg.params_file)
@@ -676,7 +680,7 @@ class _Run:
             if cfg.record is not None or cfg.record_external:
                 ready, why = _recorder_ready(node, self.watcher)
                 if ready and cfg.record_external:
-                    ready, why = _fresh_recorder(self.watcher)
+                    _check_fresh_recorder(self.watcher)
                 if not ready:
                     last_reason = why
                     ex.spin_once(timeout_sec=0.1)
@@ -1205,15 +1209,15 @@ def _recorder_ready(node, watcher) -> tuple[bool, str]:
     return watcher.matched(node, own + [VERDICT_TOPIC])
 
 
-def _fresh_recorder(watcher) -> tuple[bool, str]:
-    """An external recorder must be a fresh one (one bag per run): no lock-step message recorded yet."""
+def _check_fresh_recorder(watcher) -> None:
+    """An external recorder must be a fresh one (one bag per run): no lock-step message recorded yet; else
+    RunError (exit 2), and the recorder is left as it is."""
     st = watcher.status or {}
-    held = sum(int(d.get("count") or 0) for name, d in (st.get("topics") or {}).items()
-               if any(t.name == name and t.sequenced for t in RECORDED))
+    sequenced = {t.name for t in RECORDED if t.sequenced}
+    held = sum(int(d.get("count") or 0) for name, d in (st.get("topics") or {}).items() if name in sequenced)
     if held:
         raise RunError(f"the external recorder (bag {st.get('bag', '?')}) already holds {held} lock-step message(s) "
                        f"of an earlier run: start a fresh recorder for this run (one bag per run)")
-    return True, ""
 
 
 # ------------------------------------------------------------------------------------------- main
@@ -1285,8 +1289,9 @@ def main(argv: list[str] | None = None) -> int:
             return _fail_usage(f"--kill {item!r}: expected NODE@SECONDS, e.g. eha_plant@2.5")
     cfg = RunConfig(scenario=a.scenario, controller=a.controller, duration=a.duration, control_rate=a.control_rate,
                     nodes=a.nodes, pacing=a.pacing, speed=a.speed, params_file=a.params, record=a.record,
-                    record_external=a.record_external, out_dir=a.out_dir, domain_id=a.domain_id, start_timeout=a.start_timeout, kill=kills,
-                    fcc_profile=a.fcc_profile, extra=extra, record_timeout=a.record_timeout)
+                    record_external=a.record_external, out_dir=a.out_dir, domain_id=a.domain_id,
+                    start_timeout=a.start_timeout, kill=kills, fcc_profile=a.fcc_profile, extra=extra,
+                    record_timeout=a.record_timeout)
     try:
         res = run_scenario(cfg)
     except RunError as exc:
