@@ -130,6 +130,15 @@ def test_the_recorder_s_refusal_is_repeated_by_the_runner(tmp_path, args, words)
     assert last.startswith("run: recorder refused its parameters: ") and words in last, last
 
 
+def test_a_speed_without_realtime_pacing_is_refused(tmp_path):
+    """--speed 0.5 without --pacing realtime: before, the run went as fast as it could without a word."""
+    p = run_cli("--scenario", "step", "--duration", "0.2", "--speed", "0.5", "--out-dir", tmp_path)
+    assert p.returncode == USAGE, p.stderr
+    assert p.stderr.strip().splitlines()[-1].startswith("run: --speed 0.5: the speed paces a realtime run only"), \
+        p.stderr
+    assert not (tmp_path / "logs").exists(), "refused before anything started"
+
+
 def test_a_recorder_setting_without_a_recorder_is_refused(tmp_path):
     """--set recorder.compression=zstd without --record: before, the run went on without a word (no recorder took
     the setting); now exit 2 before anything starts."""

@@ -192,6 +192,10 @@ def check_config(cfg: "RunConfig") -> None:
     why = option_problem(cfg.duration, cfg.control_rate, cfg.nodes, cfg.speed)
     if why:
         raise RunError(why)
+    if cfg.pacing != "realtime" and cfg.speed != 1.0:
+        raise RunError(f"--speed {cfg.speed:g}: the speed paces a realtime run only (--pacing realtime); this run is "
+                       f"paced {cfg.pacing}, as fast as the exchange goes (a speed for a later live switch of "
+                       f"sim.pacing: --set surface_plant.sim.speed={cfg.speed:g})")
     if cfg.record_external and cfg.record is not None:
         raise RunError("--record-external and --record: the run has one recorder, yours or the runner's; give one")
     if cfg.record_external and cfg.domain_id is None:
