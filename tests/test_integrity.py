@@ -139,13 +139,18 @@ def test_a_speed_without_realtime_pacing_is_refused(tmp_path):
     assert not (tmp_path / "logs").exists(), "refused before anything started"
 
 
-def test_a_recorder_setting_without_a_recorder_is_refused(tmp_path):
-    """--set recorder.compression=zstd without --record: before, the run went on without a word (no recorder took
-    the setting); now exit 2 before anything starts."""
-    p = run_cli("--scenario", "step", "--duration", "0.2", "--set", "recorder.compression=zstd", "--out-dir", tmp_path)
+@pytest.mark.parametrize("args, line", [
+    (["--set", "recorder.compression=zstd"], "run: --set recorder.compression: this run starts no recorder (give "
+                                             "--record DIR)"),
+    (["--record-timeout", "90"], "run: --record-timeout 90: this run has no recorder to wait for (give --record DIR "
+                                 "or --record-external)"),
+])
+def test_a_recorder_setting_without_a_recorder_is_refused(tmp_path, args, line):
+    """A recorder's setting without --record: before, the run went on without a word (no recorder took the
+    setting); now exit 2 before anything starts."""
+    p = run_cli("--scenario", "step", "--duration", "0.2", *args, "--out-dir", tmp_path)
     assert p.returncode == USAGE, p.stderr
-    assert p.stderr.strip().splitlines()[-1] == ("run: --set recorder.compression: this run starts no recorder "
-                                                 "(give --record DIR)"), p.stderr
+    assert p.stderr.strip().splitlines()[-1] == line, p.stderr
     assert not (tmp_path / "logs").exists(), "refused before anything started"
 
 
