@@ -95,7 +95,9 @@ def test_bad_options_are_refused_in_one_line_naming_the_limit(tmp_path, args, wo
     (["--duration", "1e9"], ["--duration 1000000000", "(0, 100000] s"]),  # before: a MemoryError traceback
     (["--control-rate", "0"], ["--control-rate 0", "positive"]),  # before: a ZeroDivisionError traceback
     (["--control-rate", "3000"], ["--control-rate 3000", "whole number of nanoseconds"]),  # before: ran
-    (["--nodes", "0"], ["--nodes 0", "[1, 100]"]),
+    (["--nodes", "0", "--coupling", "interface"], ["--nodes 0", "[1, 100]"]),
+    # before: ignored (the exact coupling has no interface nodes)
+    (["--nodes", "5"], ["--nodes 5", "--coupling interface", "--coupling exact has none"]),
 ])
 def test_bad_options_of_the_monolithic_reference_are_refused_as_runs_are(args, words):
     p = subprocess.run([str(resolve_executable("actuation_bringup", "monolithic")), "--scenario", "step", *args],

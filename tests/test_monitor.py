@@ -280,6 +280,12 @@ def test_thresholds_command_refuses_bad_input(tmp_path):
 
     r = run("-o", str(tmp_path / "a"), "--faults-only", "--no-faults")
     assert r.returncode == 2 and "exclude each other" in r.stderr
+    # before: ignored without a word (the fault stage draws no plants; a given cluster has its own workers)
+    r = run("-o", str(tmp_path / "a"), "--faults-only", "--plants", "5", "--validation-seed", "3")
+    assert r.returncode == 2 and "--plants, --validation-seed with --faults-only" in r.stderr, r.stderr
+    r = run("-o", str(tmp_path / "a"), "--workers", "3", "--scheduler", "tcp://127.0.0.1:9")
+    assert r.returncode == 2 and "--workers 3 with --scheduler" in r.stderr, r.stderr
+    assert not (tmp_path / "a").exists()
     (tmp_path / "b").mkdir()
     r = run("-o", str(tmp_path / "b"))
     assert r.returncode == 2 and "already exists" in r.stderr

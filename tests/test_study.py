@@ -212,6 +212,8 @@ def test_bad_study_files_are_refused_naming_the_entry(tmp_path, text, message):
     # before: an OSError traceback after the connect timeout, exit 1
     (["--scheduler", "tcp://127.0.0.1:9"], "--scheduler tcp://127.0.0.1:9: no Dask scheduler reached there"),
     (["--scheduler", "nonsense::"], "--scheduler nonsense::: no Dask scheduler reached there"),
+    # before: ignored (the given cluster has its own workers)
+    (["--workers", "4", "--scheduler", "tcp://127.0.0.1:9"], "--workers 4 with --scheduler"),
 ])
 def test_bad_options_are_refused_in_one_line(tmp_path, args, message):
     res = study("run", str(SMALL), "-o", str(tmp_path / "out"), "--no-progress", *args, timeout=120)

@@ -337,7 +337,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenarios", nargs="+", help="replace the study file's scenarios")
     ap.add_argument("--controllers", nargs="+", help="replace the study file's controllers")
     ap.add_argument("--duration", type=float, help="replace the study file's simulated seconds per run")
-    ap.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (default 2)")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="LocalCluster worker processes (default 2; not with --scheduler: that cluster has its own)")
     ap.add_argument("--scheduler", help="address of an existing Dask scheduler (default: a LocalCluster)")
     ap.add_argument("--no-faults", action="store_true", help="skip the plant-fault stage")
     ap.add_argument("--faults-only", action="store_true",
@@ -348,6 +349,17 @@ def main(argv: list[str] | None = None) -> int:
     say = (lambda msg: print(f"monitor_thresholds: {msg}", file=sys.stderr, flush=True))
     if a.faults_only and a.no_faults:
         say("--faults-only and --no-faults exclude each other")
+        return 2
+    if a.workers is not None and a.scheduler:
+        say(f"--workers {a.workers} with --scheduler: the cluster at {a.scheduler} has its own workers; --workers "
+            f"sizes the LocalCluster started without --scheduler")
+        return 2
+    a.workers = 2 if a.workers is None else a.workers
+    drawn = [f"--{k.replace('_', '-')}" for k in ("plants", "seed", "validation_plants", "validation_seed")
+             if getattr(a, k) is not None]
+    if a.faults_only and drawn:
+        say(f"{', '.join(drawn)} with --faults-only: that stage runs the nominal plant with the default thresholds "
+            f"and draws no plants")
         return 2
     if a.workers < 1 or (a.plants is not None and a.plants < 1) or (
             a.validation_plants is not None and a.validation_plants < 1):

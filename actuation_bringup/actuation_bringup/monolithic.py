@@ -299,10 +299,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds (default: 5)")
     ap.add_argument("--control-rate", type=float, default=1000.0, help="Hz (default: 1000)")
     ap.add_argument("--coupling", default="exact", choices=("exact", "interface"))
-    ap.add_argument("--nodes", type=int, default=10, help="interface nodes per step for --coupling interface")
+    ap.add_argument("--nodes", type=int, default=None,
+                    help="interface nodes per step for --coupling interface (default 10)")
     ap.add_argument("--params", help="ROS 2 parameter file (default: the project's Table 5 file)")
     ap.add_argument("--json", help="write the summary to this JSON file")
     a = ap.parse_args(argv)
+    if a.nodes is not None and a.coupling != "interface":
+        print(f"monolithic: --nodes {a.nodes}: the interface nodes are the nodes' coupling (--coupling interface); "
+              f"--coupling {a.coupling} has none", file=sys.stderr)
+        return 2
+    a.nodes = 10 if a.nodes is None else a.nodes
     why = option_problem(a.duration, a.control_rate, a.nodes)
     if why:
         print(f"monolithic: {why}", file=sys.stderr)

@@ -692,7 +692,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("spec", type=Path, help="study file (YAML, see the module doc)")
     r.add_argument("-o", "--out", type=Path, required=True, help="output folder (new, or with --resume)")
     r.add_argument("--scheduler", help="address of an existing Dask scheduler (default: a LocalCluster)")
-    r.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (default 2)")
+    r.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes (default 2; not with "
+                                                              "--scheduler: that cluster has its own)")
     r.add_argument("--seed", type=int, help="replace the study file's seed")
     r.add_argument("--samples", type=int, help="replace the study file's number of Monte Carlo plants")
     r.add_argument("--resume", action="store_true", help="keep the cases already in OUT/cases.jsonl")
@@ -714,6 +715,10 @@ def main(argv: list[str] | None = None) -> int:
             write_report(a.studies, a.output)
             print(f"study: report written to {a.output}", file=sys.stderr)
             return 0
+        if a.workers is not None and a.scheduler:
+            raise StudyError(f"--workers {a.workers} with --scheduler: the cluster at {a.scheduler} has its own "
+                             f"workers; --workers sizes the LocalCluster started without --scheduler")
+        a.workers = 2 if a.workers is None else a.workers
         if a.workers < 1:
             raise StudyError(f"--workers {a.workers}: expected at least 1")
         if a.retries < 0:
