@@ -236,7 +236,12 @@ def test_keyboard_space_pauses_on_a_terminal(bag, tmp_path):
 @pytest.mark.parametrize("args, words", [
     (["--remap", "surface/state:=/x"], "expected /FROM:=/TO"),
     (["--remap", "/nope:=/x"], "/nope is not a played topic"),
-    (["--playback-duration", "-1"], "--playback-duration -1 must be >= 0"),
+    (["--playback-duration", "-1"], "--playback-duration -1 must be a finite number >= 0"),
+    (["--start-offset", "inf"], "--start-offset inf must be a finite number >= 0"),  # before: an OverflowError
+    (["--delay", "nan"], "--delay nan must be in [0, 3600] s"),  # before: accepted
+    # before: waited forever (a deadline of nan is never passed)
+    (["--wait-subscribers", "1", "--wait-timeout", "nan"], "--wait-timeout nan must be in (0, 100000] s"),
+    (["--wait-timeout", "3"], "--wait-timeout 3: it bounds --wait-subscribers, which is not given"),  # ignored
 ])
 def test_bad_player_options_are_one_line(bag, args, words):
     p = subprocess.run([PY, "-m", "bags.play", str(bag), *args], env=loopback_env(free_domain_id()),

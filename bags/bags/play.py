@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import bisect
 import gc
+import math
 import os
 import sys
 import threading
@@ -62,7 +63,7 @@ def _run(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-clock", action="store_true", help="do not republish the recorded /clock")
     ap.add_argument("--wait-subscribers", type=int, default=0, metavar="N",
                     help="before starting, wait until every played topic has N subscriptions")
-    ap.add_argument("--wait-timeout", type=float, default=30.0, help="seconds --wait-subscribers waits (default 30)")
+    ap.add_argument("--wait-timeout", type=float, default=None, help="seconds --wait-subscribers waits (default 30)")
     ap.add_argument("--delay", type=float, default=0.0, help="seconds to wait after creating the publishers")
     ap.add_argument("--qos", choices=("auto", "recorded"), default="auto",
                     help="auto (default): the topic table's QoS for the system's topics, the recorded offer "
@@ -82,14 +83,21 @@ def _run(argv: list[str] | None = None) -> int:
                     help="YAML: topic -> {reliability, durability, history, depth} for its publisher")
     ap.add_argument("--quiet", "-q", action="store_true", help="no summary at the end")
     a = ap.parse_args(argv)
-    if not (a.playback_duration >= 0):
-        fail(f"--playback-duration {a.playback_duration:g} must be >= 0 s")
+    if not (math.isfinite(a.playback_duration) and a.playback_duration >= 0):
+        fail(f"--playback-duration {a.playback_duration:g} must be a finite number >= 0 s")
     if not (0 < a.rate <= 1000):
         fail(f"--rate {a.rate:g} must be in (0, 1000]")
-    if not (a.start_offset >= 0):
-        fail(f"--start-offset {a.start_offset:g} must be >= 0 s")
-    if a.delay < 0 or a.wait_timeout < 0 or a.wait_subscribers < 0:
-        fail("--delay, --wait-timeout and --wait-subscribers must be >= 0")
+    if not (math.isfinite(a.start_offset) and a.start_offset >= 0):
+        fail(f"--start-offset {a.start_offset:g} must be a finite number >= 0 s")
+    if not (math.isfinite(a.delay) and 0 <= a.delay <= 3600):
+        fail(f"--delay {a.delay:g} must be in [0, 3600] s")
+    if a.wait_subscribers < 0:
+        fail(f"--wait-subscribers {a.wait_subscribers} must be >= 0")
+    if a.wait_timeout is not None and not a.wait_subscribers:
+        fail(f"--wait-timeout {a.wait_timeout:g}: it bounds --wait-subscribers, which is not given")
+    a.wait_timeout = 30.0 if a.wait_timeout is None else a.wait_timeout
+    if not (math.isfinite(a.wait_timeout) and 0 < a.wait_timeout <= 1e5):
+        fail(f"--wait-timeout {a.wait_timeout:g} must be in (0, 100000] s")
 
     path, _meta = bag_paths(a.bag)
     reader = open_reader(path)
