@@ -146,14 +146,18 @@ def test_a_speed_without_realtime_pacing_is_refused(tmp_path):
                                              "--record DIR)"),
     (["--record-timeout", "90"], "run: --record-timeout 90: this run has no recorder to wait for (give --record DIR "
                                  "or --record-external)"),
+    # before: the run went on without waiting and ended invalid (its bag short)
+    (["--record-timeout", "nan", "--record", "BAG"], "run: --record-timeout nan: expected (0, 3600] s"),
+    (["--record-timeout", "-5", "--record", "BAG"], "run: --record-timeout -5: expected (0, 3600] s"),
 ])
-def test_a_recorder_setting_without_a_recorder_is_refused(tmp_path, args, line):
-    """A recorder's setting without --record: before, the run went on without a word (no recorder took the
-    setting); now exit 2 before anything starts."""
+def test_recorder_options_that_cannot_act_are_refused(tmp_path, args, line):
+    """A recorder's setting without a recorder (before: the run went on without a word) or out of range: exit 2
+    before anything starts."""
+    args = [str(tmp_path / "bag") if a == "BAG" else a for a in args]
     p = run_cli("--scenario", "step", "--duration", "0.2", *args, "--out-dir", tmp_path)
     assert p.returncode == USAGE, p.stderr
     assert p.stderr.strip().splitlines()[-1] == line, p.stderr
-    assert not (tmp_path / "logs").exists(), "refused before anything started"
+    assert not (tmp_path / "logs").exists() and not (tmp_path / "bag").exists(), "refused before anything started"
 
 
 def test_a_parameter_the_node_does_not_declare_is_refused(tmp_path):

@@ -196,6 +196,8 @@ def check_config(cfg: "RunConfig") -> None:
         raise RunError(f"--speed {cfg.speed:g}: the speed paces a realtime run only (--pacing realtime); this run is "
                        f"paced {cfg.pacing}, as fast as the exchange goes (a speed for a later live switch of "
                        f"sim.pacing: --set surface_plant.sim.speed={cfg.speed:g})")
+    if not (math.isfinite(cfg.record_timeout) and 0 < cfg.record_timeout <= 3600):
+        raise RunError(f"--record-timeout {cfg.record_timeout:g}: expected (0, 3600] s")
     if cfg.record is None and not cfg.record_external and cfg.record_timeout != RECORD_TIMEOUT:
         raise RunError(f"--record-timeout {cfg.record_timeout:g}: this run has no recorder to wait for (give --record "
                        f"DIR or --record-external)")
