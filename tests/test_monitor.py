@@ -285,6 +285,8 @@ def test_thresholds_command_refuses_bad_input(tmp_path):
     assert r.returncode == 2 and "--plants, --validation-seed with --faults-only" in r.stderr, r.stderr
     r = run("-o", str(tmp_path / "a"), "--workers", "3", "--scheduler", "tcp://127.0.0.1:9")
     assert r.returncode == 2 and "--workers 3 with --scheduler" in r.stderr, r.stderr
+    r = run("-o", str(tmp_path / "a"), "--faults-only", "--duration", "nan")  # before: blamed on the study file alone
+    assert r.returncode == 2 and "(with --duration from the command line): 'duration' = nan" in r.stderr, r.stderr
     assert not (tmp_path / "a").exists()
     (tmp_path / "b").mkdir()
     r = run("-o", str(tmp_path / "b"))

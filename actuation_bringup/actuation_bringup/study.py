@@ -137,8 +137,10 @@ def load_spec(path: str | Path, **overrides: Any) -> StudySpec:
     if not isinstance(doc, Mapping):
         raise StudyError(f"study file {path}: expected a mapping at the top level")
     doc = dict(doc)
-    doc.update({k: v for k, v in overrides.items() if v is not None})
-    return parse_spec(doc, f"study file {path}")
+    given = {k: v for k, v in overrides.items() if v is not None}
+    doc.update(given)
+    cli = f" (with --{', --'.join(k.replace('_', '-') for k in given)} from the command line)" if given else ""
+    return parse_spec(doc, f"study file {path}{cli}")
 
 
 def parse_spec(doc: Mapping[str, Any], where: str = "study") -> StudySpec:
