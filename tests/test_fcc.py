@@ -208,13 +208,18 @@ def test_profile_file_errors_name_the_segment(tmp_path):
 
 # -- processes ----------------------------------------------------------------------------------
 @pytest.mark.parametrize("param, words", [("start_delay:=-1.0", ["start_delay", ">= 0 s"]),
-                                         ("profile:=/no/such/profile.yaml", ["profile", "/no/such/profile.yaml"])])
+                                         ("start_delay:=-1", ["start_delay", "= -1.0", ">= 0 s"]),  # an int: as meant
+                                         ("profile:=/no/such/profile.yaml", ["profile", "/no/such/profile.yaml"]),
+                                         # before: rclpy's InvalidParameterTypeException traceback, exit 1
+                                         ("lockstep:=maybe", ["'lockstep'", "expecting type 'BOOL'"]),
+                                         ("wait_for_controller:=nan", ["'wait_for_controller'", "'BOOL'"])])
 def test_fcc_emulator_refuses_bad_parameters(param, words):
     exe = resolve_executable("actuation_bringup", "fcc_emulator")
     res = subprocess.run([str(exe), "--ros-args", "-p", param], env=loopback_env(free_domain_id()),
                          capture_output=True, text=True, timeout=60)
-    assert res.returncode != 0
+    assert res.returncode == 2, res.stderr + res.stdout
     assert all(w in res.stderr + res.stdout for w in words), res.stderr + res.stdout
+    assert "Traceback" not in res.stderr + res.stdout, res.stderr
 
 
 def test_scripted_run_with_the_fcc_emulator(tmp_path):

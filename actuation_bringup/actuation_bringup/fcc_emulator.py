@@ -56,14 +56,25 @@ class FCCEmulator(Node):
         super().__init__("fcc_emulator")
         from interfaces.msg import ActuatorState, ControllerStatus, Demand, SimStatus, SurfaceState  # noqa: PLC0415
 
-        self._Demand = Demand
-        path = self.declare_parameter("profile", str(default_profile())).value
-        self.summary_path = self.declare_parameter("summary", "").value
-        self.start_delay = float(self.declare_parameter("start_delay", 0.0).value)
-        self.wait_for_controller = bool(self.declare_parameter("wait_for_controller", True).value)
-        self.lockstep = bool(self.declare_parameter("lockstep", False).value)
-        self.source = str(self.declare_parameter("source", self.get_fully_qualified_name()).value)
+        from rclpy.exceptions import InvalidParameterTypeException  # noqa: PLC0415
+        from rclpy.parameter import Parameter  # noqa: PLC0415
+
         from actuation_core.params import ParameterError  # noqa: PLC0415
+
+        self._Demand = Demand
+        given = self._parameter_overrides.get("start_delay")
+        if given is not None and given.type_ == Parameter.Type.INTEGER:  # 2 for 2.0 s: as the user meant it
+            self._parameter_overrides["start_delay"] = Parameter("start_delay", Parameter.Type.DOUBLE,
+                                                                 float(given.value))
+        try:
+            path = self.declare_parameter("profile", str(default_profile())).value
+            self.summary_path = self.declare_parameter("summary", "").value
+            self.start_delay = float(self.declare_parameter("start_delay", 0.0).value)
+            self.wait_for_controller = bool(self.declare_parameter("wait_for_controller", True).value)
+            self.lockstep = bool(self.declare_parameter("lockstep", False).value)
+            self.source = str(self.declare_parameter("source", self.get_fully_qualified_name()).value)
+        except InvalidParameterTypeException as exc:  # before: its traceback, exit 1
+            raise ParameterError(f"fcc_emulator: {exc.args[0] if exc.args else exc}") from None
 
         if not self.source:
             raise ParameterError("fcc_emulator: parameter 'source' is empty: the controller needs a name per FCC")
