@@ -534,11 +534,16 @@ def test_recorder_refuses_existing_output_and_bad_parameters(tmp_path):
     for params, words in ((["output:=" + str(tmp_path / "exists")], ["already exists", str(tmp_path / "exists")]),
                           (["output:=" + str(tmp_path / "n1"), "topics:=[/nope]"], ["/nope"]),
                           (["output:=" + str(tmp_path / "n2"), "compression:=bzip"], ["compression"]),
+                          # before: a TypeError / ValueError traceback, 'maybe' taken as true, 1.5 as 1
+                          (["output:=" + str(tmp_path / "n3"), "topics:=5"], ["'topics' = 5", "list of topic names"]),
+                          (["output:=" + str(tmp_path / "n4"), "chunk_interval:=abc"], ["'chunk_interval'", "number"]),
+                          (["output:=" + str(tmp_path / "n5"), "summary:=maybe"], ["'summary'", "true or false"]),
+                          (["output:=" + str(tmp_path / "n6"), "chunk_size:=1.5"], ["'chunk_size' = 1.5", "whole"]),
                           ([], ["output"])):
         cmd = [PY, "-m", "bags.recorder", "--ros-args"] + [x for p in params for x in ("-p", p)]
         res = subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=ros_env(new_domain()))
         _one_line_error(res, *words)
-    assert not (tmp_path / "n1").exists() and not (tmp_path / "n2").exists()
+    assert not any((tmp_path / f"n{i}").exists() for i in range(1, 7))
     assert list((tmp_path / "exists").iterdir()) == []
 
 

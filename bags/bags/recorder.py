@@ -320,10 +320,27 @@ def format_summary(s: dict[str, Any]) -> str:
 
 
 def _param(node: Any, name: str, default: Any) -> Any:
+    """The parameter ``name`` (declared with dynamic typing), of the kind of ``default``: a number for a float, a
+    whole number for an int, true/false for a bool, text for a string (a number given for a string is taken as its
+    text); anything else is refused naming the parameter (before: a traceback, or ``bool('maybe')``)."""
     from rcl_interfaces.msg import ParameterDescriptor
 
     node.declare_parameter(name, default, ParameterDescriptor(dynamic_typing=True))
-    return node.get_parameter(name).value
+    value = node.get_parameter(name).value
+    kind = type(default)
+    if kind is bool and not isinstance(value, bool):
+        fail(f"parameter '{name}' = {value!r}; expected true or false")
+    if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
+        fail(f"parameter '{name}' = {value!r}; expected a whole number")
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            fail(f"parameter '{name}' = {value!r}; expected a number")
+        value = float(value)
+    if kind is str and name != "topics":
+        if isinstance(value, bool) or not isinstance(value, (str, int, float)):
+            fail(f"parameter '{name}' = {value!r}; expected text")
+        value = str(value)
+    return value
 
 
 def _topic_list(value: Any) -> list[str]:
@@ -332,7 +349,9 @@ def _topic_list(value: Any) -> list[str]:
     if isinstance(value, str):
         v = value.strip().strip("[]")
         return [x.strip().strip("'\"") for x in v.split(",") if x.strip()]
-    return [str(x) for x in value]
+    if isinstance(value, (list, tuple)) and all(isinstance(x, str) for x in value):
+        return list(value)
+    fail(f"parameter 'topics' = {value!r}; expected a list of topic names or a comma-separated string")
 
 
 def _take_all(sub: Any, handler: Any) -> int:
@@ -427,15 +446,15 @@ def run(argv: list[str] | None = None) -> int:
     stop = stop_flag()
     try:
         node = rclpy.create_node("recorder")
-        output = str(_param(node, "output", "") or "")
+        output = _param(node, "output", "")
         names = _topic_list(_param(node, "topics", ""))
-        compression = str(_param(node, "compression", "none"))
-        time_base = str(_param(node, "time_base", "sim"))
-        chunk_size = int(_param(node, "chunk_size", 1 << 20))
-        chunk_interval = float(_param(node, "chunk_interval", 0.5))
-        executor = str(_param(node, "executor", "drain"))
-        show = bool(_param(node, "summary", True))
-        reorder_window = float(_param(node, "reorder_window", REORDER_WINDOW))
+        compression = _param(node, "compression", "none")
+        time_base = _param(node, "time_base", "sim")
+        chunk_size = _param(node, "chunk_size", 1 << 20)
+        chunk_interval = _param(node, "chunk_interval", 0.5)
+        executor = _param(node, "executor", "drain")
+        show = _param(node, "summary", True)
+        reorder_window = _param(node, "reorder_window", REORDER_WINDOW)
         if not output:
             fail("parameter 'output' is required: the bag directory to create "
                  "(--ros-args -p output:=DIR)")
