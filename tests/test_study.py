@@ -222,6 +222,20 @@ def test_bad_options_are_refused_in_one_line(tmp_path, args, message):
     assert not (tmp_path / "out").exists()
 
 
+def test_report_of_a_missing_or_broken_study_is_one_line(tmp_path):
+    """`study report` on a folder without study.json, or with a broken one: before, a ValueError / KeyError
+    traceback, exit 1."""
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "study.json").write_text('{"rows": []}')
+    for folder, words in ((tmp_path / "none", "no study.json"), (broken, "not a finished study's result")):
+        res = study("report", str(folder), "-o", str(tmp_path / "r.md"), timeout=120)
+        assert res.returncode == 2, res.stderr
+        last = res.stderr.strip().splitlines()[-1]
+        assert last.startswith("study: report: ") and words in last and "Traceback" not in res.stderr, res.stderr
+    assert not (tmp_path / "r.md").exists()
+
+
 def test_an_existing_output_is_not_overwritten(small_grid):
     out, _ = small_grid
     before = (out / "cases.jsonl").read_text()

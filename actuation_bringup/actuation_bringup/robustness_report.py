@@ -43,9 +43,15 @@ def _load(dirs: Iterable[Path]) -> dict[str, tuple[Path, dict]]:
         path = Path(d) / "study.json"
         if not path.is_file():
             raise ValueError(f"{d}: no study.json (run `study run ... -o {d}` first)")
-        res = json.loads(path.read_text())
-        labels = {r["controller"] for r in res["rows"]}
-        role = res["spec"].get("report")
+        try:
+            res = json.loads(path.read_text())
+            labels = {r["controller"] for r in res["rows"]}
+            role = res["spec"].get("report")
+            if "design" not in res:
+                raise KeyError("design")
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+            raise ValueError(f"{path}: not a finished study's result ({type(exc).__name__}: {exc}); run `study run "
+                             f"... -o {d}` again, or `study run ... -o {d} --summarise`") from None
         if role in ROLES:
             kind = ROLES[role]
         elif res["design"] == "monte_carlo":

@@ -714,7 +714,10 @@ def main(argv: list[str] | None = None) -> int:
         if a.command == "report":
             from actuation_bringup.robustness_report import write_report  # noqa: PLC0415
 
-            write_report(a.studies, a.output)
+            try:
+                write_report(a.studies, a.output)
+            except (ValueError, OSError) as exc:  # before: a traceback
+                raise StudyError(f"report: {exc}") from None
             print(f"study: report written to {a.output}", file=sys.stderr)
             return 0
         if a.workers is not None and a.scheduler:
