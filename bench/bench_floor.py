@@ -65,16 +65,17 @@ def floor_run(steps: int, trace: Path, record: bool) -> dict[str, float]:
             for p in procs:
                 p.wait(timeout=max(1.0, deadline - time.monotonic()))
         finally:
-            for p in procs + ([recorder] if recorder else []):
-                if p is recorder and p.poll() is None:
-                    p.send_signal(signal.SIGINT)  # finalise the bag
-                    try:
-                        p.wait(timeout=60)
-                    except subprocess.TimeoutExpired:
-                        pass
+            for p in procs:
                 if p.poll() is None:
                     p.kill()
                     p.wait()
+            if recorder is not None and recorder.poll() is None:
+                recorder.send_signal(signal.SIGINT)  # finalise the bag
+                try:
+                    recorder.wait(timeout=60)
+                except subprocess.TimeoutExpired:
+                    recorder.kill()
+                    recorder.wait()
         bad = [(r, p.returncode, p.stderr.read()[-500:]) for r, p in zip(ROLES, procs) if p.returncode != 0]
         if recorder is not None and recorder.returncode != 0:
             bad.append(("recorder", recorder.returncode, recorder.stderr.read()[-500:]))

@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -91,3 +93,48 @@ def assert_verdict(res, must=(), may=()) -> None:
 
     seen = {kind(r) for r in res.unexpected(NOMINAL)}
     assert seen <= set(must) | set(may) and set(must) <= seen, res.text()
+
+
+def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, check=check, timeout=30)
+
+
+@pytest.fixture
+def two_hosts():
+    """Two namespaces joined by a veth pair: yields (sim ns, fcc ns, sim address, fcc address, sim veth)."""
+    if shutil.which("ip") is None:
+        pytest.skip("no 'ip' command (iproute2): cannot create network namespaces")
+    if os.geteuid() != 0:
+        pytest.skip("network namespaces need root")
+    tag = f"{os.getpid() % 100000}"
+    sim, fcc, vs, vf = f"as{tag}s", f"as{tag}f", f"vs{tag}", f"vf{tag}"
+    octet = os.getpid() % 250 + 1
+    a_sim, a_fcc = f"10.200.{octet}.1", f"10.200.{octet}.2"
+    made = []
+    try:
+        for ns in (sim, fcc):
+            r = ip("netns", "add", ns, check=False)
+            if r.returncode != 0:
+                pytest.skip(f"cannot create a network namespace: {r.stderr.strip()}")
+            made.append(ns)
+        ip("link", "add", vs, "netns", sim, "type", "veth", "peer", "name", vf, "netns", fcc)
+        for ns, dev, addr in ((sim, vs, a_sim), (fcc, vf, a_fcc)):
+            subprocess.run(["ip", "netns", "exec", ns, "sysctl", "-qw", "net.ipv6.conf.all.disable_ipv6=1",
+                            "net.ipv6.conf.default.disable_ipv6=1"], check=True, timeout=30)
+            ip("netns", "exec", ns, "ip", "link", "set", "lo", "up")
+            ip("netns", "exec", ns, "ip", "addr", "add", f"{addr}/30", "dev", dev)
+            ip("netns", "exec", ns, "ip", "link", "set", dev, "up")
+        # Fast DDS leaves out an interface that is not up yet ("All whitelist interfaces were filtered out"):
+        # wait for both ends to carry
+        end = time.monotonic() + 20.0
+        while not all("LOWER_UP" in ip("netns", "exec", ns, "ip", "-o", "link", "show", "dev", dev).stdout
+                      and "state UP" in ip("netns", "exec", ns, "ip", "-o", "link", "show", "dev", dev).stdout
+                      for ns, dev in ((sim, vs), (fcc, vf))):
+            assert time.monotonic() < end, "the veth pair did not come up within 20 s"
+            time.sleep(0.05)
+        yield sim, fcc, a_sim, a_fcc, vs
+    finally:
+        for ns in made:
+            ip("netns", "del", ns, check=False)
+        left = ip("netns", "list", check=False).stdout
+        assert not any(ns in left.split() for ns in made), f"namespaces left behind: {left}"

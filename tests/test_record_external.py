@@ -10,14 +10,11 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
-import pytest
 import yaml
 from conftest import stop_process_groups
-from test_fcc_network import two_hosts  # noqa: F401 - the fixture: two namespaces joined by a veth pair
 
 from actuation_core.verdict import EXIT_CODES, INVALID, NOMINAL
 from actuation_bringup.runner import free_domain_id, loopback_env, resolve_executable
@@ -117,7 +114,7 @@ def test_an_external_recorder_killed_mid_run_makes_the_run_invalid(tmp_path):
     assert "record_not_finalised" in err, err[-3000:]
 
 
-def test_a_recorder_on_another_host_records_the_run_over_the_link(tmp_path, two_hosts):  # noqa: F811
+def test_a_recorder_on_another_host_records_the_run_over_the_link(tmp_path, two_hosts):
     """The simulator's host runs `run --record-external`, the logging host the recorder, each in the network mode
     with the other as its peer (README, "The recorder on another host")."""
     sim_ns, rec_ns, a_sim, a_rec, _ = two_hosts

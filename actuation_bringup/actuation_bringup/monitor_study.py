@@ -323,7 +323,7 @@ def _yaml(thr: Mapping[str, Mapping[str, float]], window: int, persistence: int,
 # -- command line --------------------------------------------------------------------------------------
 
 def main(argv: list[str] | None = None) -> int:
-    from actuation_bringup.study import StudyError, dask_client, load_spec, run_study  # noqa: PLC0415
+    from actuation_bringup.study import StudyError, cluster_workers, dask_client, load_spec, run_study  # noqa: PLC0415
 
     ap = argparse.ArgumentParser(prog="monitor_thresholds", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -350,20 +350,19 @@ def main(argv: list[str] | None = None) -> int:
     if a.faults_only and a.no_faults:
         say("--faults-only and --no-faults exclude each other")
         return 2
-    if a.workers is not None and a.scheduler:
-        say(f"--workers {a.workers} with --scheduler: the cluster at {a.scheduler} has its own workers; --workers "
-            f"sizes the LocalCluster started without --scheduler")
+    try:
+        a.workers = cluster_workers(a.workers, a.scheduler)
+    except StudyError as exc:
+        say(str(exc))
         return 2
-    a.workers = 2 if a.workers is None else a.workers
     drawn = [f"--{k.replace('_', '-')}" for k in ("plants", "seed", "validation_plants", "validation_seed")
              if getattr(a, k) is not None]
     if a.faults_only and drawn:
         say(f"{', '.join(drawn)} with --faults-only: that stage runs the nominal plant with the default thresholds "
             f"and draws no plants")
         return 2
-    if a.workers < 1 or (a.plants is not None and a.plants < 1) or (
-            a.validation_plants is not None and a.validation_plants < 1):
-        say("--workers, --plants and --validation-plants must be at least 1")
+    if (a.plants is not None and a.plants < 1) or (a.validation_plants is not None and a.validation_plants < 1):
+        say("--plants and --validation-plants must be at least 1")
         return 2
     out = a.output_dir
     if out.exists() and not a.resume:

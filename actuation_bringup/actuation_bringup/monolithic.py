@@ -47,6 +47,7 @@ from ha_plant.model import HAParams, ha_model
 from ha_plant.model import with_fault as ha_with_fault
 from surface_plant.loads import LoadProfile
 from surface_plant.model import SurfaceParams, surface_model
+from surface_plant.sim import SIM_SPECS
 from sync_controller.control import LIMIT_SPECS, PID_SPECS, Limits, Measurement
 from sync_controller.controllers import CONTROLLERS, controller_specs
 from sync_controller.demand import FCC_SPECS, DemandProfile, FCCDemand
@@ -308,7 +309,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"monolithic: --nodes {a.nodes}: the interface nodes are the nodes' coupling (--coupling interface); "
               f"--coupling {a.coupling} has none", file=sys.stderr)
         return 2
-    a.nodes = 10 if a.nodes is None else a.nodes
+    a.nodes = next(sp.default for sp in SIM_SPECS if sp.name == "exchange.nodes") if a.nodes is None else a.nodes
     why = option_problem(a.duration, a.control_rate, a.nodes)
     if why:
         print(f"monolithic: {why}", file=sys.stderr)

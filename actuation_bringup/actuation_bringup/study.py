@@ -381,8 +381,24 @@ class _Checkpoint:
         self._fh.close()
 
 
+#: worker processes of the LocalCluster started without --scheduler
+DEFAULT_WORKERS = 2
+
+
+def cluster_workers(workers: int | None, scheduler: str | None) -> int:
+    """The LocalCluster's worker count from ``--workers`` (None: not given); StudyError when it is given with
+    ``--scheduler`` (that cluster has its own workers) or is below 1."""
+    if workers is not None and scheduler:
+        raise StudyError(f"--workers {workers} with --scheduler: the cluster at {scheduler} has its own workers; "
+                         f"--workers sizes the LocalCluster started without --scheduler")
+    workers = DEFAULT_WORKERS if workers is None else workers
+    if workers < 1:
+        raise StudyError(f"--workers {workers}: expected at least 1")
+    return workers
+
+
 @contextmanager
-def dask_client(scheduler: str | None = None, workers: int = 2) -> Iterator[Any]:
+def dask_client(scheduler: str | None = None, workers: int = DEFAULT_WORKERS) -> Iterator[Any]:
     """A ``distributed.Client`` on the scheduler at ``scheduler``, or on a new loopback LocalCluster of
     ``workers`` single-threaded processes (closed on exit)."""
     from distributed import Client, LocalCluster  # noqa: PLC0415
@@ -405,7 +421,7 @@ def dask_client(scheduler: str | None = None, workers: int = 2) -> Iterator[Any]
             cluster.close()
 
 
-def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None, workers: int = 2,
+def run_study(spec: StudySpec, out: str | Path, scheduler: str | None = None, workers: int = DEFAULT_WORKERS,
               resume: bool = False, retries: int = 3, progress: bool = True,
               client: Any = None, only: Iterable[str] | None = None) -> dict[str, Any]:
     """Run ``spec`` on Dask; write ``cases.csv``, ``study.json``, ``cases.jsonl`` and plots into ``out``.
@@ -720,12 +736,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise StudyError(f"report: {exc}") from None
             print(f"study: report written to {a.output}", file=sys.stderr)
             return 0
-        if a.workers is not None and a.scheduler:
-            raise StudyError(f"--workers {a.workers} with --scheduler: the cluster at {a.scheduler} has its own "
-                             f"workers; --workers sizes the LocalCluster started without --scheduler")
-        a.workers = 2 if a.workers is None else a.workers
-        if a.workers < 1:
-            raise StudyError(f"--workers {a.workers}: expected at least 1")
+        a.workers = cluster_workers(a.workers, a.scheduler)
         if a.retries < 0:
             raise StudyError(f"--retries {a.retries}: expected 0 or more resubmissions")
         spec = load_spec(a.spec, seed=a.seed, samples=a.samples)
